@@ -1,0 +1,130 @@
+"""Every registered optimizer honours the same contract (parametrized over the registry)."""
+
+import json
+
+import numpy as np
+import pytest
+
+import optimizers
+from simulators.benchmarks import BenchmarkFunction
+
+ALGORITHMS = optimizers.names()
+DIM = 5
+
+
+def objective_returns(X: np.ndarray) -> np.ndarray:
+    f = BenchmarkFunction("sphere", DIM, shift=0.5)
+    return np.array([f.evaluate(x, 0).value for x in X])
+
+
+def run(opt, iterations):
+    history = []
+    for _ in range(iterations):
+        X = opt.ask()
+        history.append(X)
+        opt.tell(X, objective_returns(X))
+    return history
+
+
+@pytest.mark.parametrize("name", ALGORITHMS)
+def test_same_seed_same_sequence_different_seed_differs(name):
+    a = run(optimizers.make(name, DIM, np.ones(DIM), seed=3), 4)
+    b = run(optimizers.make(name, DIM, np.ones(DIM), seed=3), 4)
+    c = run(optimizers.make(name, DIM, np.ones(DIM), seed=4), 4)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))
+    assert not all(np.array_equal(x, y) for x, y in zip(a, c))
+
+
+@pytest.mark.parametrize("name", ALGORITHMS)
+def test_resume_through_json_is_bit_identical(name):
+    full = optimizers.make(name, DIM, np.ones(DIM), seed=1)
+    reference = run(full, 6)
+
+    first = optimizers.make(name, DIM, np.ones(DIM), seed=1)
+    head = run(first, 3)
+    state = json.loads(json.dumps(first.state_dict()))
+    second = optimizers.make(name, DIM, np.ones(DIM), seed=1)
+    second.load_state_dict(state)
+    tail = run(second, 3)
+
+    for x, y in zip(reference, head + tail):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(full.best[0], second.best[0])
+    assert full.best[1] == second.best[1]
+    np.testing.assert_array_equal(full.mean, second.mean)
+
+
+@pytest.mark.parametrize("name", ALGORITHMS)
+def test_resume_between_ask_and_tell(name):
+    """A checkpoint taken after ask() resumes with the same pending candidates."""
+    a = optimizers.make(name, DIM, np.ones(DIM), seed=2)
+    run(a, 2)
+    X = a.ask()
+    b = optimizers.make(name, DIM, np.ones(DIM), seed=2)
+    b.load_state_dict(json.loads(json.dumps(a.state_dict())))
+    a.tell(X, objective_returns(X))
+    b.tell(X, objective_returns(X))
+    np.testing.assert_array_equal(a.ask(), b.ask())
+
+
+@pytest.mark.parametrize("name", ALGORITHMS)
+def test_non_finite_returns_are_worst_and_never_best(name):
+    opt = optimizers.make(name, DIM, np.ones(DIM), seed=0)
+    for it in range(4):
+        X = opt.ask()
+        r = objective_returns(X)
+        r[0] = np.nan
+        r[1] = np.inf
+        if it == 2:
+            r[:] = np.nan
+        opt.tell(X, r)
+        assert np.all(np.isfinite(opt.mean))
+        assert np.isfinite(opt.best[1])
+    X = opt.ask()
+    assert np.all(np.isfinite(X))
+
+
+@pytest.mark.parametrize("name", ALGORITHMS)
+def test_invalid_construction_names_the_argument(name):
+    with pytest.raises(ValueError, match="dim"):
+        optimizers.make(name, 0)
+    with pytest.raises(ValueError, match="x0"):
+        optimizers.make(name, 3, [0.0, np.nan, 0.0])
+    with pytest.raises(ValueError, match="x0"):
+        optimizers.make(name, 3, [0.0, 0.0])
+    with pytest.raises(ValueError, match="no_such_param"):
+        optimizers.make(name, 3, no_such_param=1)
+
+
+@pytest.mark.parametrize("name", ALGORITHMS)
+def test_tell_rejects_foreign_candidates(name):
+    opt = optimizers.make(name, DIM, seed=0)
+    X = opt.ask()
+    with pytest.raises(ValueError, match="returns"):
+        opt.tell(X, np.zeros(X.shape[0] + 1))
+    with pytest.raises(ValueError, match="ask"):
+        opt.tell(X + 1.0, np.zeros(X.shape[0]))
+
+
+@pytest.mark.parametrize("name", ALGORITHMS)
+def test_bounds_are_respected(name):
+    opt = optimizers.make(name, DIM, np.zeros(DIM), seed=0, bounds=(-0.1, 0.1))
+    for _ in range(3):
+        X = opt.ask()
+        assert np.all(X >= -0.1) and np.all(X <= 0.1)
+        opt.tell(X, objective_returns(X))
+
+
+def test_describe_documents_every_parameter():
+    described = optimizers.describe()
+    assert [d["name"] for d in described] == ALGORITHMS
+    json.dumps(described)
+    for entry in described:
+        assert entry["summary"], entry["name"]
+        for p in entry["parameters"]:
+            assert p["description"], f"{entry['name']}.{p['name']} has no description"
+
+
+def test_unknown_algorithm_suggests_a_name():
+    with pytest.raises(ValueError, match="did you mean 'cmaes'"):
+        optimizers.make("cmaess", 3)
