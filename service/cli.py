@@ -1,0 +1,376 @@
+"""The ``polsearch`` command line: serve, run workers, submit and inspect jobs, run one job locally.
+
+Exit codes: 0 success; 1 runtime failure (server unreachable, job failed or
+cancelled, server error); 2 bad usage or bad input (unreadable or invalid
+job file, a 4xx answer from the server); 130 interrupted. User errors are
+one line on stderr, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+from service.client import DEFAULT_URL, Client, ClientError, ServerUnreachable
+from service.progress import ProgressBar
+
+BACKENDS = ("local", "ray")
+JOB_STATES = ("queued", "running", "succeeded", "failed", "cancelled")
+
+
+class CLIError(Exception):
+    """A failure to report as one line with an exit code (2: bad input, 1: runtime failure)."""
+
+    def __init__(self, message: str, exit_code: int = 2) -> None:
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+# -- input ---------------------------------------------------------------------------------
+
+def load_spec(path: str) -> dict[str, Any]:
+    """Read a job spec from a JSON file; ``CLIError`` names the file and, for bad JSON, line and column."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise CLIError(f"cannot read {path}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise CLIError(f"cannot read {path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    try:
+        spec = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise CLIError(f"{path}: invalid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}") from None
+    if not isinstance(spec, dict):
+        raise CLIError(f"{path}: a job spec must be a JSON object, got {type(spec).__name__}")
+    return spec
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}")
+    return value
+
+
+def _validation_message(exc: Exception) -> str:
+    """One line from a ValueError, with pydantic's errors as ``field.path: reason``."""
+    errors = getattr(exc, "errors", None)
+    if callable(errors):
+        try:
+            items = errors()
+        except Exception:  # noqa: BLE001 - fall back to the plain text below
+            items = None
+        if items:
+            parts = []
+            for item in items:
+                where = ".".join(str(p) for p in item.get("loc", ()))
+                parts.append(f"{where}: {item.get('msg', '')}" if where else str(item.get("msg", "")))
+            return "; ".join(parts)
+    return " ".join(str(exc).split())
+
+
+# -- output --------------------------------------------------------------------------------
+
+def print_json(value: Any) -> None:
+    """Write ``value`` as indented JSON on stdout."""
+    sys.stdout.write(json.dumps(value, indent=2) + "\n")
+    sys.stdout.flush()
+
+
+def info(message: str) -> None:
+    """A human-readable status line on stderr (stdout stays machine-readable)."""
+    sys.stderr.write(message + "\n")
+    sys.stderr.flush()
+
+
+def finish(job: dict[str, Any]) -> int:
+    """Print the best parameters of a finished job; the exit code for its final state."""
+    state = job.get("state")
+    if state == "succeeded":
+        print_json(job.get("best"))
+        return 0
+    if state == "failed":
+        raise CLIError(f"job {job.get('id')} failed: {job.get('error') or 'no error message'}", 1)
+    raise CLIError(f"job {job.get('id')} ended {state}", 1)
+
+
+def _cell(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def job_table(jobs: Sequence[dict[str, Any]]) -> str:
+    """A fixed-width table of jobs: id, name, state, iterations, evaluations, done, best."""
+    header = ("ID", "NAME", "STATE", "ITER", "EVALS", "DONE", "BEST")
+    rows = [header]
+    for job in jobs:
+        progress = job.get("progress") or {}
+        fraction = progress.get("fraction")
+        best = job.get("best") or {}
+        rows.append((
+            _cell(job.get("id")), _cell(job.get("name")), _cell(job.get("state")),
+            _cell(progress.get("iterations")), _cell(progress.get("evaluations")),
+            f"{100 * fraction:.0f}%" if isinstance(fraction, (int, float)) else "-",
+            _cell(best.get("value")),
+        ))
+    widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(row, widths)).rstrip() for row in rows)
+
+
+# -- commands ------------------------------------------------------------------------------
+
+def _check_backend(backend: str) -> None:
+    """Refuse the ray backend early, with the fix, when Ray is not installed."""
+    if backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise CLIError("the ray backend needs Ray: install the 'ray' extra (pip install 'polsearch[ray]')") from None
+
+
+def _run_service(call: Callable[[], Any]) -> int:
+    """Run a blocking service entry point; its bad-configuration errors become one line."""
+    try:
+        call()
+    except NotImplementedError as exc:
+        raise CLIError(str(exc) or "not available yet") from None
+    except ValueError as exc:
+        raise CLIError(_validation_message(exc)) from None
+    except KeyboardInterrupt:
+        return 0
+    return 0
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """API + job runner + local pool, until interrupted."""
+    _check_backend(args.backend)
+    from service import server
+
+    return _run_service(lambda: server.serve(args.host, args.port, args.workers, args.backend))
+
+
+def cmd_worker(args: argparse.Namespace) -> int:
+    """A job runner with its pool (no API), until interrupted."""
+    _check_backend(args.backend)
+    if args.ray_address:
+        if args.backend != "ray":
+            raise CLIError("--ray-address needs --backend ray")
+        os.environ["RAY_ADDRESS"] = args.ray_address  # read by ray.init()
+    from service import runner
+
+    return _run_service(lambda: runner.work(args.workers, args.backend))
+
+
+def cmd_submit(args: argparse.Namespace) -> int:
+    """Submit a job file; with --wait, follow it to the end and print its best parameters."""
+    spec = load_spec(args.job)
+    with Client(args.url) as client:
+        job = client.submit(spec)
+        job_id = job["id"]
+        if not args.wait:
+            info(f"submitted job {job_id} ({job.get('state')}); follow it with `polsearch show {job_id}`")
+            print(job_id)
+            return 0
+        info(f"submitted job {job_id}; waiting for it (Ctrl-C stops waiting, not the job)")
+        bar = ProgressBar(spec.get("budget"))
+        try:
+            job = client.wait(job_id, poll_s=args.poll_s, callback=bar.update_job)
+        except KeyboardInterrupt:
+            info(f"\nstopped waiting; job {job_id} keeps running (`polsearch cancel {job_id}` stops it)")
+            return 130
+        bar.update_job(job, final=True)
+    return finish(job)
+
+
+def cmd_jobs(args: argparse.Namespace) -> int:
+    """List jobs as a table."""
+    with Client(args.url) as client:
+        page = client.jobs(args.state, limit=args.limit, offset=args.offset)
+    items = page.get("items", [])
+    print(job_table(items))
+    total = page.get("total")
+    if isinstance(total, int) and total > len(items) + (args.offset or 0):
+        info(f"showing {len(items)} of {total} jobs (use --limit and --offset for more)")
+    return 0
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    """Print one job as JSON."""
+    with Client(args.url) as client:
+        print_json(client.job(args.id))
+    return 0
+
+
+def cmd_best(args: argparse.Namespace) -> int:
+    """Print the best parameters of one job as JSON."""
+    with Client(args.url) as client:
+        print_json(client.best(args.id))
+    return 0
+
+
+def cmd_cancel(args: argparse.Namespace) -> int:
+    """Ask the runner to stop a job."""
+    with Client(args.url) as client:
+        job = client.cancel(args.id)
+    state = (job or {}).get("state", "unknown")
+    if state == "cancelled":
+        print(f"job {args.id}: cancelled")
+    else:
+        print(f"job {args.id}: cancel requested (state {state}; it stops within one iteration)")
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """Run one job in this process (no server, no database) with a progress bar."""
+    spec = load_spec(args.job)
+    from service import runner
+
+    bar = ProgressBar(spec.get("budget"))
+
+    def on_iteration(progress: dict[str, Any]) -> None:
+        best = progress.get("best")
+        best_value = best.get("value") if isinstance(best, dict) else best
+        bar.update(progress, best_value)
+
+    try:
+        job = runner.run_inline(spec, workers=args.workers, on_iteration=on_iteration)
+    except ValueError as exc:
+        raise CLIError(f"{args.job}: {_validation_message(exc)}") from None
+    except KeyboardInterrupt:
+        info("\ninterrupted")
+        return 130
+    bar.update_job(job, final=True)
+    return finish(job)
+
+
+def cmd_db_upgrade(args: argparse.Namespace) -> int:
+    """Migrate the database schema to the latest revision."""
+    from service import db
+
+    try:
+        db.upgrade(args.database_url)
+    except ValueError as exc:
+        raise CLIError(_validation_message(exc)) from None
+    info("database schema is up to date")
+    return 0
+
+
+# -- parser --------------------------------------------------------------------------------
+
+def _version() -> str:
+    try:
+        return metadata.version("polsearch")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argparse parser of every subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="polsearch",
+        description="Derivative-free optimization and policy search as a service.",
+    )
+    parser.add_argument("--version", action="version", version=f"polsearch {_version()}")
+    parser.add_argument("--url", default=os.environ.get("POLSEARCH_URL", DEFAULT_URL),
+                        help="server address for submit/jobs/show/best/cancel "
+                             "(default: $POLSEARCH_URL or %(default)s)")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def add(name: str, func: Callable[[argparse.Namespace], int], help_text: str) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.set_defaults(func=func)
+        return p
+
+    p = add("serve", cmd_serve, "start the REST API with a job runner and a worker pool")
+    p.add_argument("--host", default="127.0.0.1", help="interface to listen on (default %(default)s)")
+    p.add_argument("--port", type=positive_int, default=8000, help="port (default %(default)s)")
+    p.add_argument("--workers", type=positive_int, default=None,
+                   help="evaluation worker processes (default: CPU count)")
+    p.add_argument("--backend", choices=BACKENDS, default="local", help="worker pool (default %(default)s)")
+
+    p = add("worker", cmd_worker, "start a job runner with a worker pool, without the API")
+    p.add_argument("--workers", type=positive_int, default=None,
+                   help="evaluation worker processes (default: CPU count)")
+    p.add_argument("--backend", choices=BACKENDS, default="local", help="worker pool (default %(default)s)")
+    p.add_argument("--ray-address", default=None, help="Ray cluster address for --backend ray (e.g. auto)")
+
+    p = add("submit", cmd_submit, "submit a job file to the server")
+    p.add_argument("job", metavar="JOB.json", help="job spec file")
+    p.add_argument("--wait", action="store_true",
+                   help="follow the job with a progress bar and print its best parameters")
+    p.add_argument("--poll-s", type=positive_float, default=1.0,
+                   help="seconds between progress polls with --wait (default %(default)s)")
+
+    p = add("jobs", cmd_jobs, "list jobs")
+    p.add_argument("--state", choices=JOB_STATES, default=None, help="only jobs in this state")
+    p.add_argument("--limit", type=positive_int, default=50, help="at most this many (default %(default)s)")
+    p.add_argument("--offset", type=int, default=0, help="skip this many (default %(default)s)")
+
+    for name, func, help_text in (("show", cmd_show, "show one job (state, progress, best) as JSON"),
+                                  ("best", cmd_best, "print the best parameters of a job as JSON"),
+                                  ("cancel", cmd_cancel, "cancel a job")):
+        add(name, func, help_text).add_argument("id", metavar="ID", help="job id")
+
+    p = add("run", cmd_run, "run one job in this process, without a server")
+    p.add_argument("job", metavar="JOB.json", help="job spec file")
+    p.add_argument("--workers", type=positive_int, default=None,
+                   help="evaluation worker processes (default: CPU count)")
+
+    db = sub.add_parser("db", help="database administration", description="Database administration.")
+    db_sub = db.add_subparsers(dest="db_command", required=True, metavar="DB_COMMAND")
+    p = db_sub.add_parser("upgrade", help="migrate the database schema to the latest revision",
+                          description="Migrate the database schema to the latest revision.")
+    p.add_argument("--database-url", default=None,
+                   help="database URL (default: $POLSEARCH_DATABASE_URL or sqlite:///./polsearch.db)")
+    p.set_defaults(func=cmd_db_upgrade)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``polsearch`` console script; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except CLIError as exc:
+        info(f"polsearch: error: {exc}")
+        return exc.exit_code
+    except ServerUnreachable as exc:
+        info(f"polsearch: error: cannot reach polsearch at {exc.base_url}: start it with `polsearch serve`"
+             " (or pass --url / set POLSEARCH_URL)")
+        return 1
+    except ClientError as exc:
+        hint = " (set POLSEARCH_API_TOKEN to the server's token)" if exc.status_code in (401, 403) else ""
+        info(f"polsearch: error: server answered {exc.status_code}: {exc.message}{hint}")
+        return 2 if exc.status_code is not None and 400 <= exc.status_code < 500 else 1
+    except KeyboardInterrupt:
+        info("\ninterrupted")
+        return 130
+    except BrokenPipeError:
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

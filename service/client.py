@@ -1,0 +1,221 @@
+"""Python client for the polsearch REST API (``/v1``), built on httpx.
+
+::
+
+    from service.client import Client
+
+    with Client("http://127.0.0.1:8000") as client:
+        job = client.submit(spec)
+        job = client.wait(job["id"], callback=lambda j: print(j["progress"]))
+        print(client.best(job["id"])["params"])
+
+Every method returns the server's JSON as plain dicts and lists. A 4xx or
+5xx answer raises :class:`ClientError` with the status code and the
+server's message (which names the offending field for bad input); a server
+that cannot be reached raises :class:`ServerUnreachable`.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Any, Callable, Sequence
+
+import httpx
+
+DEFAULT_URL = "http://127.0.0.1:8000"
+TERMINAL_STATES = frozenset({"succeeded", "failed", "cancelled"})
+
+JobId = int | str
+
+
+class ClientError(Exception):
+    """The server answered with an error status (or could not be reached).
+
+    ``status_code`` is the HTTP status (None when there was no answer),
+    ``message`` the server's explanation as one line, ``detail`` the raw
+    ``detail`` field of the JSON error body (or the body text).
+    """
+
+    def __init__(self, status_code: int | None, message: str, detail: Any = None) -> None:
+        super().__init__(f"{status_code}: {message}" if status_code is not None else message)
+        self.status_code = status_code
+        self.message = message
+        self.detail = detail
+
+
+class ServerUnreachable(ClientError):
+    """No polsearch server answered at the client's base URL."""
+
+    def __init__(self, base_url: str, reason: str) -> None:
+        super().__init__(None, f"cannot reach polsearch at {base_url}: {reason}")
+        self.base_url = base_url
+
+
+def _location(loc: Sequence[Any]) -> str:
+    """A pydantic error location as a dotted path, without the leading ``body``."""
+    parts = [str(p) for p in loc]
+    if parts and parts[0] in ("body", "query", "path"):
+        parts = parts[1:]
+    return ".".join(parts)
+
+
+def error_message(detail: Any) -> str:
+    """One line from a FastAPI error ``detail`` (a string, a dict, or pydantic's list of errors)."""
+    if isinstance(detail, str):
+        return detail
+    if isinstance(detail, dict):
+        text = detail.get("message") or detail.get("msg") or detail.get("detail")
+        field = detail.get("field") or (detail.get("loc") and _location(detail["loc"]))
+        if text:
+            return f"{field}: {text}" if field else str(text)
+        return "; ".join(f"{k}: {v}" for k, v in detail.items())
+    if isinstance(detail, list):
+        lines = []
+        for item in detail:
+            if isinstance(item, dict) and "msg" in item:
+                where = _location(item.get("loc", ()))
+                lines.append(f"{where}: {item['msg']}" if where else str(item["msg"]))
+            else:
+                lines.append(error_message(item))
+        return "; ".join(lines)
+    return str(detail)
+
+
+class Client:
+    """A connection to a polsearch server.
+
+    Parameters
+    ----------
+    base_url: the server's address, e.g. ``http://127.0.0.1:8000`` (a trailing ``/`` is ignored).
+    token: API token sent as ``Authorization: Bearer <token>``; default: ``POLSEARCH_API_TOKEN`` from the environment (none if unset).
+    timeout: seconds to wait for each HTTP answer.
+    """
+
+    def __init__(self, base_url: str = DEFAULT_URL, token: str | None = None, *,
+                 timeout: float = 30.0) -> None:
+        self.base_url = base_url.rstrip("/")
+        if token is None:
+            token = os.environ.get("POLSEARCH_API_TOKEN") or None
+        headers = {"Authorization": f"Bearer {token}"} if token else {}
+        self._http = httpx.Client(base_url=self.base_url, headers=headers, timeout=timeout)
+
+    def close(self) -> None:
+        """Close the underlying HTTP connections."""
+        self._http.close()
+
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def _request(self, method: str, path: str, *, json: Any = None,
+                 params: dict[str, Any] | None = None) -> Any:
+        """Send one request; return the decoded JSON (None for an empty body) or raise ClientError."""
+        if params:
+            params = {k: v for k, v in params.items() if v is not None}
+        try:
+            response = self._http.request(method, path, json=json, params=params or None)
+        except httpx.ConnectError as exc:
+            raise ServerUnreachable(self.base_url, "connection refused or host not found") from exc
+        except httpx.TimeoutException as exc:
+            raise ServerUnreachable(self.base_url, f"no answer within {self._http.timeout.read}s") from exc
+        except httpx.TransportError as exc:
+            raise ServerUnreachable(self.base_url, str(exc) or type(exc).__name__) from exc
+        if response.is_error:
+            try:
+                detail = response.json().get("detail", response.text)
+            except (ValueError, AttributeError):
+                detail = response.text
+            message = error_message(detail) or response.reason_phrase
+            raise ClientError(response.status_code, message, detail)
+        if not response.content:
+            return None
+        return response.json()
+
+    # -- service ---------------------------------------------------------------------------
+
+    def health(self) -> dict[str, Any]:
+        """``GET /healthz``: the server's health report."""
+        return self._request("GET", "/healthz")
+
+    def algorithms(self) -> Any:
+        """``GET /v1/algorithms``: algorithm names, descriptions and parameter defaults."""
+        return self._request("GET", "/v1/algorithms")
+
+    def objectives(self) -> Any:
+        """``GET /v1/objectives``: registered objectives with their parameters."""
+        return self._request("GET", "/v1/objectives")
+
+    # -- jobs ------------------------------------------------------------------------------
+
+    def submit(self, spec: dict[str, Any]) -> dict[str, Any]:
+        """``POST /v1/jobs``: submit a job spec; returns the new job (state ``queued``)."""
+        return self._request("POST", "/v1/jobs", json=spec)
+
+    def jobs(self, state: str | None = None, *, limit: int | None = None,
+             offset: int | None = None) -> dict[str, Any]:
+        """``GET /v1/jobs``: one page ``{items, total, limit, offset}``, optionally of one state."""
+        return self._request("GET", "/v1/jobs", params={"state": state, "limit": limit, "offset": offset})
+
+    def job(self, job_id: JobId) -> dict[str, Any]:
+        """``GET /v1/jobs/{id}``: state, progress, budget, best and error of one job."""
+        return self._request("GET", f"/v1/jobs/{job_id}")
+
+    def iterations(self, job_id: JobId, *, limit: int | None = None,
+                   offset: int | None = None) -> dict[str, Any]:
+        """``GET /v1/jobs/{id}/iterations``: one page of learning-curve rows."""
+        return self._request("GET", f"/v1/jobs/{job_id}/iterations",
+                             params={"limit": limit, "offset": offset})
+
+    def evaluations(self, job_id: JobId, iteration: int | None = None, *,
+                    limit: int | None = None, offset: int | None = None) -> dict[str, Any]:
+        """``GET /v1/jobs/{id}/evaluations``: one page of per-candidate rows (of one iteration if given)."""
+        return self._request("GET", f"/v1/jobs/{job_id}/evaluations",
+                             params={"iteration": iteration, "limit": limit, "offset": offset})
+
+    def best(self, job_id: JobId) -> dict[str, Any]:
+        """``GET /v1/jobs/{id}/best``: ``{params, value, iteration}`` of the best candidate so far."""
+        return self._request("GET", f"/v1/jobs/{job_id}/best")
+
+    def cancel(self, job_id: JobId) -> dict[str, Any]:
+        """``POST /v1/jobs/{id}/cancel``: ask the runner to stop the job (within one iteration)."""
+        return self._request("POST", f"/v1/jobs/{job_id}/cancel")
+
+    def delete(self, job_id: JobId) -> Any:
+        """``DELETE /v1/jobs/{id}``: remove the job and everything stored for it."""
+        return self._request("DELETE", f"/v1/jobs/{job_id}")
+
+    def evaluate(self, objective: dict[str, Any], params: Sequence[float],
+                 scenarios: Sequence[int]) -> dict[str, Any]:
+        """``POST /v1/evaluate``: score ``params`` on the given scenario seeds.
+
+        ``objective`` is ``{"name": ..., "params": {...}}``; the answer is
+        ``{value, scenarios: [{seed, return, steps, metrics}]}``.
+        """
+        body = {"objective": objective, "params": [float(p) for p in params],
+                "scenarios": [int(s) for s in scenarios]}
+        return self._request("POST", "/v1/evaluate", json=body)
+
+    def wait(self, job_id: JobId, *, poll_s: float = 1.0,
+             callback: Callable[[dict[str, Any]], None] | None = None,
+             timeout_s: float | None = None) -> dict[str, Any]:
+        """Poll the job until it succeeds, fails or is cancelled; return the final job.
+
+        ``callback(job)`` is called after every poll (the last call sees the
+        final job). ``timeout_s`` raises ``TimeoutError`` when the job has not
+        finished after that many seconds (the job keeps running).
+        """
+        if poll_s <= 0:
+            raise ValueError(f"poll_s must be > 0, got {poll_s!r}")
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while True:
+            job = self.job(job_id)
+            if callback is not None:
+                callback(job)
+            if job["state"] in TERMINAL_STATES:
+                return job
+            if deadline is not None and time.monotonic() >= deadline:
+                raise TimeoutError(f"job {job_id} still {job['state']} after {timeout_s}s")
+            time.sleep(poll_s)
