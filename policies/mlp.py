@@ -1,0 +1,304 @@
+"""Gaussian policies for TRPO: a differentiable mean function plus a state-independent log-std.
+
+The action distribution is ``N(mean(theta_m, obs), diag(exp(log_std))^2)``.
+The flat parameter vector is ``[theta_m, log_std]``; only ``theta_m`` is
+needed to act deterministically (the mean action).
+
+A *mean function* is any object with the :class:`MeanFunction` interface:
+``forward`` (batch of observations -> batch of means, plus a cache),
+``backward`` (vector-Jacobian product J^T u summed over the batch) and
+``jvp`` (Jacobian-vector product J v per observation). Two are provided:
+
+- :class:`MLPMean`: a tanh multilayer perceptron (no hidden layer = linear),
+  with hand-written backpropagation and forward-mode products.
+- :class:`AffineInParamsMean`: any controller whose action is affine in its
+  parameters for a fixed observation, ``u = c(obs) + Phi(obs) @ theta``
+  (e.g. ``policies.hover.LinearHoverController``, whose saturations act on
+  the observation only). Its Jacobian is the feature matrix ``Phi(obs)``.
+
+Everything is numpy; no automatic differentiation.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+class MeanFunction(abc.ABC):
+    """A differentiable map ``(theta, obs batch) -> action-mean batch``.
+
+    Attributes: ``obs_dim``, ``act_dim``, ``n_params``. ``obs`` arrays are
+    ``(N, obs_dim)``, means ``(N, act_dim)``, parameter vectors ``(n_params,)``.
+    """
+
+    obs_dim: int
+    act_dim: int
+    n_params: int
+
+    @abc.abstractmethod
+    def initial_params(self, rng: np.random.Generator) -> np.ndarray:
+        """Default starting parameters (may draw from ``rng``)."""
+
+    @abc.abstractmethod
+    def forward(self, theta: np.ndarray, obs: np.ndarray) -> tuple[np.ndarray, Any]:
+        """Means ``(N, act_dim)`` and a cache for :meth:`backward` / :meth:`jvp`."""
+
+    @abc.abstractmethod
+    def backward(self, theta: np.ndarray, cache: Any, grad_mean: np.ndarray) -> np.ndarray:
+        """``sum_n J_n^T grad_mean[n]``: the gradient of ``sum(grad_mean * mean)`` w.r.t. theta."""
+
+    @abc.abstractmethod
+    def jvp(self, theta: np.ndarray, cache: Any, v: np.ndarray) -> np.ndarray:
+        """``J_n v`` for every observation: the directional derivative of the means, ``(N, act_dim)``."""
+
+
+class MLPMean(MeanFunction):
+    """tanh MLP ``obs -> mean``; the output layer is linear; ``hidden_sizes=()`` is a linear map.
+
+    Parameter layout: for each layer in order, its weight matrix
+    ``(out, in)`` row-major, then its bias ``(out,)``.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (64, 64),
+                 *, output_scale: float = 0.01) -> None:
+        sizes = [obs_dim, *hidden_sizes, act_dim]
+        if any(isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 1 for s in sizes):
+            raise ValueError(f"hidden_sizes must be positive integers, got {list(hidden_sizes)!r}")
+        self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
+        self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
+        self.output_scale = float(output_scale)
+        self._shapes = [(int(o), int(i)) for i, o in zip(sizes[:-1], sizes[1:])]
+        self.n_params = sum(o * i + o for o, i in self._shapes)
+
+    def _layers(self, theta: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        layers, k = [], 0
+        for o, i in self._shapes:
+            W = theta[k:k + o * i].reshape(o, i)
+            k += o * i
+            layers.append((W, theta[k:k + o]))
+            k += o
+        return layers
+
+    def initial_params(self, rng: np.random.Generator) -> np.ndarray:
+        """Glorot-uniform weights, zero biases; the output layer scaled by ``output_scale``."""
+        parts = []
+        for n, (o, i) in enumerate(self._shapes):
+            limit = math.sqrt(6.0 / (i + o))
+            W = rng.uniform(-limit, limit, size=(o, i))
+            if n == len(self._shapes) - 1:
+                W *= self.output_scale
+            parts += [W.ravel(), np.zeros(o)]
+        return np.concatenate(parts)
+
+    def forward(self, theta: np.ndarray, obs: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+        """Means and the list of layer inputs (the cache)."""
+        h = obs
+        inputs = []
+        layers = self._layers(theta)
+        for n, (W, b) in enumerate(layers):
+            inputs.append(h)
+            h = h @ W.T + b
+            if n < len(layers) - 1:
+                h = np.tanh(h)
+        return h, inputs
+
+    def backward(self, theta: np.ndarray, cache: list[np.ndarray], grad_mean: np.ndarray) -> np.ndarray:
+        """Backpropagation of ``grad_mean`` through the layers."""
+        layers = self._layers(theta)
+        grads: list[np.ndarray] = []
+        g = grad_mean
+        for n in range(len(layers) - 1, -1, -1):
+            W, _ = layers[n]
+            h_in = cache[n]
+            grads = [(g.T @ h_in).ravel(), g.sum(axis=0)] + grads
+            if n > 0:
+                g = (g @ W) * (1.0 - h_in ** 2)  # h_in = tanh(z) of the layer below
+        return np.concatenate(grads)
+
+    def jvp(self, theta: np.ndarray, cache: list[np.ndarray], v: np.ndarray) -> np.ndarray:
+        """Forward-mode propagation of the parameter direction ``v``."""
+        layers = self._layers(theta)
+        dlayers = self._layers(v)
+        dh = None
+        for n, ((W, _), (dW, db)) in enumerate(zip(layers, dlayers)):
+            h_in = cache[n]
+            dz = h_in @ dW.T + db
+            if dh is not None:
+                dz = dz + dh @ W.T
+            if n < len(layers) - 1:
+                h_out = cache[n + 1]
+                dh = (1.0 - h_out ** 2) * dz
+            else:
+                return dz
+        raise AssertionError("unreachable: an MLP has at least one layer")
+
+
+class AffineInParamsMean(MeanFunction):
+    """Mean ``c(obs) + Phi(obs) @ theta`` of a controller affine in its parameters.
+
+    ``act(theta, obs)`` is the controller's deterministic action for one
+    observation. The offset ``c`` and the feature matrix ``Phi`` (the
+    Jacobian) are read off the controller itself: ``c = act(0, obs)``,
+    ``Phi[:, j] = act(e_j, obs) - c``. :meth:`check_affine` verifies the
+    structure on given observations (a saturation of the *output* would
+    break it; saturations of the observation do not).
+    """
+
+    def __init__(self, act: Callable[[np.ndarray, np.ndarray], np.ndarray], n_params: int,
+                 obs_dim: int, act_dim: int, x0: Any = None) -> None:
+        self.act = act
+        self.n_params, self.obs_dim, self.act_dim = int(n_params), int(obs_dim), int(act_dim)
+        self.x0 = np.zeros(self.n_params) if x0 is None else np.asarray(x0, dtype=float).copy()
+        if self.x0.shape != (self.n_params,):
+            raise ValueError(f"x0 must have shape ({self.n_params},), got {self.x0.shape}")
+
+    def initial_params(self, rng: np.random.Generator) -> np.ndarray:
+        """The controller's own default parameters (``x0``); ``rng`` is not used."""
+        return self.x0.copy()
+
+    def features(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Offsets ``(N, act_dim)`` and feature matrices ``(N, act_dim, n_params)``."""
+        basis = np.vstack([np.zeros(self.n_params), np.eye(self.n_params)])
+        out = np.array([[np.asarray(self.act(b, o), dtype=float) for b in basis] for o in obs])
+        offset = out[:, 0, :]
+        phi = np.transpose(out[:, 1:, :] - offset[:, None, :], (0, 2, 1))
+        return offset, phi
+
+    def check_affine(self, obs: np.ndarray, rng: np.random.Generator, scale: float = 1.0,
+                     atol: float = 1e-8) -> None:
+        """Raise ``ValueError`` if ``act`` is not affine in theta at these observations."""
+        offset, phi = self.features(obs)
+        theta = self.x0 + scale * rng.standard_normal(self.n_params)
+        direct = np.array([np.asarray(self.act(theta, o), dtype=float) for o in obs])
+        err = np.max(np.abs(direct - offset - phi @ theta))
+        if err > atol * max(1.0, np.max(np.abs(direct))):
+            raise ValueError(f"the controller is not affine in its parameters (deviation {err:.3g})")
+
+    def forward(self, theta: np.ndarray, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Means and the feature matrices (the cache)."""
+        offset, phi = self.features(obs)
+        return offset + phi @ theta, phi
+
+    def backward(self, theta: np.ndarray, cache: np.ndarray, grad_mean: np.ndarray) -> np.ndarray:
+        """``sum_n Phi_n^T grad_mean[n]``."""
+        return np.einsum("nap,na->p", cache, grad_mean)
+
+    def jvp(self, theta: np.ndarray, cache: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``Phi_n v``."""
+        return cache @ v
+
+
+class GaussianPolicy:
+    """Diagonal Gaussian policy around a :class:`MeanFunction` with a state-independent log-std.
+
+    Parameter vector: ``[mean parameters (mean.n_params), log_std (act_dim)]``.
+    All batch methods take ``obs`` of shape ``(N, obs_dim)`` (already
+    normalized, if the caller normalizes) and ``actions`` ``(N, act_dim)``.
+    """
+
+    def __init__(self, mean: MeanFunction, *, init_log_std: float = 0.0) -> None:
+        if not math.isfinite(init_log_std):
+            raise ValueError(f"init_log_std must be finite, got {init_log_std!r}")
+        self.mean_function = mean
+        self.obs_dim, self.act_dim = mean.obs_dim, mean.act_dim
+        self.n_mean_params = mean.n_params
+        self.n_params = mean.n_params + mean.act_dim
+        self.init_log_std = float(init_log_std)
+
+    # -- parameters ----------------------------------------------------------------
+    def initial_params(self, rng: np.random.Generator, mean_params: Any = None) -> np.ndarray:
+        """Starting vector: ``mean_params`` (or the mean function's default) and ``init_log_std``."""
+        m = self.mean_function.initial_params(rng) if mean_params is None else np.asarray(mean_params, float)
+        if m.shape != (self.n_mean_params,):
+            raise ValueError(f"mean parameters must have shape ({self.n_mean_params},), got {m.shape}")
+        return np.concatenate([m, np.full(self.act_dim, self.init_log_std)])
+
+    def split(self, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(mean parameters, log_std)`` views of a flat parameter vector."""
+        params = np.asarray(params, dtype=float)
+        if params.shape != (self.n_params,):
+            raise ValueError(f"params must have shape ({self.n_params},), got {params.shape}")
+        return params[:self.n_mean_params], params[self.n_mean_params:]
+
+    # -- acting --------------------------------------------------------------------
+    def mean_action(self, params: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """Deterministic (mean) actions for a batch of observations."""
+        theta, _ = self.split(params)
+        return self.mean_function.forward(theta, np.atleast_2d(obs))[0]
+
+    def sample(self, params: np.ndarray, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Actions drawn from the policy for a batch of observations."""
+        mu = self.mean_action(params, obs)
+        log_std = self.split(params)[1]
+        return mu + np.exp(log_std) * rng.standard_normal(mu.shape)
+
+    # -- likelihood ----------------------------------------------------------------
+    def log_prob(self, params: np.ndarray, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """``log pi(a_n | s_n)`` for each row, shape ``(N,)``."""
+        log_std = self.split(params)[1]
+        z = (actions - self.mean_action(params, obs)) / np.exp(log_std)
+        return -0.5 * np.sum(z ** 2, axis=1) - np.sum(log_std) - 0.5 * self.act_dim * LOG_2PI
+
+    def log_prob_grad(self, params: np.ndarray, obs: np.ndarray, actions: np.ndarray,
+                      weights: np.ndarray) -> np.ndarray:
+        """``sum_n weights[n] * grad log pi(a_n | s_n)`` w.r.t. the flat parameters."""
+        theta, log_std = self.split(params)
+        mu, cache = self.mean_function.forward(theta, obs)
+        inv_var = np.exp(-2.0 * log_std)
+        diff = actions - mu
+        w = np.asarray(weights, dtype=float)[:, None]
+        g_mean = self.mean_function.backward(theta, cache, w * diff * inv_var)
+        g_log_std = np.sum(w * (diff ** 2 * inv_var - 1.0), axis=0)
+        return np.concatenate([g_mean, g_log_std])
+
+    def entropy(self, params: np.ndarray) -> float:
+        """Differential entropy of the action distribution (the same in every state)."""
+        log_std = self.split(params)[1]
+        return float(np.sum(log_std) + 0.5 * self.act_dim * (1.0 + LOG_2PI))
+
+    def kl(self, params_old: np.ndarray, params_new: np.ndarray, obs: np.ndarray) -> float:
+        """Mean over ``obs`` of ``KL(pi_old(.|s) || pi_new(.|s))``."""
+        ls_old, ls_new = self.split(params_old)[1], self.split(params_new)[1]
+        d_mu = self.mean_action(params_old, obs) - self.mean_action(params_new, obs)
+        var_old, var_new = np.exp(2 * ls_old), np.exp(2 * ls_new)
+        per_dim = ls_new - ls_old + (var_old + d_mu ** 2) / (2.0 * var_new) - 0.5
+        return float(np.mean(np.sum(per_dim, axis=1)))
+
+    def fisher_vector_product(self, params: np.ndarray, obs: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``F v`` with ``F = mean_n J_n^T M J_n`` (Gauss-Newton form, the Hessian of the mean KL).
+
+        ``J_n`` is the Jacobian of ``(mean, log_std)`` at ``s_n``; ``M`` is the
+        Fisher of the Gaussian in those outputs: ``1/sigma^2`` for the mean,
+        ``2`` for each log-std.
+        """
+        theta, log_std = self.split(params)
+        v_mean, v_log_std = self.split(v)
+        mu, cache = self.mean_function.forward(theta, obs)
+        Jv = self.mean_function.jvp(theta, cache, v_mean)
+        f_mean = self.mean_function.backward(theta, cache, Jv * np.exp(-2.0 * log_std)) / obs.shape[0]
+        return np.concatenate([f_mean, 2.0 * v_log_std])
+
+
+class GaussianMLP(GaussianPolicy):
+    """Gaussian policy whose mean is a tanh MLP (``hidden_sizes=()`` gives a linear policy).
+
+    Parameters
+    ----------
+    obs_dim: observation size.
+    act_dim: action size.
+    hidden_sizes: widths of the tanh hidden layers; empty for a linear mean.
+    init_log_std: initial log standard deviation of every action dimension.
+    output_scale: factor on the initial output-layer weights (small: near-zero initial mean).
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (64, 64), *,
+                 init_log_std: float = 0.0, output_scale: float = 0.01) -> None:
+        super().__init__(MLPMean(obs_dim, act_dim, hidden_sizes, output_scale=output_scale),
+                         init_log_std=init_log_std)
+        self.hidden_sizes = self.mean_function.hidden_sizes
