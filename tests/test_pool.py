@@ -1,0 +1,206 @@
+"""LocalPool and SerialPool: order, parallelism, failures become outcomes, clean shutdown."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import pytest
+
+from service.pool import LocalPool, SerialPool, TaskOutcome, WorkerPool
+from tests import pool_tasks
+
+
+@pytest.fixture(scope="module")
+def pool():
+    """Two workers shared by the tests that leave the pool healthy (starting costs ~0.1 s each)."""
+    with LocalPool(2, timeout_s=3.0) as shared:
+        yield shared
+
+
+def _alive(pid: int) -> bool:
+    """True if ``pid`` exists and is not a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _children() -> list[int]:
+    """Process ids whose parent is this process (zombies included)."""
+    me, found = os.getpid(), []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as stat:
+                    fields = stat.read().rsplit(")", 1)[1].split()
+            except (FileNotFoundError, ProcessLookupError):
+                continue
+            if int(fields[1]) == me:
+                found.append(int(entry))
+    return found
+
+
+def test_map_preserves_order_and_reports_outcomes(pool):
+    outcomes = pool.map(pool_tasks.square, range(20))
+    assert [o.value for o in outcomes] == [x * x for x in range(20)]
+    assert all(o.ok and o.error is None and o.wall_s >= 0 for o in outcomes)
+    assert {o.pid for o in outcomes} <= set(pool.pids)
+
+
+def test_empty_batch(pool):
+    assert pool.map(pool_tasks.square, []) == []
+
+
+def test_two_workers_run_two_tasks_at_once(pool):
+    start = time.perf_counter()
+    outcomes = pool.map(pool_tasks.sleep_then_return, [0.5, 0.5])
+    elapsed = time.perf_counter() - start
+    assert all(o.ok for o in outcomes)
+    assert len({o.pid for o in outcomes}) == 2
+    assert elapsed < 0.85, f"two 0.5 s tasks on two workers took {elapsed:.2f} s"
+
+
+def test_slow_task_does_not_block_the_others(pool):
+    # One 1.2 s task and eight 0.1 s tasks: the short ones all go to the other worker.
+    start = time.perf_counter()
+    outcomes = pool.map(pool_tasks.sleep_then_return, [1.2] + [0.1] * 8)
+    elapsed = time.perf_counter() - start
+    assert all(o.ok for o in outcomes)
+    assert len({o.pid for o in outcomes[1:]}) == 1 and outcomes[1].pid != outcomes[0].pid
+    assert elapsed < 1.7, f"work stealing failed: batch took {elapsed:.2f} s"
+
+
+def test_exception_becomes_failed_outcome(pool):
+    before = pool.pids
+    outcomes = pool.map(pool_tasks.raise_value_error, ["bad theta"])
+    (outcome,) = outcomes
+    assert not outcome.ok and outcome.value is None
+    assert outcome.error.startswith("ValueError: bad theta (at ")
+    assert "pool_tasks.py" in outcome.error and "raise_value_error" in outcome.error
+    assert pool.pids == before  # an exception does not cost the worker
+
+
+def test_starmap_unpacks_arguments(pool):
+    outcomes = pool.starmap(divmod, [(7, 2), (9, 4)])
+    assert [o.value for o in outcomes] == [(3, 1), (2, 1)]
+
+
+def test_unpicklable_task_and_result_fail_alone(pool):
+    outcomes = pool.map(pool_tasks.square, [2, lambda: 1, 3])
+    assert [o.ok for o in outcomes] == [True, False, True]
+    assert outcomes[1].error.startswith("task could not be pickled")
+    (result,) = pool.map(pool_tasks.return_unpicklable, [None])
+    assert not result.ok and result.error.startswith("result could not be pickled")
+
+
+def test_env_cache_survives_between_map_calls(pool):
+    first = pool.map(pool_tasks.cached_env, ["hover"] * 6)
+    second = pool.map(pool_tasks.cached_env, ["hover"] * 6)
+    pids = {o.value[0] for o in first + second}
+    assert pids <= set(pool.pids)
+    # Each process built the environment once and reused it in both calls.
+    assert all(o.value[1] == 1 for o in first + second)
+
+
+def test_timeout_kills_and_replaces_the_worker():
+    with LocalPool(2, timeout_s=0.5) as local:
+        old = local.pids
+        start = time.perf_counter()
+        outcomes = local.map(pool_tasks.sleep_then_return, [30.0, 0.1, 0.1])
+        assert time.perf_counter() - start < 5.0
+        assert not outcomes[0].ok and outcomes[0].error == "timed out after 0.5 s"
+        assert 0.5 <= outcomes[0].wall_s < 2.0
+        assert [o.ok for o in outcomes[1:]] == [True, True]
+        assert not _alive(outcomes[0].pid)
+        assert local.size == 2 and len(set(local.pids)) == 2
+        assert outcomes[0].pid not in local.pids and len(set(old) & set(local.pids)) == 1
+        # Both workers, the new one included, run tasks in parallel again.
+        start = time.perf_counter()
+        again = local.map(pool_tasks.sleep_then_return, [0.3, 0.3])
+        assert all(o.ok for o in again) and {o.pid for o in again} == set(local.pids)
+        assert time.perf_counter() - start < 0.55
+
+
+@pytest.mark.parametrize("task, expected", [
+    (pool_tasks.kill_self, "worker process died (signal SIGKILL)"),
+    (pool_tasks.segfault, "worker process died (signal SIGSEGV)"),
+])
+def test_worker_that_dies_is_replaced_and_the_batch_goes_on(task, expected):
+    with LocalPool(2) as local:
+        outcomes = local.starmap(pool_tasks.call, [(pool_tasks.square, 3)] * 3 + [(task, None)]
+                                 + [(pool_tasks.square, 4)] * 3)
+        assert outcomes[3] == TaskOutcome(False, None, expected, outcomes[3].wall_s, outcomes[3].pid)
+        assert [o.value for o in outcomes[:3] + outcomes[4:]] == [9, 9, 9, 16, 16, 16]
+        assert not _alive(outcomes[3].pid) and outcomes[3].pid not in local.pids
+        assert local.size == 2 and all(_alive(pid) for pid in local.pids)
+
+
+def test_exit_code_and_death_of_an_idle_worker():
+    with LocalPool(1) as local:
+        (outcome,) = local.map(pool_tasks.exit_process, [3])
+        assert outcome.error == "worker process died (exit code 3)"
+        # A worker killed from outside while idle is replaced before the next batch.
+        os.kill(local.pids[0], 9)
+        time.sleep(0.1)
+        assert [o.value for o in local.map(pool_tasks.square, [5, 6])] == [25, 36]
+
+
+def test_close_leaves_no_child_processes():
+    local = LocalPool(2, timeout_s=5.0)
+    pids = local.pids
+    outcomes = local.map(pool_tasks.pid_of_worker, range(4))
+    assert {o.value for o in outcomes} == set(pids)
+    local.close()
+    local.close()  # a second close does nothing
+    assert not any(_alive(pid) for pid in pids)
+    assert not set(pids) & set(_children())  # reaped, not zombies
+    with pytest.raises(RuntimeError, match="closed"):
+        local.map(pool_tasks.square, [1])
+
+
+def test_close_kills_busy_workers_from_another_thread():
+    import threading
+
+    local = LocalPool(2)
+    pids = local.pids
+    result: list[list[TaskOutcome]] = []
+    runner = threading.Thread(target=lambda: result.append(
+        local.map(pool_tasks.sleep_then_return, [30.0, 30.0, 30.0])))
+    runner.start()
+    time.sleep(0.3)
+    start = time.perf_counter()
+    local.close()
+    runner.join(timeout=5.0)
+    assert not runner.is_alive() and time.perf_counter() - start < 5.0
+    assert [o.error for o in result[0]] == ["pool was closed"] * 3
+    assert not any(_alive(pid) for pid in pids) and not set(pids) & set(_children())
+
+
+def test_startup_failure_raises_and_cleans_up():
+    before = set(_children())
+    with pytest.raises(RuntimeError, match="failed to start: ModuleNotFoundError"):
+        LocalPool(2, preload=["no_such_module_for_polsearch"])
+    assert set(_children()) <= before
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    ({"workers": 0}, "workers"), ({"workers": 1.5}, "workers"), ({"workers": True}, "workers"),
+    ({"timeout_s": 0}, "timeout_s"), ({"timeout_s": float("nan")}, "timeout_s"),
+    ({"start_timeout_s": None}, "start_timeout_s"), ({"preload": "numpy"}, "preload"),
+])
+def test_bad_arguments_name_the_field(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        LocalPool(**kwargs)
+
+
+def test_serial_pool_has_the_same_outcomes():
+    with SerialPool() as serial:
+        assert isinstance(serial, WorkerPool) and serial.size == 1
+        good, bad = serial.map(pool_tasks.square, [3]) + serial.map(pool_tasks.raise_value_error, ["no"])
+        assert good.ok and good.value == 9 and good.pid == os.getpid()
+        assert not bad.ok and bad.error.startswith("ValueError: no (at ")
+        assert [o.value for o in serial.starmap(divmod, [(7, 2)])] == [(3, 1)]
+    with pytest.raises(RuntimeError, match="closed"):
+        serial.map(pool_tasks.square, [1])
