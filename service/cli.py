@@ -152,13 +152,22 @@ def _check_backend(backend: str) -> None:
 
 
 def _run_service(call: Callable[[], Any]) -> int:
-    """Run a blocking service entry point; its bad-configuration errors become one line."""
+    """Run a blocking service entry point (or a database command); configuration errors become one line."""
+    from sqlalchemy.exc import OperationalError
+
+    from service.db import SchemaOutOfDate
+
     try:
         call()
     except NotImplementedError as exc:
         raise CLIError(str(exc) or "not available yet") from None
     except ValueError as exc:
         raise CLIError(_validation_message(exc)) from None
+    except SchemaOutOfDate as exc:
+        raise CLIError(str(exc), 1) from None
+    except OperationalError as exc:
+        reason = " ".join(str(exc.orig or exc).split())
+        raise CLIError(f"cannot use the database: {reason}", 1) from None
     except KeyboardInterrupt:
         return 0
     return 0
@@ -270,12 +279,9 @@ def cmd_db_upgrade(args: argparse.Namespace) -> int:
     """Migrate the database schema to the latest revision."""
     from service import db
 
-    try:
-        db.upgrade(args.database_url)
-    except ValueError as exc:
-        raise CLIError(_validation_message(exc)) from None
+    code = _run_service(lambda: db.upgrade(args.database_url))
     info("database schema is up to date")
-    return 0
+    return code
 
 
 # -- parser --------------------------------------------------------------------------------

@@ -1,0 +1,192 @@
+"""The ``polsearch`` command line as a user runs it: real subprocesses against a real server.
+
+The module starts ``polsearch serve`` itself (random free port, SQLite in a
+temporary directory, an API token), so ``serve`` is exercised as well.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+_SCRIPT = Path(sys.executable).with_name("polsearch")  # the installed console script
+POLSEARCH = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-m", "service.cli"]
+TOKEN = "cli-test-token"
+SPHERE_JOB = {
+    "name": "cli-sphere",
+    "algorithm": {"name": "cmaes", "params": {"popsize": 6, "sigma0": 1.0}},
+    "objective": {"name": "sphere", "params": {"dimension": 3}},
+    "pegasus": {"scenarios": 1, "validation": 1},
+    "budget": {"max_evaluations": 120},
+    "seed": 3,
+}
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _env(**extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("POLSEARCH_")}
+    env.update(extra)
+    return env
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory):
+    """``polsearch serve`` on a free port with its own SQLite file and an API token; yields the URL."""
+    tmp = tmp_path_factory.mktemp("cli-server")
+    port = _free_port()
+    url = f"http://127.0.0.1:{port}"
+    env = _env(POLSEARCH_DATABASE_URL=f"sqlite:///{tmp / 'cli.db'}", POLSEARCH_API_TOKEN=TOKEN)
+    log = open(tmp / "serve.log", "wb")
+    proc = subprocess.Popen([*POLSEARCH, "serve", "--port", str(port), "--workers", "2"],
+                            cwd=tmp, env=env, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            if proc.poll() is not None:
+                pytest.fail(f"polsearch serve exited {proc.returncode}:\n{(tmp / 'serve.log').read_text()}")
+            try:
+                if httpx.get(url + "/healthz", timeout=1).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if time.monotonic() > deadline:
+                pytest.fail(f"polsearch serve did not answer in 60 s:\n{(tmp / 'serve.log').read_text()}")
+            time.sleep(0.2)
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        log.close()
+
+
+def polsearch(*args: str, url: str | None = None, token: str | None = TOKEN,
+              timeout: float = 60) -> subprocess.CompletedProcess:
+    """Run the CLI as a subprocess; ``url`` becomes ``--url``."""
+    extra = {"POLSEARCH_API_TOKEN": token} if token else {}
+    cmd = [*POLSEARCH, *(["--url", url] if url else []), *args]
+    return subprocess.run(cmd, cwd=ROOT, env=_env(**extra), capture_output=True, text=True, timeout=timeout)
+
+
+def _write(tmp_path: Path, spec: dict, name: str = "job.json") -> str:
+    path = tmp_path / name
+    path.write_text(json.dumps(spec, indent=2))
+    return str(path)
+
+
+def _assert_one_line_error(result: subprocess.CompletedProcess, code: int, *needles: str) -> str:
+    assert result.returncode == code, result
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert "Traceback" not in result.stderr
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+    return lines[0]
+
+
+def test_submit_wait_shows_progress_and_prints_best(server: str, tmp_path: Path) -> None:
+    result = polsearch("submit", _write(tmp_path, SPHERE_JOB), "--wait", "--poll-s", "0.2", url=server)
+    assert result.returncode == 0, result.stderr
+    best = json.loads(result.stdout)
+    assert len(best["params"]) == 3
+    assert best["value"] <= 0 and best["value"] > -27  # -sphere, better than the start x0 = (3, 3, 3)
+    bar_lines = [line for line in result.stderr.splitlines() if "evals" in line]
+    assert bar_lines, result.stderr
+    assert "/120" in bar_lines[-1] and "succeeded" in bar_lines[-1]
+    assert f"{best['value']:.4g}" in bar_lines[-1]
+
+    job_id = result.stderr.split("submitted job ", 1)[1].split(";", 1)[0]
+    shown = polsearch("best", job_id, url=server)
+    assert shown.returncode == 0, shown.stderr
+    assert json.loads(shown.stdout) == best
+
+
+def test_submit_jobs_show_cancel(server: str, tmp_path: Path) -> None:
+    long_job = dict(SPHERE_JOB, name="cli-long", budget={"max_iterations": 100_000})
+    submitted = polsearch("submit", _write(tmp_path, long_job), url=server)
+    assert submitted.returncode == 0, submitted.stderr
+    job_id = submitted.stdout.strip()
+    assert job_id
+
+    listed = polsearch("jobs", url=server)
+    assert listed.returncode == 0, listed.stderr
+    header, *rows = listed.stdout.splitlines()
+    assert header.split()[:3] == ["ID", "NAME", "STATE"]
+    assert any(row.split()[:2] == [job_id, "cli-long"] for row in rows), listed.stdout
+
+    shown = polsearch("show", job_id, url=server)
+    assert shown.returncode == 0, shown.stderr
+    job = json.loads(shown.stdout)
+    assert str(job["id"]) == job_id and job["spec"]["name"] == "cli-long"
+
+    cancelled = polsearch("cancel", job_id, url=server)
+    assert cancelled.returncode == 0, cancelled.stderr
+    assert cancelled.stdout.startswith(f"job {job_id}: cancel")
+    deadline = time.monotonic() + 30
+    while json.loads(polsearch("show", job_id, url=server).stdout)["state"] != "cancelled":
+        assert time.monotonic() < deadline, "job not cancelled within 30 s"
+        time.sleep(0.3)
+    only_cancelled = polsearch("jobs", "--state", "cancelled", url=server)
+    assert [row.split()[0] for row in only_cancelled.stdout.splitlines()[1:]] == [job_id]
+
+
+@pytest.mark.parametrize("content, needles", [
+    ('{"name": "x",\n  "seed": 0,,\n}', ("job.json", "invalid JSON", "line 2, column 13")),
+    ("[1, 2]", ("job.json", "must be a JSON object", "list")),
+])
+def test_bad_job_file_is_one_line_exit_2(tmp_path: Path, content: str, needles: tuple) -> None:
+    path = tmp_path / "job.json"
+    path.write_text(content)
+    for command in ("submit", "run"):
+        _assert_one_line_error(polsearch(command, str(path)), 2, *needles)
+
+
+def test_missing_job_file_is_one_line_exit_2(tmp_path: Path) -> None:
+    _assert_one_line_error(polsearch("submit", str(tmp_path / "nope.json")), 2,
+                           "cannot read", "nope.json", "No such file")
+
+
+def test_server_rejection_names_the_field(server: str, tmp_path: Path) -> None:
+    bad = dict(SPHERE_JOB, algorithm={"name": "cmaess", "params": {}})
+    line = _assert_one_line_error(polsearch("submit", _write(tmp_path, bad), url=server), 2, "cmaess")
+    assert "algorithm" in line and "cmaes" in line
+    _assert_one_line_error(polsearch("show", "987654", url=server), 2, "404")
+
+
+def test_mutating_request_without_token_says_how_to_fix(server: str, tmp_path: Path) -> None:
+    _assert_one_line_error(polsearch("submit", _write(tmp_path, SPHERE_JOB), url=server, token=None),
+                           2, "401", "POLSEARCH_API_TOKEN")
+
+
+def test_unreachable_server_message() -> None:
+    url = f"http://127.0.0.1:{_free_port()}"
+    for args in (("jobs",), ("show", "1")):
+        _assert_one_line_error(polsearch(*args, url=url), 1,
+                               f"cannot reach polsearch at {url}", "polsearch serve")
+
+
+def test_run_example_in_process() -> None:
+    result = polsearch("run", "examples/sphere-cmaes.json", "--workers", "2", timeout=120)
+    assert result.returncode == 0, result.stderr
+    best = json.loads(result.stdout)
+    spec = json.loads((ROOT / "examples" / "sphere-cmaes.json").read_text())
+    assert len(best["params"]) == spec["objective"]["params"]["dimension"]
+    assert best["value"] > -1e-3  # CMA-ES solves the sphere within the example's budget
+    assert "succeeded" in result.stderr.strip().splitlines()[-1]
