@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from optimizers.base import Optimizer, check_choice, check_positive_float, check_positive_int
+from optimizers.base import Optimizer, check_choice, check_fraction, check_positive_float, check_positive_int
 
 COVARIANCES = ("diagonal", "full")
 
@@ -86,29 +86,6 @@ def clip_covariance(cov: np.ndarray, min_var: float, max_var: float | None) -> n
     return 0.5 * (out + out.T)
 
 
-def floor_relative(cov: np.ndarray, old_cov: np.ndarray, ratio: float) -> np.ndarray:
-    """Raise ``cov`` so that ``u^T cov u >= ratio^2 u^T old_cov u`` for every direction ``u``.
-
-    Diagonal: per coordinate. Full: the eigenvalues of ``cov`` whitened by
-    ``old_cov`` are clipped at ``ratio^2`` (left as is when ``old_cov`` is singular).
-    """
-    floor = ratio * ratio
-    if cov.ndim == 1:
-        return np.maximum(cov, floor * old_cov)
-    eigenvalues, vectors = np.linalg.eigh(old_cov)
-    if eigenvalues[0] <= 0.0:
-        return cov
-    root = (vectors * np.sqrt(eigenvalues)) @ vectors.T
-    inverse_root = (vectors / np.sqrt(eigenvalues)) @ vectors.T
-    whitened = inverse_root @ cov @ inverse_root
-    w_values, w_vectors = np.linalg.eigh(0.5 * (whitened + whitened.T))
-    if w_values[0] >= floor:
-        return cov
-    whitened = (w_vectors * np.maximum(w_values, floor)) @ w_vectors.T
-    out = root @ whitened @ root
-    return 0.5 * (out + out.T)
-
-
 def sample_gaussian(rng: np.random.Generator, mean: np.ndarray, cov: np.ndarray, n: int) -> np.ndarray:
     """``n`` draws of ``N(mean, cov)``; ``cov`` is a full matrix or a vector of variances."""
     Z = rng.standard_normal((n, len(mean)))
@@ -137,18 +114,20 @@ class GaussianSearchOptimizer(Optimizer):
     ----------
     sigma0: initial standard deviation of every coordinate (C starts at sigma0^2 I).
     covariance: "full" (a dim x dim matrix that learns correlations) or "diagonal" (one variance per coordinate).
+    covariance_rate: in (0, 1]: C_new = (1 - covariance_rate) C_old + covariance_rate C_estimate (1: replace C by the estimate).
     min_std: floor on the standard deviation along every principal axis (eigenvalues of C >= min_std^2); keeps C from collapsing.
     max_std: optional ceiling on the standard deviation along every principal axis (None: no ceiling).
     tol_std: stop (reason "tol_std") once the standard deviation of every coordinate is below this.
     """
 
     def __init__(self, dim: int, x0: Any, seed: int, *, popsize: int | None, sigma0: float,
-                 covariance: str, min_std: float, max_std: float | None, tol_std: float,
+                 covariance: str, covariance_rate: float, min_std: float, max_std: float | None, tol_std: float,
                  bounds: Any) -> None:
         super().__init__(dim, x0, seed, bounds=bounds)
         self.popsize = self._default_popsize() if popsize is None else check_positive_int("popsize", popsize, 2)
         self.sigma0 = check_positive_float("sigma0", sigma0)
         self.covariance = check_choice("covariance", covariance, COVARIANCES)
+        self.covariance_rate = check_fraction("covariance_rate", covariance_rate)
         self.min_std = check_positive_float("min_std", min_std, allow_zero=True)
         self.max_std = None if max_std is None else check_positive_float("max_std", max_std)
         if self.max_std is not None and self.max_std < self.min_std:
@@ -185,21 +164,22 @@ class GaussianSearchOptimizer(Optimizer):
         return self.clip(sample_gaussian(self.rng, self._mean, self._cov, self.popsize))
 
     def _refit(self, X: np.ndarray, weights: np.ndarray, *, around_old_mean: bool,
-               extra_variance: float = 0.0, shrink_floor: float = 0.0) -> None:
+               extra_variance: float = 0.0) -> None:
         """Weighted update: new mean ``sum w x``; C the weighted covariance plus ``extra_variance`` I.
 
         ``around_old_mean`` centres the covariance on the mean the candidates were
         drawn from (PI^2-CMA, PoWER) instead of the new mean (maximum likelihood: CEM, RWR).
-        ``shrink_floor`` > 0 keeps every direction's standard deviation at least that
-        fraction of its old value; then C is clipped into ``[min_std^2, max_std^2]``.
+        C is blended as ``(1 - covariance_rate) C_old + covariance_rate C_estimate``
+        (so ``C_new >= (1 - covariance_rate) C_old`` in every direction), then clipped
+        into ``[min_std^2, max_std^2]`` along its principal axes.
         """
         new_mean = weighted_mean(X, weights)
         center = self._mean if around_old_mean else new_mean
         cov = weighted_covariance(X, weights, center, self.diagonal)
         if extra_variance:
             cov = cov + (extra_variance if self.diagonal else extra_variance * np.eye(self.dim))
-        if shrink_floor:
-            cov = floor_relative(cov, self._cov, shrink_floor)
+        if self.covariance_rate < 1.0:
+            cov = (1.0 - self.covariance_rate) * self._cov + self.covariance_rate * cov
         self._mean = new_mean
         max_var = None if self.max_std is None else self.max_std ** 2
         self._cov = clip_covariance(cov, self.min_std ** 2, max_var)

@@ -30,6 +30,7 @@ class CEM(GaussianSearchOptimizer):
     elite_fraction: fraction of each population refitted, in (0, 1]; the elite has ceil(elite_fraction * popsize) members (at least 1).
     sigma0: initial standard deviation of every coordinate (C starts at sigma0^2 I).
     covariance: "diagonal" (one variance per coordinate; the classic CEM) or "full" (a dim x dim matrix that learns correlations; wants an elite larger than dim).
+    covariance_rate: in (0, 1]: C_new = (1 - covariance_rate) C_old + covariance_rate C_elite (1: the classic CEM refit; below 1: "smoothed" CEM, which collapses less early).
     noise_schedule: extra variance added after each refit: "none", "constant" (Z_t = a) or "decaying" (Z_t = a * max(1 - t / noise_iterations, 0)), with a = noise * sigma0^2.
     noise: the extra variance a at iteration 0, as a multiple of sigma0^2 (>= 0).
     noise_iterations: iterations after which the decaying noise reaches zero (> 0).
@@ -43,11 +44,12 @@ class CEM(GaussianSearchOptimizer):
 
     def __init__(self, dim: int, x0: Any = None, seed: int = 0, *, popsize: int | None = None,
                  elite_fraction: float = 0.2, sigma0: float = 1.0, covariance: str = "diagonal",
-                 noise_schedule: str = "decaying", noise: float = 0.1, noise_iterations: float = 50.0,
-                 min_std: float = 0.0, max_std: float | None = None, tol_std: float = 1e-12,
-                 bounds: Any = None) -> None:
+                 covariance_rate: float = 0.5, noise_schedule: str = "decaying", noise: float = 0.1,
+                 noise_iterations: float = 50.0, min_std: float = 0.0, max_std: float | None = None,
+                 tol_std: float = 1e-12, bounds: Any = None) -> None:
         super().__init__(dim, x0, seed, popsize=popsize, sigma0=sigma0, covariance=covariance,
-                         min_std=min_std, max_std=max_std, tol_std=tol_std, bounds=bounds)
+                         covariance_rate=covariance_rate, min_std=min_std, max_std=max_std,
+                         tol_std=tol_std, bounds=bounds)
         self.elite_fraction = check_fraction("elite_fraction", elite_fraction)
         self.n_elite = max(1, math.ceil(self.elite_fraction * self.popsize))
         self.noise_schedule = check_choice("noise_schedule", noise_schedule, NOISE_SCHEDULES)

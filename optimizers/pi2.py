@@ -27,6 +27,7 @@ class PI2(GaussianSearchOptimizer):
     h: the eliteness parameter of the weights exp(-h (S - min S) / (max S - min S)) (> 0); the worst candidate weighs exp(-h) of the best.
     sigma0: initial standard deviation of every coordinate (C starts at sigma0^2 I).
     covariance: "full" (PI^2-CMA's dim x dim matrix) or "diagonal" (one variance per coordinate).
+    covariance_rate: in (0, 1]: C_new = (1 - covariance_rate) C_old + covariance_rate C_PI2-CMA (1: the plain PI^2-CMA estimate, which with few roll-outs per iteration collapses to a low-rank C).
     min_std: floor on the standard deviation along every principal axis (eigenvalues of C >= min_std^2); keeps exploration alive.
     max_std: optional ceiling on the standard deviation along every principal axis (None: no ceiling).
     tol_std: stop (reason "tol_std") once the standard deviation of every coordinate is below this.
@@ -36,10 +37,12 @@ class PI2(GaussianSearchOptimizer):
     summary = "PI^2 black-box: exp(-h (S - min)/(max - min)) weights with the PI^2-CMA covariance update and floors."
 
     def __init__(self, dim: int, x0: Any = None, seed: int = 0, *, popsize: int | None = None,
-                 h: float = 10.0, sigma0: float = 1.0, covariance: str = "full", min_std: float = 1e-10,
-                 max_std: float | None = None, tol_std: float = 1e-9, bounds: Any = None) -> None:
+                 h: float = 10.0, sigma0: float = 1.0, covariance: str = "full",
+                 covariance_rate: float = 0.1, min_std: float = 0.0,
+                 max_std: float | None = None, tol_std: float = 1e-12, bounds: Any = None) -> None:
         super().__init__(dim, x0, seed, popsize=popsize, sigma0=sigma0, covariance=covariance,
-                         min_std=min_std, max_std=max_std, tol_std=tol_std, bounds=bounds)
+                         covariance_rate=covariance_rate, min_std=min_std, max_std=max_std,
+                         tol_std=tol_std, bounds=bounds)
         self.h = check_positive_float("h", h)
 
     def _default_popsize(self) -> int:

@@ -44,6 +44,7 @@ class PoWER(GaussianSearchOptimizer):
     adapt_covariance: true: the exploration covariance is re-estimated from the memory with the same weights; false: it stays sigma0^2 I.
     sigma0: initial standard deviation of every coordinate (C starts at sigma0^2 I).
     covariance: "diagonal" (one exploration variance per parameter, as in PoWER) or "full" (a dim x dim matrix).
+    covariance_rate: in (0, 1]: C_new = (1 - covariance_rate) C_old + covariance_rate C_memory (only with adapt_covariance).
     min_std: floor on the standard deviation along every principal axis (eigenvalues of C >= min_std^2).
     max_std: optional ceiling on the standard deviation along every principal axis (None: no ceiling).
     tol_std: stop (reason "tol_std") once the standard deviation of every coordinate is below this.
@@ -55,10 +56,11 @@ class PoWER(GaussianSearchOptimizer):
     def __init__(self, dim: int, x0: Any = None, seed: int = 0, *, popsize: int | None = None,
                  memory: int = 10, transform: str = "exponential", beta: float = 4.0,
                  adapt_covariance: bool = True, sigma0: float = 1.0, covariance: str = "diagonal",
-                 min_std: float = 1e-10, max_std: float | None = None, tol_std: float = 1e-9,
-                 bounds: Any = None) -> None:
+                 covariance_rate: float = 0.5, min_std: float = 0.0, max_std: float | None = None,
+                 tol_std: float = 1e-12, bounds: Any = None) -> None:
         super().__init__(dim, x0, seed, popsize=popsize, sigma0=sigma0, covariance=covariance,
-                         min_std=min_std, max_std=max_std, tol_std=tol_std, bounds=bounds)
+                         covariance_rate=covariance_rate, min_std=min_std, max_std=max_std,
+                         tol_std=tol_std, bounds=bounds)
         self.memory = check_positive_int("memory", memory)
         self.transform = check_choice("transform", transform, TRANSFORMS)
         self.beta = check_positive_float("beta", beta)
