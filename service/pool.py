@@ -203,7 +203,8 @@ class LocalPool(WorkerPool):
 
     ``map`` is serialized: concurrent calls from several threads run one
     after the other. ``close()`` may be called from another thread during a
-    ``map``; the tasks still running then fail with "pool was closed".
+    ``map``: it kills the workers, the tasks not finished fail with "pool was
+    closed", and ``close()`` returns once every process is reaped.
 
     Parameters:
         workers: number of worker processes (default: ``os.cpu_count()``).
@@ -277,11 +278,11 @@ class LocalPool(WorkerPool):
                 return
             self._closed = True
         if not self._map_lock.acquire(blocking=False):
-            # A map is running in another thread: kill, and let it release.
+            # A map is running in another thread: it ends as soon as it sees its workers die.
             with self._slots_lock:
                 for worker in self._workers:
                     worker.kill()
-            return
+            self._map_lock.acquire()
         try:
             self._stop_gracefully()
             self._finalizer()
@@ -426,14 +427,16 @@ class LocalPool(WorkerPool):
 
     def _stop_gracefully(self) -> None:
         """Ask idle workers to exit, give them a moment, then kill what is left."""
+        asked = []
         for worker in self._workers:
             if worker.ready and worker.task is None:
                 try:
                     worker.conn.send_bytes(_pool_worker.STOP)
+                    asked.append(worker)
                 except OSError:
                     pass
         deadline = time.perf_counter() + _STOP_GRACE_S
-        for worker in self._workers:
+        for worker in asked:
             worker.process.join(timeout=max(0.0, deadline - time.perf_counter()))
 
 

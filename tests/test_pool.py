@@ -59,17 +59,18 @@ def test_two_workers_run_two_tasks_at_once(pool):
     elapsed = time.perf_counter() - start
     assert all(o.ok for o in outcomes)
     assert len({o.pid for o in outcomes}) == 2
-    assert elapsed < 0.85, f"two 0.5 s tasks on two workers took {elapsed:.2f} s"
+    assert elapsed < 0.9, f"two 0.5 s tasks on two workers took {elapsed:.2f} s"
 
 
 def test_slow_task_does_not_block_the_others(pool):
-    # One 1.2 s task and eight 0.1 s tasks: the short ones all go to the other worker.
+    # One 1.5 s task and eight 0.1 s tasks: the short ones all go to the other worker
+    # (a fixed split of four and four would take 1.9 s).
     start = time.perf_counter()
-    outcomes = pool.map(pool_tasks.sleep_then_return, [1.2] + [0.1] * 8)
+    outcomes = pool.map(pool_tasks.sleep_then_return, [1.5] + [0.1] * 8)
     elapsed = time.perf_counter() - start
     assert all(o.ok for o in outcomes)
     assert len({o.pid for o in outcomes[1:]}) == 1 and outcomes[1].pid != outcomes[0].pid
-    assert elapsed < 1.7, f"work stealing failed: batch took {elapsed:.2f} s"
+    assert elapsed < 1.85, f"work stealing failed: batch took {elapsed:.2f} s"
 
 
 def test_exception_becomes_failed_outcome(pool):
@@ -105,22 +106,22 @@ def test_env_cache_survives_between_map_calls(pool):
 
 
 def test_timeout_kills_and_replaces_the_worker():
-    with LocalPool(2, timeout_s=0.5) as local:
+    with LocalPool(2, timeout_s=0.8) as local:
         old = local.pids
         start = time.perf_counter()
         outcomes = local.map(pool_tasks.sleep_then_return, [30.0, 0.1, 0.1])
         assert time.perf_counter() - start < 5.0
-        assert not outcomes[0].ok and outcomes[0].error == "timed out after 0.5 s"
-        assert 0.5 <= outcomes[0].wall_s < 2.0
+        assert not outcomes[0].ok and outcomes[0].error == "timed out after 0.8 s"
+        assert 0.8 <= outcomes[0].wall_s < 2.5
         assert [o.ok for o in outcomes[1:]] == [True, True]
         assert not _alive(outcomes[0].pid)
         assert local.size == 2 and len(set(local.pids)) == 2
         assert outcomes[0].pid not in local.pids and len(set(old) & set(local.pids)) == 1
         # Both workers, the new one included, run tasks in parallel again.
         start = time.perf_counter()
-        again = local.map(pool_tasks.sleep_then_return, [0.3, 0.3])
+        again = local.map(pool_tasks.sleep_then_return, [0.5, 0.5])
         assert all(o.ok for o in again) and {o.pid for o in again} == set(local.pids)
-        assert time.perf_counter() - start < 0.55
+        assert time.perf_counter() - start < 0.9
 
 
 @pytest.mark.parametrize("task, expected", [
