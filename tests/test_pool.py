@@ -205,3 +205,18 @@ def test_serial_pool_has_the_same_outcomes():
         assert [o.value for o in serial.starmap(divmod, [(7, 2)])] == [(3, 1)]
     with pytest.raises(RuntimeError, match="closed"):
         serial.map(pool_tasks.square, [1])
+
+
+def test_runner_call_shape_with_a_real_objective(pool):
+    """What the job runner sends: ``rollout.evaluate`` over (objective, theta, seeds)."""
+    import numpy as np
+
+    from simulators.benchmarks import BenchmarkFunction
+    from simulators.rollout import evaluate
+
+    objective = BenchmarkFunction("rosenbrock", dimension=3)
+    thetas = np.random.default_rng(0).normal(size=(5, 3))
+    outcomes = pool.starmap(evaluate, [(objective, theta, [0, 1]) for theta in thetas])
+    assert all(o.ok for o in outcomes)
+    assert [[r.value for r in o.value] for o in outcomes] == \
+        [[r.value for r in evaluate(objective, theta, [0, 1])] for theta in thetas]
