@@ -1,0 +1,408 @@
+"""Hover of JSBSim's AH-1S Cobra as a Gymnasium environment (``polsearch/HelicopterHover-v0``)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium
+import numpy as np
+
+from simulators._jsbsim import FT, STICK_HIGH, STICK_LOW, STICKS, new_fdm, node
+from simulators._trim import HoverTrim, hold_in_hover, initialize, set_wind, trim_hover
+
+KNOT = 0.514444      # metres per second per knot
+
+# MIL-F-8785C low-altitude turbulence: the wind speed at 20 ft sets the intensity
+# (light 15 kt, moderate 30 kt, severe 45 kt); JSBSim's severity index only matters
+# above 2000 ft (3: 1e-2 exceedance probability, 4: 1e-3, 6: 1e-5).
+TURBULENCE = {
+    "none": (0.0, 0),
+    "light": (15.0 * KNOT, 3),
+    "moderate": (30.0 * KNOT, 4),
+    "severe": (45.0 * KNOT, 6),
+}
+_MILSPEC = 3
+
+# Nominal standard deviations of the sensor noise (scaled by ``sensor_noise``) for
+# position (m), velocity (m/s), body rates (rad/s) and attitude (rad).
+NOISE_STD = np.repeat([0.1, 0.05, 0.01, 0.005], 3)
+# Standard deviations of the initial-state perturbation (scaled by ``initial_noise``):
+# target offset (m), body velocity (m/s), body rates (rad/s).
+INITIAL_STD = (0.1, 0.1, 0.01)
+
+OBS_DIM = 15
+REWARD_TERMS = ("position", "velocity", "attitude", "control", "control_rate")
+
+_STATE = ("position/from-start-neu-n-ft", "position/from-start-neu-e-ft", "position/h-agl-ft",
+          "velocities/u-fps", "velocities/v-fps", "velocities/w-fps",
+          "velocities/p-rad_sec", "velocities/q-rad_sec", "velocities/r-rad_sec",
+          "attitude/phi-rad", "attitude/theta-rad", "attitude/psi-rad",
+          "propulsion/engine/rotor-rpm")
+
+
+def ned_to_body(phi: float, theta: float, psi: float) -> tuple[tuple[float, float, float], ...]:
+    """Rows of the NED-to-body rotation matrix for Euler angles (rad, z-y-x order)."""
+    sf, cf = math.sin(phi), math.cos(phi)
+    st, ct = math.sin(theta), math.cos(theta)
+    sp, cp = math.sin(psi), math.cos(psi)
+    return ((ct * cp, ct * sp, -st),
+            (sf * st * cp - cf * sp, sf * st * sp + cf * cp, sf * ct),
+            (cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct))
+
+
+def wind_ned(speed_mps: float, from_deg: float) -> tuple[float, float, float]:
+    """Steady wind vector (NED, ft/s) of ``speed_mps`` blowing FROM ``from_deg`` (0 = north)."""
+    a = math.radians(from_deg)
+    s = speed_mps / FT
+    return (-s * math.cos(a), -s * math.sin(a), 0.0)
+
+
+class HoverEnv(gymnasium.Env):
+    """Hold JSBSim's AH-1S Cobra helicopter in hover at a fixed point, in wind and turbulence.
+
+    ## Description
+    The JSBSim ``ah1s`` rotorcraft (FGRotor main and tail rotor, RPM governor on,
+    AFCS off: the policy is the only controller) starts in a trimmed hover at
+    ``height_m`` above flat ground at sea level, heading north. The trim (sticks
+    and attitude at which forces and moments balance in the scenario's steady
+    wind) is computed by the package's own hold-down Newton trim and cached per
+    wind condition in the process. Actions are stick offsets from that trim; the
+    task is to stay at the target point, at the trim attitude, with gentle
+    control. Every episode uses a fresh JSBSim instance, so a scenario seed and
+    a policy give a bit-identical return in any process.
+
+    ## Action Space
+    ``Box(-1, 1, (4,), float64)``: offsets from the trim sticks. The command
+    ``trim + offset`` is clipped to the stick range; a step where any channel is
+    clipped counts as saturated.
+
+    | Num | Action                                   | Stick range | Unit       |
+    |-----|------------------------------------------|-------------|------------|
+    | 0   | collective (``fcs/collective-cmd-norm``) | 0 .. 1      | normalized |
+    | 1   | longitudinal cyclic (``elevator``)       | -1 .. 1     | normalized |
+    | 2   | lateral cyclic (``aileron``)             | -1 .. 1     | normalized |
+    | 3   | pedals (``rudder``)                      | -1 .. 1     | normalized |
+
+    ## Observation Space
+    ``Box(-inf, inf, (15,), float64)``, all in the body frame (x forward, y right,
+    z down). Position error is position minus target; the rotation vector ``n``
+    rotates the body onto the trim attitude (small angles: ``n_x ~ phi_trim - phi``).
+    With ``sensor_noise > 0`` entries 0-11 carry Gaussian noise of standard
+    deviation ``sensor_noise`` x (0.1 m, 0.05 m/s, 0.01 rad/s, 0.005 rad).
+
+    | Num   | Observation                                        | Unit  |
+    |-------|----------------------------------------------------|-------|
+    | 0-2   | position error x, y, z                             | m     |
+    | 3-5   | velocity u, v, w (ground-relative)                 | m/s   |
+    | 6-8   | body rates p, q, r                                 | rad/s |
+    | 9-11  | rotation vector n_x, n_y, n_z to the trim attitude | rad   |
+    | 12-14 | time integral of the (observed) NED position error,| m s   |
+    |       | rotated into the body frame                        |       |
+
+    ## Rewards
+    ``reward = -dt * min(cost, cost_cap)`` with the cost rate (per second)
+    ``cost = w_position |e|^2 + w_velocity |v|^2 + w_attitude |n|^2
+    + w_control |a|^2 + w_control_rate |(a - a_prev) / dt|^2``
+    on the true (noise-free) state, ``e`` in m, ``v`` in m/s, ``n`` in rad and ``a``
+    the applied stick offsets (after clipping, delay included); ``a_prev`` starts
+    at 0. Defaults: ``w_position = 1``, ``w_velocity = 0.1``, ``w_attitude = 1``,
+    ``w_control = 10``, ``w_control_rate = 0.01``, ``cost_cap = 1000``. Both
+    control terms are needed: a state-only cost breeds bang-bang gains that crash
+    under noise. On termination the episode is charged ``cost_cap * dt`` for every
+    remaining step plus ``cost_cap * duration_s`` once, so a terminated episode
+    scores below every episode that survives. Each step's ``info`` holds the
+    reward terms (``cost_<term>``, already multiplied by ``dt`` and weight).
+
+    ## Starting State
+    Trimmed hover with the rotor governed at 324 rpm; the scenario seed draws a
+    target offset (std 0.1 m per axis), body velocity (std 0.1 m/s) and body
+    rates (std 0.01 rad/s), each scaled by ``initial_noise``; the wind direction
+    (if ``wind_dir_deg`` is None), the turbulence seed and the sensor noise.
+
+    ## Episode End
+    Truncation after ``duration_s``. Termination (a crash) when the position
+    error exceeds ``max_position_error_m``, ``|phi|`` or ``|theta|`` exceeds
+    ``max_attitude_rad``, the height drops below ``min_height_m``, the rotor rpm
+    leaves ``rpm_range`` or any state value is not finite. The last step's
+    ``info`` holds ``rms_position_m``, ``rms_yaw_deg``, ``saturated_fraction``,
+    ``crashed``, ``termination`` (reason or ``""``) and the episode totals of
+    the reward terms (``total_cost_<term>``).
+
+    ## Arguments
+    | Parameter              | Default  | Description                                           |
+    |------------------------|----------|-------------------------------------------------------|
+    | ``duration_s``         | 30.0     | episode length (s)                                    |
+    | ``dt``                 | 1/120    | simulation and control step (s)                       |
+    | ``height_m``           | 22.86    | hover height above ground (75 ft)                     |
+    | ``wind_mps``           | 5.144    | steady wind speed (10 kt)                             |
+    | ``wind_dir_deg``       | None     | direction the wind blows from; None: random per seed  |
+    | ``turbulence``         | "light"  | none, light, moderate or severe (MIL-F-8785C)         |
+    | ``sensor_noise``       | 0.0      | multiple of the nominal sensor noise                  |
+    | ``actuator_delay``     | 0        | steps between an action and its effect                |
+    | ``initial_noise``      | 1.0      | multiple of the initial-state perturbation            |
+    | ``w_position`` ...     | see above| cost weights                                          |
+    | ``cost_cap``           | 1000.0   | cap of the cost rate; termination penalty rate        |
+    | ``max_position_error_m``| 30.0    | safety box radius (m)                                 |
+    | ``max_attitude_rad``   | 1.0      | roll and pitch limit (rad)                            |
+    | ``min_height_m``       | 3.048    | lowest height (10 ft)                                 |
+    | ``rpm_range``          | (250, 420)| allowed main-rotor rpm                               |
+
+    ## Version History
+    * v0: first version.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, *, duration_s: float = 30.0, dt: float = 1.0 / 120.0,
+                 height_m: float = 75.0 * FT, wind_mps: float = 10.0 * KNOT,
+                 wind_dir_deg: float | None = None, turbulence: str = "light",
+                 sensor_noise: float = 0.0, actuator_delay: int = 0,
+                 initial_noise: float = 1.0,
+                 w_position: float = 1.0, w_velocity: float = 0.1, w_attitude: float = 1.0,
+                 w_control: float = 10.0, w_control_rate: float = 0.01,
+                 cost_cap: float = 1000.0, max_position_error_m: float = 30.0,
+                 max_attitude_rad: float = 1.0, min_height_m: float = 10.0 * FT,
+                 rpm_range: tuple[float, float] = (250.0, 420.0)):
+        _check_positive("duration_s", duration_s)
+        _check_positive("dt", dt)
+        if dt > 0.05:
+            raise ValueError(f"dt must be at most 0.05 s for a stable simulation, got {dt!r}")
+        _check_positive("height_m", height_m)
+        if height_m <= min_height_m:
+            raise ValueError(f"height_m must be above min_height_m={min_height_m}, got {height_m!r}")
+        _check_nonnegative("wind_mps", wind_mps)
+        if wind_dir_deg is not None and not math.isfinite(wind_dir_deg):
+            raise ValueError(f"wind_dir_deg must be a finite number or None, got {wind_dir_deg!r}")
+        if turbulence not in TURBULENCE:
+            raise ValueError(f"turbulence must be one of {', '.join(TURBULENCE)}, got {turbulence!r}")
+        _check_nonnegative("sensor_noise", sensor_noise)
+        if not isinstance(actuator_delay, (int, np.integer)) or isinstance(actuator_delay, bool) \
+                or actuator_delay < 0:
+            raise ValueError(f"actuator_delay must be a non-negative integer, got {actuator_delay!r}")
+        _check_nonnegative("initial_noise", initial_noise)
+        for name, value in (("w_position", w_position), ("w_velocity", w_velocity),
+                            ("w_attitude", w_attitude), ("w_control", w_control),
+                            ("w_control_rate", w_control_rate)):
+            _check_nonnegative(name, value)
+        _check_positive("cost_cap", cost_cap)
+        _check_positive("max_position_error_m", max_position_error_m)
+        _check_positive("max_attitude_rad", max_attitude_rad)
+        _check_positive("min_height_m", min_height_m)
+        if len(rpm_range) != 2 or not 0 <= rpm_range[0] < 324.0 < rpm_range[1]:
+            raise ValueError(f"rpm_range must be (low, high) around 324 rpm, got {rpm_range!r}")
+
+        self.duration_s, self.dt = float(duration_s), float(dt)
+        self.max_steps = max(1, round(duration_s / dt))
+        self.height_m, self.wind_mps, self.wind_dir_deg = float(height_m), float(wind_mps), wind_dir_deg
+        self.turbulence = turbulence
+        self.sensor_noise, self.actuator_delay = float(sensor_noise), int(actuator_delay)
+        self.initial_noise = float(initial_noise)
+        self.weights = (w_position, w_velocity, w_attitude, w_control, w_control_rate)
+        self.cost_cap = float(cost_cap)
+        self.max_position_error_m, self.max_attitude_rad = max_position_error_m, max_attitude_rad
+        self.min_height_m, self.rpm_range = min_height_m, tuple(rpm_range)
+
+        self.action_space = gymnasium.spaces.Box(-1.0, 1.0, (4,), np.float64)
+        self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float64)
+        self.fdm = None
+        self.trim: HoverTrim | None = None
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start a fresh JSBSim instance in trimmed hover for the scenario ``seed``."""
+        super().reset(seed=seed)
+        rng = self.np_random
+        wind_dir = rng.uniform(0.0, 360.0) if self.wind_dir_deg is None else self.wind_dir_deg
+        offset = rng.normal(0.0, INITIAL_STD[0] * self.initial_noise, 3)
+        uvw = rng.normal(0.0, INITIAL_STD[1] * self.initial_noise, 3) / FT
+        pqr = rng.normal(0.0, INITIAL_STD[2] * self.initial_noise, 3)
+        turbulence_seed = int(rng.integers(0, 2**31 - 1))
+        self._noise = (rng.standard_normal((self.max_steps + 1, 12)) * NOISE_STD * self.sensor_noise
+                       ).tolist() if self.sensor_noise > 0 else None
+
+        wind = wind_ned(self.wind_mps, wind_dir)
+        height_ft = self.height_m / FT
+        self.trim = trim = trim_hover(height_ft, wind, 0.0, self.dt)
+        self.fdm = fdm = new_fdm(self.dt)
+        hold_in_hover(fdm, trim, height_ft=height_ft, wind_ned_fps=wind, dt=self.dt)
+        initialize(fdm, height_ft=height_ft, phi=trim.phi, theta=trim.theta, psi=trim.psi,
+                   uvw_fps=uvw, pqr_rad_s=pqr)
+        set_wind(fdm, wind)
+        fdm["fcs/throttle-pid/initial-integrator-value"] = trim.throttle
+        fdm["forces/hold-down"] = 0.0
+        w20, severity = TURBULENCE[self.turbulence]
+        if w20 > 0:
+            fdm["atmosphere/turb-type"] = _MILSPEC
+            fdm["atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps"] = w20 / FT
+            fdm["atmosphere/turbulence/milspec/severity"] = severity
+        fdm["simulation/randomseed"] = turbulence_seed
+
+        self._state_nodes = [node(fdm, n) for n in _STATE]
+        self._stick_nodes = [node(fdm, n) for n in STICKS]
+        self._trim_rows = ned_to_body(trim.phi, trim.theta, trim.psi)
+        self._target = (float(offset[0]), float(offset[1]), -self.height_m + float(offset[2]))
+        self._pending = [(0.0, 0.0, 0.0, 0.0)] * self.actuator_delay
+        self._previous = (0.0, 0.0, 0.0, 0.0)
+        self._integral = [0.0, 0.0, 0.0]
+        self._steps = 0
+        self._saturated = 0
+        self._sum_e2 = 0.0
+        self._sum_yaw2 = 0.0
+        self._totals = [0.0] * len(REWARD_TERMS)
+        self._sticks = tuple(zip(trim.controls, STICK_LOW, STICK_HIGH))
+        obs = self._observe()[0]
+        return obs, {"trim_controls": trim.controls, "wind_dir_deg": float(wind_dir)}
+
+    # ------------------------------------------------------------------- step
+    def step(self, action):
+        """Apply stick offsets for one ``dt``; returns Gymnasium's 5-tuple."""
+        if self.fdm is None:
+            raise RuntimeError("call reset() before step()")
+        a0, a1, a2, a3 = action.tolist() if isinstance(action, np.ndarray) else action
+        if self.actuator_delay:
+            self._pending.append((a0, a1, a2, a3))
+            a0, a1, a2, a3 = self._pending.pop(0)
+        applied = []
+        saturated = False
+        for stick_node, (trim_value, low, high), offset in zip(self._stick_nodes, self._sticks,
+                                                              (a0, a1, a2, a3)):
+            command = trim_value + offset
+            if command < low:
+                command, saturated = low, True
+            elif command > high:
+                command, saturated = high, True
+            elif command != command:     # NaN action: hold the trim
+                command, saturated = trim_value, True
+            stick_node.set_double_value(command)
+            applied.append(command - trim_value)
+        self._saturated += saturated
+        self.fdm.run()
+        self._steps += 1
+        obs, e2, n2, v2 = self._observe(cost=True)
+
+        dt = self.dt
+        p0, p1, p2, p3 = self._previous
+        u0, u1, u2, u3 = applied
+        effort = u0 * u0 + u1 * u1 + u2 * u2 + u3 * u3
+        rate = ((u0 - p0) ** 2 + (u1 - p1) ** 2 + (u2 - p2) ** 2 + (u3 - p3) ** 2) / (dt * dt)
+        self._previous = (u0, u1, u2, u3)
+        wp, wv, wa, wu, wr = self.weights
+        terms = (wp * e2 * dt, wv * v2 * dt, wa * n2 * dt, wu * effort * dt, wr * rate * dt)
+        cost = terms[0] + terms[1] + terms[2] + terms[3] + terms[4]
+        cap = self.cost_cap * dt
+        reason = self._termination(e2, cost)
+        if cost > cap or reason:
+            cost = cap
+        if not reason:
+            for i, t in enumerate(terms):
+                self._totals[i] += t
+        reward = -cost
+        terminated = bool(reason)
+        truncated = not terminated and self._steps >= self.max_steps
+        info = {"cost_" + name: t for name, t in zip(REWARD_TERMS, terms)}
+        if terminated:
+            remaining = self.max_steps - self._steps
+            reward -= cap * remaining + self.cost_cap * self.duration_s
+            obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
+        if terminated or truncated:
+            info.update(self.episode_metrics(reason))
+        return obs, reward, terminated, truncated, info
+
+    def episode_metrics(self, reason: str = "") -> dict[str, Any]:
+        """RMS position error (m), RMS yaw error (deg), saturated fraction, crash flag, totals."""
+        n = max(self._steps, 1)
+        metrics = {
+            "rms_position_m": math.sqrt(self._sum_e2 / n),
+            "rms_yaw_deg": math.degrees(math.sqrt(self._sum_yaw2 / n)),
+            "saturated_fraction": self._saturated / n,
+            "crashed": bool(reason),
+            "termination": reason,
+        }
+        metrics.update({"total_cost_" + name: t for name, t in zip(REWARD_TERMS, self._totals)})
+        return metrics
+
+    # -------------------------------------------------------------- internals
+    def _observe(self, cost: bool = False):
+        """Observation array, plus squared position error, attitude error and velocity."""
+        (north, east, h, u, v, w, p, q, r, phi, theta, psi, rpm) = [
+            nd.get_double_value() for nd in self._state_nodes]
+        self._rpm, self._h, self._phi, self._theta = rpm, h * FT, phi, theta
+        tn, te, td = self._target
+        en, ee, ed = north * FT - tn, east * FT - te, -h * FT - td
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rows = ned_to_body(phi, theta, psi)
+        (t00, t01, t02), (t10, t11, t12), (t20, t21, t22) = self._trim_rows
+        # R = C_body @ C_trim^T rotates trim-frame coordinates into the body frame.
+        m00 = r00 * t00 + r01 * t01 + r02 * t02
+        m11 = r10 * t10 + r11 * t11 + r12 * t12
+        m22 = r20 * t20 + r21 * t21 + r22 * t22
+        m21 = r20 * t10 + r21 * t11 + r22 * t12
+        m12 = r10 * t20 + r11 * t21 + r12 * t22
+        m02 = r00 * t20 + r01 * t21 + r02 * t22
+        m20 = r20 * t00 + r21 * t01 + r22 * t02
+        m10 = r10 * t00 + r11 * t01 + r12 * t02
+        m01 = r00 * t10 + r01 * t11 + r02 * t12
+        cos_angle = 0.5 * (m00 + m11 + m22 - 1.0)
+        if cos_angle > 0.9999999:
+            k = 0.5
+        else:
+            angle = math.acos(max(-1.0, cos_angle))
+            k = 0.5 * angle / max(math.sin(angle), 1e-9)
+        nx, ny, nz = k * (m21 - m12), k * (m02 - m20), k * (m10 - m01)
+        ex = r00 * en + r01 * ee + r02 * ed
+        ey = r10 * en + r11 * ee + r12 * ed
+        ez = r20 * en + r21 * ee + r22 * ed
+        vx, vy, vz = u * FT, v * FT, w * FT
+        values = [ex, ey, ez, vx, vy, vz, p, q, r, nx, ny, nz]
+        e2 = en * en + ee * ee + ed * ed
+        yaw = (psi - self.trim.psi + math.pi) % (2.0 * math.pi) - math.pi
+        if cost and e2 == e2 and yaw == yaw:
+            self._sum_e2 += e2
+            self._sum_yaw2 += yaw * yaw
+        if self._noise is not None:
+            noise = self._noise[self._steps]
+            values = [x + d for x, d in zip(values, noise)]
+            en_o, ee_o, ed_o = (rows[0][i] * values[0] + rows[1][i] * values[1] + rows[2][i] * values[2]
+                                for i in range(3))
+        else:
+            en_o, ee_o, ed_o = en, ee, ed
+        integral = self._integral
+        if cost:
+            integral[0] += en_o * self.dt
+            integral[1] += ee_o * self.dt
+            integral[2] += ed_o * self.dt
+        i0, i1, i2 = integral
+        values.append(r00 * i0 + r01 * i1 + r02 * i2)
+        values.append(r10 * i0 + r11 * i1 + r12 * i2)
+        values.append(r20 * i0 + r21 * i1 + r22 * i2)
+        return np.array(values), e2, nx * nx + ny * ny + nz * nz, vx * vx + vy * vy + vz * vz
+
+    def _termination(self, e2: float, cost: float) -> str:
+        """The reason to end the episode now, or ``""``."""
+        if not (math.isfinite(cost) and math.isfinite(self._rpm) and math.isfinite(self._h)):
+            return "non-finite state"
+        if e2 > self.max_position_error_m ** 2:
+            return "left the safety box"
+        if abs(self._phi) > self.max_attitude_rad or abs(self._theta) > self.max_attitude_rad:
+            return "attitude beyond limits"
+        if self._h < self.min_height_m:
+            return "too low"
+        if not self.rpm_range[0] <= self._rpm <= self.rpm_range[1]:
+            return "rotor rpm out of range"
+        return ""
+
+    def close(self):
+        """Release the JSBSim instance."""
+        self.fdm = None
+
+
+def _check_positive(name: str, value: float) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) \
+            or not math.isfinite(value) or value <= 0:
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+
+
+def _check_nonnegative(name: str, value: float) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) \
+            or not math.isfinite(value) or value < 0:
+        raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
