@@ -302,3 +302,36 @@ class GaussianMLP(GaussianPolicy):
         super().__init__(MLPMean(obs_dim, act_dim, hidden_sizes, output_scale=output_scale),
                          init_log_std=init_log_std)
         self.hidden_sizes = self.mean_function.hidden_sizes
+
+
+class BoundGaussianPolicy:
+    """A :class:`GaussianPolicy` with fixed parameters and observation normalization, acting on one observation.
+
+    ``sample(obs, rng)`` draws an action (the stochastic-rollout interface of
+    ``simulators.rollout.collect_trajectories``); ``act(obs)`` is the mean
+    action. Observations are normalized as ``(obs - obs_mean) / obs_std``
+    before the mean function (identity when both are None).
+    """
+
+    def __init__(self, policy: GaussianPolicy, params: Any, obs_mean: Any = None, obs_std: Any = None) -> None:
+        self.policy = policy
+        self.params = np.asarray(params, dtype=float).copy()
+        self.std = np.exp(policy.split(self.params)[1])
+        self.obs_mean = None if obs_mean is None else np.asarray(obs_mean, dtype=float)
+        self.obs_std = None if obs_std is None else np.asarray(obs_std, dtype=float)
+
+    def _normalize(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, dtype=float)
+        if self.obs_mean is not None:
+            obs = obs - self.obs_mean
+        if self.obs_std is not None:
+            obs = obs / self.obs_std
+        return obs
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """The mean action for one observation."""
+        return self.policy.mean_action(self.params, self._normalize(obs)[None, :])[0]
+
+    def sample(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """An action drawn from the policy for one observation."""
+        return self.act(obs) + self.std * rng.standard_normal(self.std.shape[0])
