@@ -70,6 +70,7 @@ class CMAES(Optimizer):
     diagonal: keep the covariance matrix diagonal throughout (separable CMA-ES, cheaper in high dimension).
     tolfun: stop when the spread of recent and current returns falls below this (pycma's tolfun; 0 disables).
     tolx: stop when every coordinate's step size falls below this (pycma's tolx; 0 disables).
+    bounds: optional ``(lower, upper)`` arrays (or scalars), handled by pycma's BoundTransform: every candidate is feasible.
     """
 
     name = "cmaes"

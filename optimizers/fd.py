@@ -58,7 +58,10 @@ class FiniteDifferences(Optimizer):
     projection onto the sampled subspace. The step is ``theta += lr * d``,
     where ``d`` is the estimate ``g`` (``fixed``) or ``g / |g|``
     (``normalized``), passed through Adam when ``adam`` is on. :attr:`mean` is
-    ``theta``; there is no stopping criterion of its own (use the job budget).
+    ``theta``, the incumbent; with central differences ``theta`` itself is never
+    evaluated, so :attr:`best` (the best evaluated candidate) stays about
+    ``epsilon`` away from it. There is no stopping criterion of its own (use
+    the job budget).
 
     Parameters
     ----------
