@@ -50,6 +50,15 @@ def test_cmaes_solves_rosenbrock(seed):
     assert f < 1e-6, (evaluations, f)
 
 
+def test_cmaes_diagonal_and_active_options_reach_pycma():
+    """On the axis-aligned ellipsoid separable CMA-ES learns faster; without the active update, slower."""
+    full, f_full = minimize("cmaes", "ellipsoid", 1e-8, 10000, on="best")
+    diagonal, f_diagonal = minimize("cmaes", "ellipsoid", 1e-8, 10000, on="best", diagonal=True)
+    passive, f_passive = minimize("cmaes", "ellipsoid", 1e-8, 10000, on="best", active=False)
+    assert max(f_full, f_diagonal, f_passive) < 1e-8
+    assert diagonal < 0.75 * full < passive
+
+
 def test_cmaes_done_by_pycma_criteria_on_sphere():
     objective = BenchmarkFunction("sphere", DIM, shift=0.5)
     opt = optimizers.make("cmaes", DIM, objective.x0, seed=0)
