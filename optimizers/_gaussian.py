@@ -53,11 +53,6 @@ def shifted_weights(returns: np.ndarray) -> np.ndarray:
     return normalize(returns - np.min(returns))
 
 
-def effective_sample_size(weights: np.ndarray) -> float:
-    """``1 / sum(w^2)`` for normalized weights: how many candidates the update effectively uses."""
-    return float(1.0 / np.sum(weights * weights))
-
-
 # -- weighted estimates and floors ------------------------------------------------------------
 def weighted_mean(X: np.ndarray, weights: np.ndarray) -> np.ndarray:
     """``sum_i w_i x_i`` for normalized weights."""
@@ -120,11 +115,14 @@ class GaussianSearchOptimizer(Optimizer):
     tol_std: stop (reason "tol_std") once the standard deviation of every coordinate is below this.
     """
 
+    min_popsize: int = 2
+
     def __init__(self, dim: int, x0: Any, seed: int, *, popsize: int | None, sigma0: float,
                  covariance: str, covariance_rate: float, min_std: float, max_std: float | None, tol_std: float,
                  bounds: Any) -> None:
         super().__init__(dim, x0, seed, bounds=bounds)
-        self.popsize = self._default_popsize() if popsize is None else check_positive_int("popsize", popsize, 2)
+        self.popsize = (self._default_popsize() if popsize is None
+                        else check_positive_int("popsize", popsize, self.min_popsize))
         self.sigma0 = check_positive_float("sigma0", sigma0)
         self.covariance = check_choice("covariance", covariance, COVARIANCES)
         self.covariance_rate = check_fraction("covariance_rate", covariance_rate)
@@ -164,16 +162,19 @@ class GaussianSearchOptimizer(Optimizer):
         return self.clip(sample_gaussian(self.rng, self._mean, self._cov, self.popsize))
 
     def _refit(self, X: np.ndarray, weights: np.ndarray, *, around_old_mean: bool,
-               extra_variance: float = 0.0) -> None:
+               extra_variance: float = 0.0, update_covariance: bool = True) -> None:
         """Weighted update: new mean ``sum w x``; C the weighted covariance plus ``extra_variance`` I.
 
-        ``around_old_mean`` centres the covariance on the mean the candidates were
+        ``update_covariance`` false moves only the mean. ``around_old_mean`` centres the covariance on the mean the candidates were
         drawn from (PI^2-CMA, PoWER) instead of the new mean (maximum likelihood: CEM, RWR).
         C is blended as ``(1 - covariance_rate) C_old + covariance_rate C_estimate``
         (so ``C_new >= (1 - covariance_rate) C_old`` in every direction), then clipped
         into ``[min_std^2, max_std^2]`` along its principal axes.
         """
         new_mean = weighted_mean(X, weights)
+        if not update_covariance:
+            self._mean = new_mean
+            return
         center = self._mean if around_old_mean else new_mean
         cov = weighted_covariance(X, weights, center, self.diagonal)
         if extra_variance:

@@ -17,8 +17,8 @@ class CEM(GaussianSearchOptimizer):
     Each iteration draws ``popsize`` candidates from ``N(mean, C)``, keeps the
     ``ceil(elite_fraction * popsize)`` best, and sets mean and ``C`` to their
     maximum-likelihood estimates (the elite mean and the elite covariance around
-    it), then adds the extra noise variance ``Z_t`` to ``C`` (to its diagonal when
-    full). Plain CEM shrinks the variance too fast on noisy problems; Szita &
+    it) plus the extra noise variance ``Z_t`` (on the diagonal), blended with the
+    old ``C``: ``C_new = (1 - covariance_rate) C_old + covariance_rate (C_elite + Z_t I)``. Plain CEM shrinks the variance too fast on noisy problems; Szita &
     Lorincz, "Learning Tetris using the noisy cross-entropy method", Neural
     Computation 18(12), 2006, add ``Z_t = max(a - t / b, 0)`` (decaying) or a
     constant ``Z_t = a``. Here ``a = noise * sigma0^2`` and the decay reaches zero
@@ -51,7 +51,8 @@ class CEM(GaussianSearchOptimizer):
                          covariance_rate=covariance_rate, min_std=min_std, max_std=max_std,
                          tol_std=tol_std, bounds=bounds)
         self.elite_fraction = check_fraction("elite_fraction", elite_fraction)
-        self.n_elite = max(1, math.ceil(self.elite_fraction * self.popsize))
+        # round first, so that e.g. 0.1 * 30 = 3.0000000000000004 gives an elite of 3, not 4
+        self.n_elite = max(1, math.ceil(round(self.elite_fraction * self.popsize, 9)))
         self.noise_schedule = check_choice("noise_schedule", noise_schedule, NOISE_SCHEDULES)
         self.noise = check_positive_float("noise", noise, allow_zero=True)
         self.noise_iterations = check_positive_float("noise_iterations", noise_iterations)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 from optimizers._gaussian import GaussianSearchOptimizer, exponential_weights
 from optimizers.base import check_positive_float
 
@@ -18,8 +20,12 @@ class PI2(GaussianSearchOptimizer):
     Adaptation", ICML 2012), the new covariance is the weighted covariance of the
     samples around the OLD mean, ``sum P (x - m_old)(x - m_old)^T``, which
     shrinks more slowly than the maximum-likelihood estimate and grows when the
-    weighted samples all lie on one side. Its eigenvalues are then clipped into
-    ``[min_std^2, max_std^2]`` (covariance floor and optional ceiling).
+    weighted samples all lie on one side. With few roll-outs and h = 10 that
+    estimate has a rank of one or two, so it is blended with the old matrix,
+    ``C_new = (1 - covariance_rate) C_old + covariance_rate C_estimate`` (a
+    relative floor: ``C_new >= (1 - covariance_rate) C_old``), and its
+    eigenvalues are clipped into ``[min_std^2, max_std^2]`` (absolute floor and
+    optional ceiling).
 
     Parameters
     ----------
@@ -48,7 +54,7 @@ class PI2(GaussianSearchOptimizer):
     def _default_popsize(self) -> int:
         return max(10, super()._default_popsize())
 
-    def weights(self, returns) -> Any:
+    def weights(self, returns: np.ndarray) -> np.ndarray:
         """The normalized PI^2 weights of a batch of returns (costs are their negatives)."""
         return exponential_weights(returns, self.h)
 

@@ -15,7 +15,7 @@ TRANSFORMS = ("exponential", "shifted")
 class PoWER(GaussianSearchOptimizer):
     """PoWER with an importance-sampling memory of the best ``memory`` roll-outs across iterations.
 
-    Every told candidate enters a memory that keeps the ``memory`` highest
+    Every told candidate with a finite return enters a memory that keeps the ``memory`` highest
     returns seen so far (ties: the older entry stays). The update uses the
     memory, not only the last batch::
 
@@ -37,7 +37,7 @@ class PoWER(GaussianSearchOptimizer):
 
     Parameters
     ----------
-    popsize: roll-outs per iteration (>= 2); None: 4 + floor(3 ln dim).
+    popsize: roll-outs per iteration (>= 1; the memory lets PoWER learn from one roll-out per iteration); None: 4 + floor(3 ln dim).
     memory: how many of the best roll-outs (over all iterations) the update uses (>= 1).
     transform: how the memory's returns become positive weights: "exponential" (exp(beta (R - max R) / (max R - min R))) or "shifted" (R - min R); both over the memory.
     beta: inverse temperature of the exponential transform (> 0).
@@ -51,6 +51,7 @@ class PoWER(GaussianSearchOptimizer):
     """
 
     name = "power"
+    min_popsize = 1
     summary = "PoWER: mean and exploration updated by return-weighted roll-outs from a memory of the best k."
 
     def __init__(self, dim: int, x0: Any = None, seed: int = 0, *, popsize: int | None = None,
@@ -69,6 +70,7 @@ class PoWER(GaussianSearchOptimizer):
         self.adapt_covariance = bool(adapt_covariance)
         self._memory_X = np.empty((0, self.dim))
         self._memory_returns = np.empty(0)
+        self._finite = np.ones(0, dtype=bool)
 
     @property
     def memory_entries(self) -> tuple[np.ndarray, np.ndarray]:
@@ -86,12 +88,16 @@ class PoWER(GaussianSearchOptimizer):
             return exponential_weights(self._memory_returns, self.beta)
         return shifted_weights(self._memory_returns)
 
+    def tell(self, X: Any, returns: Any) -> None:
+        """As :meth:`Optimizer.tell`; candidates with a non-finite return never enter the memory."""
+        self._finite = np.isfinite(np.asarray(returns, dtype=float).reshape(-1))
+        super().tell(X, returns)
+
     def _tell(self, X, returns) -> None:
-        self._remember(X, returns)
-        old_cov = self._cov
-        self._refit(self._memory_X, self._weights(), around_old_mean=True)
-        if not self.adapt_covariance:
-            self._cov = old_cov
+        self._remember(X[self._finite], returns[self._finite])
+        if len(self._memory_returns):
+            self._refit(self._memory_X, self._weights(), around_old_mean=True,
+                        update_covariance=self.adapt_covariance)
 
     def _get_state(self) -> dict[str, Any]:
         state = super()._get_state()

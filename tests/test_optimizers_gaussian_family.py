@@ -70,6 +70,13 @@ def test_cem_diagonal_covariance_stays_diagonal():
     np.testing.assert_array_equal(cov, np.diag(np.diag(cov)))
 
 
+def test_cem_elite_size():
+    assert optimizers.make("cem", 2, popsize=30, elite_fraction=0.1).n_elite == 3
+    assert optimizers.make("cem", 2, popsize=10, elite_fraction=0.25).n_elite == 3
+    assert optimizers.make("cem", 2, popsize=10, elite_fraction=0.01).n_elite == 1
+    assert optimizers.make("cem", 10).popsize == 40
+
+
 def test_cem_noise_schedules():
     decaying = optimizers.make("cem", 2, seed=0, sigma0=2.0, noise=0.5, noise_iterations=40)
     assert decaying.extra_variance(0) == pytest.approx(0.5 * 4.0)
@@ -232,6 +239,23 @@ def test_power_transform_is_invariant_to_the_return_offset(transform, change):
         b.tell(Xb, change(evaluate(f, Xb)))
 
 
+def test_power_memory_never_holds_failed_roll_outs():
+    """All returns are negative here; a failed (NaN) roll-out must not enter the memory as "0.0"."""
+    opt = optimizers.make("power", 3, np.ones(3), seed=0, memory=5, popsize=4)
+    X = opt.ask()
+    opt.tell(X, np.full(4, np.nan))
+    np.testing.assert_array_equal(opt.mean, np.ones(3))
+    assert len(opt.memory_entries[1]) == 0
+    for _ in range(3):
+        X = opt.ask()
+        R = -np.sum(X * X, axis=1)
+        R[0] = np.nan
+        opt.tell(X, R)
+        failed = X[0]
+        assert not any(np.array_equal(failed, x) for x in opt.memory_entries[0])
+    assert np.all(opt.memory_entries[1] < 0)
+
+
 def test_power_fixed_exploration_keeps_sigma0():
     opt = optimizers.make("power", 3, seed=0, adapt_covariance=False, sigma0=0.3)
     for _ in range(3):
@@ -277,7 +301,8 @@ INVALID = [
     ("power", {"memory": 0}, "memory"),
     ("power", {"transform": "raw"}, "transform"),
     ("power", {"adapt_covariance": "yes"}, "adapt_covariance"),
-    ("power", {"popsize": 1}, "popsize"),
+    ("power", {"popsize": 0}, "popsize"),
+    ("rwr", {"popsize": 1}, "popsize"),
 ]
 
 
