@@ -74,7 +74,8 @@ def get_env(env_id: str) -> gymnasium.Env:
     """The bare environment for ``env_id`` cached in this process (built on first use).
 
     Callers must ``reset(seed=...)`` before stepping; nothing else carries
-    over between episodes (MuJoCo's ``mj_resetData`` clears the state).
+    over between episodes (MuJoCo's ``mj_resetData`` clears the state). One
+    environment per id and process: not for concurrent use from threads.
     """
     env = _ENVS.get(env_id)
     if env is None:

@@ -1,0 +1,110 @@
+"""Linear-policy MuJoCo rollout speed: polsearch's path vs gymnasium.make vs bare mj_step.
+
+    python bench/simulators_mujoco.py [--env Hopper-v5] [--episodes 300]
+
+The same linear policy (ARS normalization with statistics from a few training
+rollouts) runs on scenario seeds 0, 1, ... through three loops, interleaved
+episode by episode so that load from other processes hits all three alike;
+each loop's CPU time (``time.process_time``) is summed, and steps per CPU
+second are printed with the ratios:
+
+- polsearch: ``GymnasiumObjective.evaluate`` (bare env, own time limit, obs statistics);
+- gymnasium.make: the same episode loop through ``gymnasium.make(env_id)``;
+- bare mj_step: ``data.ctrl[:] = policy(qpos/qvel)`` and ``mj_step(nstep=frame_skip)``
+  for as many steps as the polsearch episode took, without reward, termination
+  or observation code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import gymnasium
+import mujoco
+import numpy as np
+
+from policies.linear import RunningStats
+from simulators.gym_objective import GymnasiumObjective
+from simulators.locomotion import make_env
+
+
+def make_episode(env, policy, seed: int, limit: int) -> tuple[float, int]:
+    """The objective's episode loop (obs recorded, statistics computed) on any env."""
+    obs, _ = env.reset(seed=seed)
+    seen, total, steps = [], 0.0, 0
+    while steps < limit:
+        seen.append(obs)
+        obs, reward, terminated, truncated, _ = env.step(policy(obs))
+        total += float(reward)
+        steps += 1
+        if terminated or truncated:
+            break
+    RunningStats.of(np.asarray(seen)).to_dict()
+    return total, steps
+
+
+class BareLoop:
+    """``mj_step`` x frame_skip driven by the policy, from the model's initial state."""
+
+    def __init__(self, env_id: str, policy) -> None:
+        env = make_env(env_id)
+        self.model, self.data, self.frame_skip = env.model, env.data, env.frame_skip
+        self.qpos0, self.qvel0 = env.init_qpos.copy(), env.init_qvel.copy()
+        self.policy = policy
+
+    def run(self, steps: int) -> None:
+        model, data, policy = self.model, self.data, self.policy
+        mujoco.mj_resetData(model, data)
+        data.qpos[:], data.qvel[:] = self.qpos0, self.qvel0
+        mujoco.mj_forward(model, data)
+        for _ in range(steps):
+            data.ctrl[:] = policy(np.concatenate((data.qpos[1:], data.qvel)))
+            mujoco.mj_step(model, data, nstep=self.frame_skip)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", default="Hopper-v5")
+    parser.add_argument("--episodes", type=int, default=300)
+    args = parser.parse_args()
+
+    objective = GymnasiumObjective(args.env)
+    rng = np.random.default_rng(0)
+    objective.update([objective.evaluate(0.01 * rng.standard_normal(objective.dimension), s)
+                      for s in range(4)])
+    theta = 0.002 * rng.standard_normal(objective.dimension)
+    policy = objective.make_policy(theta)
+    wrapped = gymnasium.make(args.env)
+    bare = BareLoop(args.env, policy)
+
+    cpu = {"polsearch": 0.0, "gymnasium.make": 0.0, "bare mj_step": 0.0}
+    steps, identical = 0, True
+    wall = time.perf_counter()
+    for seed in range(args.episodes):
+        t = time.process_time()
+        result = objective.evaluate(theta, seed)
+        cpu["polsearch"] += time.process_time() - t
+        t = time.process_time()
+        value, n = make_episode(wrapped, policy, seed, objective.episode_steps)
+        cpu["gymnasium.make"] += time.process_time() - t
+        t = time.process_time()
+        bare.run(result.steps)
+        cpu["bare mj_step"] += time.process_time() - t
+        identical &= (value, n) == (result.value, result.steps)
+        steps += result.steps
+    wall = time.perf_counter() - wall
+
+    rate = {name: steps / seconds for name, seconds in cpu.items()}
+    print(f"{args.env}: linear policy {objective.act_dim}x{objective.obs_dim}, {args.episodes} episodes, "
+          f"{steps} steps per loop (mean episode {steps / args.episodes:.0f}), {wall:.1f} s wall")
+    for name, r in rate.items():
+        print(f"  {name:15s} {r:8.0f} steps per CPU second")
+    print(f"  returns and step counts identical, polsearch vs gymnasium.make: {identical}")
+    print(f"  ratio polsearch / gymnasium.make: {rate['polsearch'] / rate['gymnasium.make']:.3f}"
+          f"  (target >= 1.2)")
+    print(f"  ratio polsearch / bare mj_step:   {rate['polsearch'] / rate['bare mj_step']:.3f}")
+
+
+if __name__ == "__main__":
+    main()
