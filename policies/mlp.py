@@ -27,6 +27,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from policies.hover import IZ, LinearHoverController
+
 LOG_2PI = math.log(2.0 * math.pi)
 
 
@@ -143,11 +145,13 @@ class AffineInParamsMean(MeanFunction):
     """Mean ``c(obs) + Phi(obs) @ theta`` of a controller affine in its parameters.
 
     ``act(theta, obs)`` is the controller's deterministic action for one
-    observation. The offset ``c`` and the feature matrix ``Phi`` (the
-    Jacobian) are read off the controller itself: ``c = act(0, obs)``,
-    ``Phi[:, j] = act(e_j, obs) - c``. :meth:`check_affine` verifies the
-    structure on given observations (a saturation of the *output* would
-    break it; saturations of the observation do not).
+    observation (a picklable callable). The offset ``c`` and the feature
+    matrix ``Phi`` (the Jacobian) are read off the controller itself:
+    ``c = act(0, obs)``, ``Phi[:, j] = act(e_j, obs) - c``, so nothing of its
+    structure is copied here. :meth:`check_affine` verifies the structure on
+    given observations (a saturation of the *output* breaks it; saturations
+    of the observation do not). The features of the last batch are cached,
+    since TRPO differentiates the same batch many times.
     """
 
     def __init__(self, act: Callable[[np.ndarray, np.ndarray], np.ndarray], n_params: int,
@@ -157,41 +161,48 @@ class AffineInParamsMean(MeanFunction):
         self.x0 = np.zeros(self.n_params) if x0 is None else np.asarray(x0, dtype=float).copy()
         if self.x0.shape != (self.n_params,):
             raise ValueError(f"x0 must have shape ({self.n_params},), got {self.x0.shape}")
+        self._cached: tuple[bytes, np.ndarray] | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "_cached": None}
 
     def initial_params(self, rng: np.random.Generator) -> np.ndarray:
         """The controller's own default parameters (``x0``); ``rng`` is not used."""
         return self.x0.copy()
 
-    def features(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Offsets ``(N, act_dim)`` and feature matrices ``(N, act_dim, n_params)``."""
+    def features(self, obs: np.ndarray) -> np.ndarray:
+        """Feature matrices ``(N, act_dim, n_params)`` (the Jacobian at each observation)."""
+        key = obs.shape.__repr__().encode() + np.ascontiguousarray(obs).tobytes()
+        if self._cached is not None and self._cached[0] == key:
+            return self._cached[1]
         basis = np.vstack([np.zeros(self.n_params), np.eye(self.n_params)])
         out = np.array([[np.asarray(self.act(b, o), dtype=float) for b in basis] for o in obs])
-        offset = out[:, 0, :]
-        phi = np.transpose(out[:, 1:, :] - offset[:, None, :], (0, 2, 1))
-        return offset, phi
+        phi = np.transpose(out[:, 1:, :] - out[:, :1, :], (0, 2, 1))
+        self._cached = (key, phi)
+        return phi
 
     def check_affine(self, obs: np.ndarray, rng: np.random.Generator, scale: float = 1.0,
                      atol: float = 1e-8) -> None:
         """Raise ``ValueError`` if ``act`` is not affine in theta at these observations."""
-        offset, phi = self.features(obs)
+        phi = self.features(obs)
+        offset = np.array([np.asarray(self.act(np.zeros(self.n_params), o), dtype=float) for o in obs])
         theta = self.x0 + scale * rng.standard_normal(self.n_params)
-        direct = np.array([np.asarray(self.act(theta, o), dtype=float) for o in obs])
-        err = np.max(np.abs(direct - offset - phi @ theta))
-        if err > atol * max(1.0, np.max(np.abs(direct))):
+        direct = self.forward(theta, obs)[0]
+        err = float(np.max(np.abs(direct - offset - phi @ theta)))
+        if err > atol * max(1.0, float(np.max(np.abs(direct)))):
             raise ValueError(f"the controller is not affine in its parameters (deviation {err:.3g})")
 
     def forward(self, theta: np.ndarray, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Means and the feature matrices (the cache)."""
-        offset, phi = self.features(obs)
-        return offset + phi @ theta, phi
+        """Means by calling the controller; the observations are the cache."""
+        return np.array([np.asarray(self.act(theta, o), dtype=float) for o in obs]), obs
 
     def backward(self, theta: np.ndarray, cache: np.ndarray, grad_mean: np.ndarray) -> np.ndarray:
         """``sum_n Phi_n^T grad_mean[n]``."""
-        return np.einsum("nap,na->p", cache, grad_mean)
+        return np.einsum("nap,na->p", self.features(cache), grad_mean)
 
     def jvp(self, theta: np.ndarray, cache: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``Phi_n v``."""
-        return cache @ v
+        return self.features(cache) @ v
 
 
 class GaussianPolicy:
@@ -302,6 +313,43 @@ class GaussianMLP(GaussianPolicy):
         super().__init__(MLPMean(obs_dim, act_dim, hidden_sizes, output_scale=output_scale),
                          init_log_std=init_log_std)
         self.hidden_sizes = self.mean_function.hidden_sizes
+
+
+class HoverGainsAct:
+    """``act(theta, obs)`` of ``policies.hover.LinearHoverController`` without its output clip.
+
+    The controller's gains enter linearly; only its final clip to
+    ``+-action_limit`` is not affine, so it is left to the environment (the
+    rollouts clip actions to the action space, ``Box(-1, 1)`` for the hover,
+    which is what the controller's default ``action_limit=1`` does).
+    """
+
+    UNCLIPPED = 1e300
+
+    def __init__(self, *, integral: bool = False, position_limit_m: float = 3.0,
+                 integral_limit_ms: float = 10.0) -> None:
+        self.kwargs = {"integral": integral, "position_limit_m": position_limit_m,
+                       "integral_limit_ms": integral_limit_ms, "action_limit": self.UNCLIPPED}
+        LinearHoverController(LinearHoverController.default_gains(integral), **self.kwargs)  # validates
+
+    def __call__(self, theta: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """The controller's stick offsets for one observation, unclipped."""
+        return LinearHoverController(theta, **self.kwargs)(obs)
+
+
+def gaussian_hover_policy(*, integral: bool = False, init_log_std: float = math.log(0.1),
+                          position_limit_m: float = 3.0, integral_limit_ms: float = 10.0) -> GaussianPolicy:
+    """Gaussian policy whose mean is the hover controller: TRPO tunes the same gains as CMA-ES.
+
+    The mean parameters are the controller's gain vector (12, or 15 with
+    ``integral``), starting from its documented default gains; the
+    observation is ``simulators.helicopter.HoverEnv``'s (15 entries).
+    """
+    act = HoverGainsAct(integral=integral, position_limit_m=position_limit_m,
+                        integral_limit_ms=integral_limit_ms)
+    gains = LinearHoverController.default_gains(integral)
+    mean = AffineInParamsMean(act, gains.shape[0], obs_dim=IZ + 1, act_dim=4, x0=gains)  # HoverEnv layout
+    return GaussianPolicy(mean, init_log_std=init_log_std)
 
 
 class BoundGaussianPolicy:
