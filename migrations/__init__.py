@@ -1,0 +1,1 @@
+"""Alembic migrations of the polsearch database (run with ``polsearch db upgrade``)."""

@@ -1,0 +1,14 @@
+"""The REST API: one router per resource (``service.api.<resource>``), collected in :data:`router`."""
+
+from fastapi import APIRouter
+
+from service.api import algorithms, evaluate, health, jobs, objectives
+
+router = APIRouter()
+router.include_router(health.router)
+router.include_router(algorithms.router)
+router.include_router(objectives.router)
+router.include_router(jobs.router)
+router.include_router(evaluate.router)
+
+__all__ = ["router"]

@@ -1,0 +1,53 @@
+"""Dependencies of the route handlers: database session, settings, registry, write access, job id."""
+
+from __future__ import annotations
+
+import hmac
+from typing import Annotated, Iterator
+
+from fastapi import Depends, HTTPException, Request
+from sqlalchemy.orm import Session
+
+from service.config import Settings
+from service.objectives import ObjectiveRegistry
+from service.store import NotFound
+
+
+def get_session(request: Request) -> Iterator[Session]:
+    """One session per request, closed (and rolled back if uncommitted) afterwards."""
+    with request.app.state.sessions() as session:
+        yield session
+
+
+def get_settings(request: Request) -> Settings:
+    """The settings the app was created with."""
+    return request.app.state.settings
+
+
+def get_registry(request: Request) -> ObjectiveRegistry:
+    """The objective registry of this service."""
+    return request.app.state.registry
+
+
+def require_write_access(request: Request, settings: Annotated[Settings, Depends(get_settings)]) -> None:
+    """With ``POLSEARCH_API_TOKEN`` set, a mutating request needs ``Authorization: Bearer <token>``."""
+    if not settings.api_token:
+        return
+    scheme, _, token = request.headers.get("authorization", "").partition(" ")
+    if scheme.lower() != "bearer" or not hmac.compare_digest(token.strip(), settings.api_token):
+        raise HTTPException(status_code=401, detail="missing or wrong API token (Authorization: Bearer <token>)",
+                            headers={"WWW-Authenticate": "Bearer"})
+
+
+def job_id_of(job_id: str) -> int:
+    """The integer id in the path; anything else names no job (404, not 422)."""
+    if not job_id.isdigit() or len(job_id) > 18:
+        raise NotFound(f"job {job_id} not found")
+    return int(job_id)
+
+
+SessionDep = Annotated[Session, Depends(get_session)]
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+RegistryDep = Annotated[ObjectiveRegistry, Depends(get_registry)]
+JobIdDep = Annotated[int, Depends(job_id_of)]
+WriteAccess = [Depends(require_write_access)]

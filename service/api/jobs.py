@@ -1,0 +1,81 @@
+"""``/v1/jobs``: submit, list, inspect, cancel and delete jobs; learning curves, evaluations, best."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from fastapi import APIRouter, Query, Response
+
+from service import store
+from service.api.deps import JobIdDep, RegistryDep, SessionDep, SettingsDep, WriteAccess
+from service.models import JOB_STATES
+from service.schemas import (Best, EvaluationPublic, IterationPublic, JobPublic, Page, best_public,
+                             evaluation_public, iteration_public, job_public)
+from service.spec import JobSpec, build
+
+router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
+
+State = Literal[JOB_STATES]  # type: ignore[valid-type]
+
+
+@router.post("", status_code=201, response_model=JobPublic, dependencies=WriteAccess)
+def submit_job(spec: JobSpec, session: SessionDep, settings: SettingsDep, registry: RegistryDep) -> JobPublic:
+    """Validate the spec by building its objective and optimizer, then queue the job."""
+    build(spec, registry, settings)
+    job = store.create_job(session, name=spec.display_name, spec=spec.model_dump(mode="json"))
+    return job_public(job)
+
+
+@router.get("", response_model=Page[JobPublic])
+def list_jobs(session: SessionDep, state: State | None = None, limit: int = Query(50, ge=1, le=1000),
+              offset: int = Query(0, ge=0)) -> Page[JobPublic]:
+    """Jobs, newest first, optionally of one state."""
+    items, total = store.list_jobs(session, state=state, limit=limit, offset=offset)
+    return Page[JobPublic](items=[job_public(j) for j in items], total=total, limit=limit, offset=offset)
+
+
+@router.get("/{job_id}", response_model=JobPublic)
+def get_job(job_id: JobIdDep, session: SessionDep) -> JobPublic:
+    """State, progress against the budget, best so far, timestamps and error of one job."""
+    return job_public(store.get_job(session, job_id=job_id))
+
+
+@router.get("/{job_id}/iterations", response_model=Page[IterationPublic])
+def list_iterations(job_id: JobIdDep, session: SessionDep, limit: int = Query(1000, ge=1, le=10000),
+                    offset: int = Query(0, ge=0)) -> Page[IterationPublic]:
+    """The learning curve: one row per iteration, in order."""
+    items, total = store.list_iterations(session, job_id=job_id, limit=limit, offset=offset)
+    return Page[IterationPublic](items=[iteration_public(r) for r in items], total=total, limit=limit,
+                                 offset=offset)
+
+
+@router.get("/{job_id}/evaluations", response_model=Page[EvaluationPublic])
+def list_evaluations(job_id: JobIdDep, session: SessionDep, iteration: int | None = Query(None, ge=0),
+                     limit: int = Query(100, ge=1, le=10000),
+                     offset: int = Query(0, ge=0)) -> Page[EvaluationPublic]:
+    """Per-candidate rows by iteration and index, optionally of one iteration."""
+    items, total = store.list_evaluations(session, job_id=job_id, iteration=iteration, limit=limit, offset=offset)
+    return Page[EvaluationPublic](items=[evaluation_public(r) for r in items], total=total, limit=limit,
+                                  offset=offset)
+
+
+@router.get("/{job_id}/best", response_model=Best)
+def get_best(job_id: JobIdDep, session: SessionDep) -> Best:
+    """The best parameters so far, their value and iteration, and the objective metadata they need."""
+    best = best_public(store.get_job(session, job_id=job_id))
+    if best is None:
+        raise store.NotFound(f"job {job_id} has no finite result yet")
+    return best
+
+
+@router.post("/{job_id}/cancel", response_model=JobPublic, dependencies=WriteAccess)
+def cancel_job(job_id: JobIdDep, session: SessionDep) -> JobPublic:
+    """Cancel a queued job now, or a running one after its current iteration (409 if finished)."""
+    return job_public(store.cancel_job(session, job_id=job_id))
+
+
+@router.delete("/{job_id}", status_code=204, dependencies=WriteAccess)
+def delete_job(job_id: JobIdDep, session: SessionDep) -> Response:
+    """Delete a job that is not running, with all its rows (409 while it runs)."""
+    store.delete_job(session, job_id=job_id)
+    return Response(status_code=204)

@@ -1,0 +1,15 @@
+"""``GET /v1/objectives``: the registered objectives with their parameters."""
+
+from typing import Any
+
+from fastapi import APIRouter
+
+from service.api.deps import RegistryDep
+
+router = APIRouter(prefix="/v1/objectives", tags=["objectives"])
+
+
+@router.get("")
+def list_objectives(registry: RegistryDep) -> list[dict[str, Any]]:
+    """Every registered objective; one that cannot be loaded has ``available: false`` and its ``error``."""
+    return registry.describe()

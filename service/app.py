@@ -1,0 +1,72 @@
+"""The FastAPI application: routers, error handlers and the state they share.
+
+Error contract: bad input is a 422 whose ``detail`` is a list of
+``{loc, msg, type}`` naming the field (the same shape FastAPI uses for
+schema errors); an unknown job is a 404, an operation that does not fit
+the job's state a 409. None of them changes stored data.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from sqlalchemy import Engine
+
+from service.api import router
+from service.config import Settings
+from service.db import session_factory
+from service.objectives import ObjectiveRegistry
+from service.spec import SpecError
+from service.store import Conflict, NotFound
+
+
+def _json_safe(value: Any) -> Any:
+    """Echoed input made JSON-safe (a NaN the client sent is shown as the string 'NaN')."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    return str(value)
+
+
+async def _schema_error(_request: Request, exc: RequestValidationError) -> JSONResponse:
+    detail = [{"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", ""),
+               "input": _json_safe(e.get("input"))} for e in exc.errors()]
+    return JSONResponse(status_code=422, content={"detail": detail})
+
+
+async def _spec_error(_request: Request, exc: SpecError) -> JSONResponse:
+    return JSONResponse(status_code=422, content={"detail": [
+        {"loc": ["body", *exc.loc], "msg": exc.message, "type": "value_error"}]})
+
+
+async def _not_found(_request: Request, exc: NotFound) -> JSONResponse:
+    return JSONResponse(status_code=404, content={"detail": str(exc)})
+
+
+async def _conflict(_request: Request, exc: Conflict) -> JSONResponse:
+    return JSONResponse(status_code=409, content={"detail": str(exc)})
+
+
+def create_app(*, settings: Settings, engine: Engine, registry: ObjectiveRegistry) -> FastAPI:
+    """The API over ``engine`` (whose schema the caller has prepared); OpenAPI docs at ``/docs``."""
+    app = FastAPI(title="polsearch", version="0.1.0",
+                  description="Derivative-free optimization and policy search as a service.")
+    app.state.settings = settings
+    app.state.engine = engine
+    app.state.sessions = session_factory(engine)
+    app.state.registry = registry
+    app.include_router(router)
+    app.add_exception_handler(RequestValidationError, _schema_error)
+    app.add_exception_handler(SpecError, _spec_error)
+    app.add_exception_handler(NotFound, _not_found)
+    app.add_exception_handler(Conflict, _conflict)
+    return app

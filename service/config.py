@@ -1,0 +1,91 @@
+"""Service settings, read once from ``POLSEARCH_*`` environment variables.
+
+``get_settings()`` returns the process-wide :class:`Settings`; tests and the
+CLI build their own ``Settings(...)`` and pass it down explicitly.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from pathlib import Path
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+DEFAULT_DATABASE_URL = "sqlite:///./polsearch.db"
+
+
+class Settings(BaseSettings):
+    """Everything an operator can set; each field is ``POLSEARCH_<FIELD>`` in the environment."""
+
+    model_config = SettingsConfigDict(env_prefix="POLSEARCH_", extra="ignore")
+
+    database_url: str = Field(DEFAULT_DATABASE_URL, description="SQLAlchemy URL: sqlite:///path or postgresql+psycopg://...")
+    auto_migrate: bool | None = Field(
+        None, description="migrate the schema to head at start; None: only for SQLite databases")
+    workers: int | None = Field(None, ge=1, description="worker processes of the local pool (None: CPU count)")
+    eval_timeout_s: float | None = Field(600.0, gt=0, description="per-evaluation time limit in seconds (None: none)")
+    max_failed_fraction: float = Field(
+        0.5, ge=0, le=1, description="a job fails once more than this share of its evaluations failed")
+    min_evaluations_before_failing: int = Field(
+        10, ge=1, description="the failed share is only judged after this many evaluations")
+    lease_s: float = Field(30.0, gt=0, description="how long a runner's claim on a job lasts without a heartbeat")
+    heartbeat_s: float = Field(5.0, gt=0, description="how often a runner renews its lease")
+    poll_s: float = Field(0.5, gt=0, description="how often an idle runner looks for queued jobs")
+    keep_checkpoints: int = Field(2, ge=1, description="optimizer checkpoints kept per job (the newest ones)")
+    max_dimension: int = Field(5000, ge=1, description="largest accepted parameter dimension")
+    max_population: int = Field(10_000, ge=1, description="largest accepted population (candidates per iteration)")
+    max_population_x_dimension: int = Field(
+        1_000_000, ge=1, description="largest accepted population times dimension (numbers stored per iteration)")
+    max_scenarios: int = Field(1000, ge=1, description="largest accepted number of training plus validation scenarios")
+    max_evaluations: int = Field(
+        1_000_000, ge=1, description="evaluation rows stored per job at most; a job stops when it reaches them")
+    max_evaluate_scenarios: int = Field(100, ge=1, description="scenarios accepted by one POST /v1/evaluate")
+    plugins: str = Field(
+        "", description="extra objectives, comma-separated 'name=module:factory' entries (operator only)")
+    api_token: str | None = Field(None, description="when set, mutating requests need 'Authorization: Bearer <token>'")
+
+    @field_validator("database_url")
+    @classmethod
+    def _normalize_database_url(cls, url: str) -> str:
+        """Accept ``postgres://`` and ``postgresql://`` and use psycopg 3 for them."""
+        url = url.strip()
+        for prefix in ("postgres://", "postgresql://"):
+            if url.startswith(prefix):
+                return "postgresql+psycopg://" + url[len(prefix):]
+        return url
+
+    @property
+    def is_sqlite(self) -> bool:
+        """True for the embedded SQLite database."""
+        return self.database_url.startswith("sqlite")
+
+    @property
+    def migrate_at_start(self) -> bool:
+        """Whether the service upgrades the schema itself (default: SQLite only)."""
+        return self.is_sqlite if self.auto_migrate is None else self.auto_migrate
+
+    def plugin_entries(self) -> dict[str, str]:
+        """``POLSEARCH_PLUGINS`` as ``{name: "module:factory"}``; ``ValueError`` on a malformed entry."""
+        entries: dict[str, str] = {}
+        for item in filter(None, (part.strip() for part in self.plugins.split(","))):
+            name, sep, target = item.partition("=")
+            if not sep or ":" not in target or not name.strip():
+                raise ValueError(f"POLSEARCH_PLUGINS entry {item!r} must look like 'name=module:factory'")
+            entries[name.strip()] = target.strip()
+        return entries
+
+
+@functools.lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """The settings of this process (read from the environment on first use)."""
+    return Settings()
+
+
+def sqlite_path(url: str) -> Path | None:
+    """The file of a ``sqlite:///`` URL (None for in-memory or other databases)."""
+    if not url.startswith("sqlite"):
+        return None
+    path = url.split(":///", 1)[-1].split("?", 1)[0]
+    return None if path in ("", ":memory:") else Path(os.path.expanduser(path))

@@ -1,0 +1,114 @@
+"""Database engines, sessions and the schema version (Alembic).
+
+SQLite (the embedded default) runs in WAL mode with a busy timeout so that
+the API and the runner, in one or several processes, can write without
+"database is locked" errors; foreign keys are switched on so that deleting a
+job deletes its rows. PostgreSQL is used through psycopg 3
+(``postgresql+psycopg://``).
+
+Schema at start (:func:`prepare`): on SQLite the service upgrades the schema
+to head itself (an embedded database has one owner, and a fresh
+``polsearch serve`` should just work); on any other database it refuses to
+start on an out-of-date schema and names ``polsearch db upgrade``, because a
+shared server's schema belongs to its operator. ``POLSEARCH_AUTO_MIGRATE``
+overrides the choice either way.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from alembic import command
+from alembic.config import Config
+from alembic.runtime.migration import MigrationContext
+from alembic.script import ScriptDirectory
+from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.orm import Session, sessionmaker
+
+from service.config import Settings, get_settings, sqlite_path
+
+MIGRATIONS_DIR = Path(__file__).resolve().parent.parent / "migrations"
+SQLITE_BUSY_TIMEOUT_MS = 30_000
+
+
+class SchemaOutOfDate(RuntimeError):
+    """The database schema is not at the revision this version of polsearch needs."""
+
+
+def make_engine(url: str) -> Engine:
+    """An engine for ``url``; SQLite connections get WAL, a busy timeout and foreign keys."""
+    if url.startswith("sqlite"):
+        path = sqlite_path(url)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        engine = create_engine(url, connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000, "check_same_thread": False})
+
+        @event.listens_for(engine, "connect")
+        def _sqlite_pragmas(dbapi_connection, _record):  # noqa: ANN001 - DBAPI objects
+            cursor = dbapi_connection.cursor()
+            cursor.execute("PRAGMA journal_mode=WAL")
+            cursor.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
+            cursor.execute("PRAGMA foreign_keys=ON")
+            cursor.close()
+
+        return engine
+    return create_engine(url, pool_pre_ping=True)
+
+
+def session_factory(engine: Engine) -> sessionmaker[Session]:
+    """Sessions bound to ``engine`` that keep loaded objects usable after commit."""
+    return sessionmaker(engine, expire_on_commit=False)
+
+
+def alembic_config(url: str) -> Config:
+    """An Alembic configuration for ``url`` built in code (no alembic.ini needed when installed)."""
+    config = Config()
+    config.set_main_option("script_location", str(MIGRATIONS_DIR))
+    # ConfigParser interpolation: a literal % in a URL must be doubled.
+    config.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
+    return config
+
+
+def head_revision() -> str:
+    """The newest migration revision shipped with this version."""
+    head = ScriptDirectory.from_config(alembic_config("sqlite://")).get_current_head()
+    assert head is not None, "migrations/versions holds no revision"
+    return head
+
+
+def current_revision(engine: Engine) -> str | None:
+    """The database's schema revision (None for an empty database)."""
+    with engine.connect() as connection:
+        return MigrationContext.configure(connection).get_current_revision()
+
+
+def upgrade(url: str | None = None, revision: str = "head") -> None:
+    """Migrate the database at ``url`` (default: ``POLSEARCH_DATABASE_URL``) to ``revision``."""
+    url = url or get_settings().database_url
+    if url.startswith("sqlite"):
+        make_engine(url).dispose()  # creates the parent folder of a new database file
+    command.upgrade(alembic_config(url), revision)
+
+
+def downgrade(url: str | None = None, revision: str = "base") -> None:
+    """Migrate the database at ``url`` back to ``revision`` (default: empty)."""
+    command.downgrade(alembic_config(url or get_settings().database_url), revision)
+
+
+def check_schema(engine: Engine) -> None:
+    """Raise :class:`SchemaOutOfDate` unless the schema is at head, with the command that fixes it."""
+    current, head = current_revision(engine), head_revision()
+    if current != head:
+        raise SchemaOutOfDate(
+            f"the database schema is at revision {current or 'none (empty database)'}, this polsearch needs "
+            f"{head}; run 'polsearch db upgrade' (with POLSEARCH_DATABASE_URL set to this database)")
+
+
+def prepare(settings: Settings | None = None) -> Engine:
+    """An engine for the configured database with its schema at head (migrated or checked)."""
+    settings = settings or get_settings()
+    if settings.migrate_at_start:
+        upgrade(settings.database_url)
+    engine = make_engine(settings.database_url)
+    check_schema(engine)
+    return engine

@@ -1,0 +1,147 @@
+"""SQLAlchemy 2 ORM models: jobs, their iterations, evaluations and optimizer checkpoints.
+
+Schema choices:
+
+- Datetimes are naive UTC: SQLite has no time-zone type, and one convention
+  for both databases keeps comparisons (lease expiry) simple. The API adds
+  the UTC offset when it serializes them.
+- Parameter vectors, per-scenario returns and metrics are JSON columns:
+  they are read whole, never queried element by element, and JSON works the
+  same on SQLite and PostgreSQL. Non-finite floats are stored as null (JSON
+  has no NaN); the ``status`` column says why a value is missing.
+- ``(job_id, index)`` of iterations and ``(job_id, iteration, index)`` of
+  evaluations are unique: a runner that resumes after a crash cannot write
+  an iteration twice, the second insert fails and its transaction rolls back.
+- Children are deleted with their job (``ON DELETE CASCADE``).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any
+
+from sqlalchemy import (JSON, BigInteger, Boolean, DateTime, Float, ForeignKey, Index, Integer, String, Text,
+                        UniqueConstraint)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+
+NAME_LENGTH = 200
+STATE_LENGTH = 16
+RUNNER_ID_LENGTH = 200
+STATUS_LENGTH = 16
+
+JOB_STATES = ("queued", "running", "succeeded", "failed", "cancelled")
+FINISHED_STATES = ("succeeded", "failed", "cancelled")
+
+
+def utcnow() -> dt.datetime:
+    """The current time as naive UTC (the convention of every datetime column)."""
+    return dt.datetime.now(dt.timezone.utc).replace(tzinfo=None)
+
+
+class Base(DeclarativeBase):
+    """Declarative base of the polsearch models."""
+
+
+class JobModel(Base):
+    """One optimization job: its spec, state, counters, best candidate and runner lease."""
+
+    __tablename__ = "jobs"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    name: Mapped[str] = mapped_column(String(NAME_LENGTH))
+    # Indexed: runners look for queued jobs and the list endpoint filters by state.
+    state: Mapped[str] = mapped_column(String(STATE_LENGTH), index=True)
+    # The validated, normalized job spec (what GET /v1/jobs/{id} shows as "spec").
+    spec: Mapped[dict[str, Any]] = mapped_column(JSON)
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
+    started_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True)
+    finished_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True)
+    error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    # Why a succeeded job stopped, e.g. {"max_evaluations": 300}.
+    stop_reason: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    # Counters are written in the same transaction as each iteration, so they
+    # always agree with the iteration and evaluation rows.
+    iterations: Mapped[int] = mapped_column(Integer, default=0)
+    evaluations: Mapped[int] = mapped_column(Integer, default=0)
+    failed_evaluations: Mapped[int] = mapped_column(Integer, default=0)
+    timesteps: Mapped[int] = mapped_column(BigInteger, default=0)
+    # Sum of the iterations' wall times: survives restarts, drives max_seconds.
+    elapsed_s: Mapped[float] = mapped_column(Float, default=0.0)
+    best_params: Mapped[list[float] | None] = mapped_column(JSON, nullable=True)
+    best_value: Mapped[float | None] = mapped_column(Float, nullable=True)
+    best_iteration: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    # What is needed beside best_params to use them, e.g. a frozen observation normalization.
+    best_metadata: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
+    # The runner lease: who runs the job ("host:pid:token") and until when the
+    # claim holds without a heartbeat. A running job with an expired lease, or
+    # whose runner process on this host is gone, is taken over by another runner.
+    runner_id: Mapped[str | None] = mapped_column(String(RUNNER_ID_LENGTH), nullable=True)
+    lease_expires_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True)
+
+
+class IterationModel(Base):
+    """One learning-curve row: an optimizer iteration after its evaluations were told."""
+
+    __tablename__ = "iterations"
+    __table_args__ = (UniqueConstraint("job_id", "index", name="uq_iterations_job_index"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    job_id: Mapped[int] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"))
+    index: Mapped[int] = mapped_column(Integer)
+    # Cumulative over the job (what the learning curve is plotted against).
+    evaluations: Mapped[int] = mapped_column(Integer)
+    timesteps: Mapped[int] = mapped_column(BigInteger)
+    # Of this iteration's finite candidate returns; null when none was finite.
+    best: Mapped[float | None] = mapped_column(Float, nullable=True)
+    mean: Mapped[float | None] = mapped_column(Float, nullable=True)
+    std: Mapped[float | None] = mapped_column(Float, nullable=True)
+    # The incumbent (search-distribution mean that generated this population)
+    # on the training scenarios and on the held-out validation scenarios.
+    incumbent: Mapped[float | None] = mapped_column(Float, nullable=True)
+    validation: Mapped[float | None] = mapped_column(Float, nullable=True)
+    wall_s: Mapped[float] = mapped_column(Float)
+    stats: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
+
+
+class EvaluationModel(Base):
+    """One candidate of one iteration evaluated on the training scenarios."""
+
+    __tablename__ = "evaluations"
+    __table_args__ = (
+        UniqueConstraint("job_id", "iteration", "index", name="uq_evaluations_job_iteration_index"),
+        # The best endpoint and the best-matches-rows check order by value.
+        Index("ix_evaluations_job_value", "job_id", "value"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    job_id: Mapped[int] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"))
+    iteration: Mapped[int] = mapped_column(Integer)
+    index: Mapped[int] = mapped_column(Integer)
+    params: Mapped[list[float]] = mapped_column(JSON)
+    # Mean return over the training scenarios; null for a failed evaluation.
+    value: Mapped[float | None] = mapped_column(Float, nullable=True)
+    returns: Mapped[list[float | None]] = mapped_column(JSON, default=list)
+    steps: Mapped[int] = mapped_column(BigInteger, default=0)
+    metrics: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    status: Mapped[str] = mapped_column(String(STATUS_LENGTH))
+    error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    wall_s: Mapped[float] = mapped_column(Float, default=0.0)
+
+
+class CheckpointModel(Base):
+    """Optimizer and objective state after an iteration: where a resumed job continues."""
+
+    __tablename__ = "checkpoints"
+    # Not unique on (job_id, iteration) by design: only the newest few rows are
+    # kept, and they are written in the iteration's own transaction, whose
+    # iteration row is already unique.
+    __table_args__ = (Index("ix_checkpoints_job_iteration", "job_id", "iteration"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    job_id: Mapped[int] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"))
+    iteration: Mapped[int] = mapped_column(Integer)
+    optimizer_state: Mapped[Any] = mapped_column(JSON)
+    objective_state: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)

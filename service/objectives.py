@@ -1,0 +1,198 @@
+"""The objective registry: names a request may use, and how each is built.
+
+Built-in objectives and plugins are registered as ``"module:factory"``
+strings and imported on first use, so one that is missing or broken is
+reported (``GET /v1/objectives`` shows its error) instead of stopping the
+service. Plugins come from the entry-point group ``polsearch.objectives``
+of installed packages and from ``POLSEARCH_PLUGINS`` (operator only): a
+request can only name an entry, never make the server import a module.
+
+A factory is called as ``factory(**fixed, **params)`` and returns an
+:class:`~simulators.objective.Objective`, or any object with ``dimension``,
+optional ``x0``/``bounds`` and ``evaluate(theta, seed) -> float``, which is
+wrapped in :class:`PluginObjective`.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.metadata
+import inspect
+import math
+import re
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from optimizers import unknown_name_message
+from simulators.objective import Objective
+
+ENTRY_POINT_GROUP = "polsearch.objectives"
+
+_BENCHMARK = "simulators.benchmarks:BenchmarkFunction"
+BUILTIN: dict[str, tuple[str, dict[str, Any]]] = {
+    "helicopter-hover": ("simulators.hover_objective:HelicopterHover", {}),
+    "gymnasium": ("simulators.gym_objective:GymnasiumObjective", {}),
+    "sphere": (_BENCHMARK, {"function": "sphere"}),
+    "ellipsoid": (_BENCHMARK, {"function": "ellipsoid"}),
+    "rosenbrock": (_BENCHMARK, {"function": "rosenbrock"}),
+    "rastrigin": (_BENCHMARK, {"function": "rastrigin"}),
+}
+
+_PARAM_LINE = re.compile(r"^(\w+):\s*(.*)$")
+
+
+class PluginObjective(Objective):
+    """Adapts a plugin's plain object (``dimension``, ``evaluate``, optional ``x0``/``bounds``) to Objective."""
+
+    def __init__(self, inner: Any, name: str) -> None:
+        self.inner = inner
+        self.name = name
+        self.dimension = inner.dimension
+        self.bounds = getattr(inner, "bounds", None)
+
+    @property
+    def x0(self) -> np.ndarray:
+        x0 = getattr(self.inner, "x0", None)
+        return np.zeros(self.dimension) if x0 is None else np.asarray(x0, dtype=float)
+
+    def evaluate(self, theta: np.ndarray, seed: int) -> Any:
+        return self.inner.evaluate(theta, seed)
+
+
+@dataclass
+class ObjectiveEntry:
+    """One registered objective: its name, factory target, fixed arguments and origin."""
+
+    name: str
+    target: str
+    fixed: dict[str, Any] = field(default_factory=dict)
+    source: str = "builtin"
+
+    def factory(self) -> Callable[..., Any]:
+        """Import and return the factory; ``ImportError``/``AttributeError`` when it is missing."""
+        module_name, _, attr = self.target.partition(":")
+        return getattr(importlib.import_module(module_name), attr)
+
+    def parameters(self) -> dict[str, inspect.Parameter]:
+        """The factory's keyword parameters a request may set (fixed ones excluded)."""
+        signature = inspect.signature(self.factory())
+        return {
+            n: p for n, p in signature.parameters.items()
+            if n not in self.fixed and n != "self"
+            and p.kind in (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+        }
+
+    def accepts_any_keyword(self) -> bool:
+        """True when the factory takes ``**kwargs`` (then unknown names are its own business)."""
+        return any(p.kind is inspect.Parameter.VAR_KEYWORD for p in inspect.signature(self.factory()).parameters.values())
+
+    def build(self, params: dict[str, Any]) -> Objective:
+        """``factory(**fixed, **params)`` as an Objective; ``ValueError`` naming a bad parameter."""
+        allowed = self.parameters()
+        if not self.accepts_any_keyword():
+            for key in params:
+                if key not in allowed:
+                    raise ValueError(unknown_name_message(f"parameter for objective {self.name}:", key, list(allowed)))
+        missing = [n for n, p in allowed.items() if p.default is inspect.Parameter.empty and n not in params]
+        if missing:
+            raise ValueError(f"objective {self.name} needs parameter(s): {', '.join(missing)}")
+        objective = self.factory()(**self.fixed, **params)
+        if not isinstance(objective, Objective):
+            objective = PluginObjective(objective, self.name)
+        dimension = getattr(objective, "dimension", None)
+        if isinstance(dimension, bool) or not isinstance(dimension, (int, np.integer)) or dimension < 1:
+            raise ValueError(f"objective {self.name} has no valid dimension (got {dimension!r})")
+        return objective
+
+    def describe(self) -> dict[str, Any]:
+        """Name, origin, summary and parameters (default, description, required); ``error`` if it cannot load."""
+        out: dict[str, Any] = {"name": self.name, "source": self.source, "summary": "", "parameters": [],
+                               "available": True, "error": None}
+        try:
+            factory = self.factory()
+            docs = _param_docs(factory)
+            out["summary"] = _summary(factory)
+            out["parameters"] = [
+                {"name": n, "default": None if p.default is inspect.Parameter.empty else _jsonable(p.default),
+                 "required": p.default is inspect.Parameter.empty, "description": docs.get(n, "")}
+                for n, p in self.parameters().items()
+            ]
+        except Exception as exc:  # a broken plugin is reported, never fatal
+            out["available"] = False
+            out["error"] = f"{type(exc).__name__}: {exc}"
+        return out
+
+
+def _summary(factory: Any) -> str:
+    doc = inspect.getdoc(factory) or ""
+    return doc.split("\n\n", 1)[0].replace("\n", " ").strip()
+
+
+def _param_docs(factory: Any) -> dict[str, str]:
+    """``name: text`` lines of the ``Parameters`` section of a factory's docstring."""
+    doc = inspect.getdoc(factory) or ""
+    if "Parameters\n" not in doc:
+        return {}
+    docs: dict[str, str] = {}
+    current = None
+    for line in doc.split("Parameters\n", 1)[1].split("\n\n", 1)[0].splitlines():
+        stripped = line.strip()
+        match = _PARAM_LINE.match(stripped)
+        if match:
+            current = match.group(1)
+            docs[current] = match.group(2).strip()
+        elif current and stripped and not stripped.startswith("---"):
+            docs[current] += " " + stripped
+    return docs
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, (tuple, list)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if value is None or isinstance(value, (bool, int, float, str, dict)):
+        return value
+    return repr(value)
+
+
+class ObjectiveRegistry:
+    """Name -> :class:`ObjectiveEntry`: built-ins, installed plugins and operator plugins."""
+
+    def __init__(self, extra: dict[str, str] | None = None, *, entry_points: bool = True) -> None:
+        self.entries: dict[str, ObjectiveEntry] = {
+            name: ObjectiveEntry(name, target, fixed) for name, (target, fixed) in BUILTIN.items()
+        }
+        if entry_points:
+            for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
+                self.entries.setdefault(ep.name, ObjectiveEntry(ep.name, ep.value, source="entry-point"))
+        for name, target in (extra or {}).items():
+            self.entries[name] = ObjectiveEntry(name, target, source="setting")
+
+    def names(self) -> list[str]:
+        """Registered objective names."""
+        return list(self.entries)
+
+    def get(self, name: Any) -> ObjectiveEntry:
+        """The entry ``name``; ``ValueError`` with a did-you-mean hint when unknown."""
+        if not isinstance(name, str) or name not in self.entries:
+            raise ValueError(unknown_name_message("objective", name, self.names()))
+        return self.entries[name]
+
+    def build(self, name: str, params: dict[str, Any]) -> Objective:
+        """Build objective ``name`` with ``params`` (see :meth:`ObjectiveEntry.build`)."""
+        entry = self.get(name)
+        try:
+            entry.factory()
+        except Exception as exc:
+            raise ValueError(f"objective {name!r} is registered but cannot be loaded: {type(exc).__name__}: {exc}") from None
+        return entry.build(params)
+
+    def describe(self) -> list[dict[str, Any]]:
+        """:meth:`ObjectiveEntry.describe` of every entry."""
+        return [entry.describe() for entry in self.entries.values()]
+

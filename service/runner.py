@@ -1,0 +1,429 @@
+"""The job runner: claims jobs, runs the optimizer loop, evaluates through the pool, persists.
+
+One iteration::
+
+    check cancel / budget -> X = opt.ask() -> pool: every candidate on the
+    training scenarios + the incumbent on training and validation scenarios
+    -> opt.tell(X, values) -> objective.update(...) -> ONE transaction:
+    iteration row, evaluation rows, checkpoint, job counters, lease
+
+Crash safety: everything the next iteration depends on (optimizer state,
+objective state, counters) is written in that one transaction, and the
+scenario seeds are a function of the job seed and the iteration index, so a
+runner that resumes from the last checkpoint computes exactly what the dead
+one would have. The unique keys on iteration and evaluation rows make a
+duplicate write impossible.
+
+A job is held under a lease that a heartbeat thread renews; another runner
+takes over a running job when its lease expired, or at once when the
+holder was a process on this machine that no longer exists.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import socket
+import tempfile
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+from sqlalchemy import Engine
+from sqlalchemy.orm import Session, sessionmaker
+
+from service import store
+from service.config import Settings, get_settings
+from service.db import prepare, session_factory, upgrade
+from service.evaluation import EvaluationTask, evaluate_task, scenario_summary, training_seeds, validation_seeds
+from service.objectives import ObjectiveRegistry
+from service.schemas import job_public, progress_dict
+from service.spec import JobSpec, SpecError, build, build_objective, build_optimizer
+from simulators.objective import mean_value
+
+log = logging.getLogger("polsearch.runner")
+
+
+def new_runner_id() -> str:
+    """``host:pid:token``: unique, and tells whether the holder is a process on this host."""
+    return f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:  # a zombie (killed, not yet reaped) is dead for our purpose
+        return Path(f"/proc/{pid}/stat").read_text().split(") ", 1)[1][0] != "Z"
+    except (OSError, IndexError):
+        return True
+
+
+def dead_local_runners(runner_ids: list[str]) -> list[str]:
+    """The runner ids of processes on this host that no longer exist."""
+    host = socket.gethostname()
+    dead = []
+    for rid in runner_ids:
+        parts = rid.rsplit(":", 2)
+        if len(parts) == 3 and parts[0] == host and parts[1].isdigit() and not _process_alive(int(parts[1])):
+            dead.append(rid)
+    return dead
+
+
+def make_pool(backend: str, workers: int | None, timeout_s: float | None) -> Any:
+    """The worker pool of ``backend`` (``local``: processes on this machine)."""
+    if backend == "local":
+        from service.pool import LocalPool
+        return LocalPool(workers, timeout_s=timeout_s)
+    if backend == "ray":
+        try:
+            from service.ray_pool import RayPool  # type: ignore[import-not-found]
+        except ImportError:
+            raise ValueError("backend 'ray' is not available in this installation (service.ray_pool is missing)") from None
+        return RayPool(workers, timeout_s=timeout_s)
+    raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+
+
+class _Heartbeat(threading.Thread):
+    """Renews a job's lease every ``interval`` seconds until stopped; ``lost`` if the lease was taken."""
+
+    def __init__(self, sessions: sessionmaker[Session], job_id: int, runner_id: str, lease_s: float,
+                 interval: float) -> None:
+        super().__init__(daemon=True, name=f"heartbeat-{job_id}")
+        self.sessions, self.job_id, self.runner_id = sessions, job_id, runner_id
+        self.lease_s, self.interval = lease_s, interval
+        self.halt = threading.Event()
+        self.lost = False
+
+    def run(self) -> None:
+        while not self.halt.wait(self.interval):
+            try:
+                with self.sessions() as session:
+                    if not store.renew_lease(session, job_id=self.job_id, runner_id=self.runner_id,
+                                             lease_s=self.lease_s):
+                        self.lost = True
+                        return
+            except Exception:  # a database hiccup: try again at the next beat
+                log.exception("heartbeat of job %s failed", self.job_id)
+
+
+class JobRunner:
+    """Runs jobs from the database on a worker pool, one at a time."""
+
+    def __init__(self, *, settings: Settings, engine: Engine, pool: Any, registry: ObjectiveRegistry,
+                 on_iteration: Callable[[dict[str, Any]], None] | None = None) -> None:
+        self.settings, self.pool, self.registry = settings, pool, registry
+        self.sessions = session_factory(engine)
+        self.runner_id = new_runner_id()
+        self.on_iteration = on_iteration
+        self.stop = threading.Event()
+
+    # -- the outer loop ----------------------------------------------------------------
+    def run_forever(self) -> None:
+        """Claim and run jobs until :attr:`stop` is set."""
+        while not self.stop.is_set():
+            try:
+                ran = self.run_next()
+            except Exception:  # the database went away for a moment; never die of it
+                log.exception("runner loop error")
+                ran = False
+            if not ran:
+                self.stop.wait(self.settings.poll_s)
+
+    def run_next(self) -> bool:
+        """Claim one job and run it to its end (or until stopped); False when none was waiting."""
+        with self.sessions() as session:
+            dead = dead_local_runners(store.running_runner_ids(session))
+            job = store.claim_job(session, runner_id=self.runner_id, lease_s=self.settings.lease_s,
+                                  dead_runners=dead)
+        if job is None:
+            return False
+        log.info("runner %s took job %s", self.runner_id, job.id)
+        heartbeat = _Heartbeat(self.sessions, job.id, self.runner_id, self.settings.lease_s, self.settings.heartbeat_s)
+        heartbeat.start()
+        try:
+            self._run_job(job.id, heartbeat)
+        except Exception as exc:  # a bug or a broken objective must fail the job, not the runner
+            log.exception("job %s failed", job.id)
+            with self.sessions() as session:
+                store.finish_job(session, job_id=job.id, runner_id=self.runner_id, state="failed",
+                                 error=f"internal error: {type(exc).__name__}: {exc}")
+        finally:
+            heartbeat.halt.set()
+        return True
+
+    def _finish(self, job_id: int, state: str, *, error: str | None = None,
+                stop_reason: dict[str, Any] | None = None) -> None:
+        with self.sessions() as session:
+            store.finish_job(session, job_id=job_id, runner_id=self.runner_id, state=state, error=error,
+                             stop_reason=stop_reason)
+
+    # -- one job -------------------------------------------------------------------------
+    def _run_job(self, job_id: int, heartbeat: _Heartbeat) -> None:
+        with self.sessions() as session:
+            job = store.get_job(session, job_id=job_id)
+            checkpoint = store.latest_checkpoint(session, job_id=job_id)
+        try:
+            spec = JobSpec.model_validate(job.spec)
+            objective = build_objective(spec.objective, self.registry)
+            optimizer = build_optimizer(spec, objective)
+        except (SpecError, ValueError) as exc:
+            self._finish(job_id, "failed", error=f"the job can no longer be built: {exc}")
+            return
+        if checkpoint is not None:
+            optimizer.load_state_dict(checkpoint.optimizer_state)
+            objective.load_state_dict(checkpoint.objective_state or {})
+        state = _JobProgress.from_job(job, next_index=0 if checkpoint is None else checkpoint.iteration + 1)
+        if checkpoint is not None:
+            with self.sessions() as session:
+                state.last_incumbent = store.get_iteration(session, job_id=job_id, index=checkpoint.iteration).incumbent
+        pegasus, budget = spec.pegasus, spec.budget
+        fixed_train = None if pegasus.resample else training_seeds(spec.seed, pegasus.scenarios)
+        held_out = validation_seeds(spec.seed, pegasus.validation)
+        eval_cap = self.settings.max_evaluations
+
+        while True:
+            if self.stop.is_set() or heartbeat.lost:
+                with self.sessions() as session:
+                    store.release_job(session, job_id=job_id, runner_id=self.runner_id)
+                return
+            with self.sessions() as session:
+                if store.cancel_requested(session, job_id=job_id):
+                    self._finish(job_id, "cancelled")
+                    return
+            error = state.failure_error(self.settings)
+            if error:
+                self._finish(job_id, "failed", error=error)
+                return
+            reason = state.stop_reason(budget, optimizer, eval_cap)
+            if reason:
+                self._finish(job_id, "succeeded", stop_reason=reason)
+                return
+
+            started = time.monotonic()
+            index = state.next_index
+            train = fixed_train if fixed_train is not None else training_seeds(spec.seed, pegasus.scenarios, index)
+            incumbent = optimizer.mean.copy()
+            X = optimizer.ask()
+            tasks = [EvaluationTask(objective, tuple(map(float, x)), tuple(train)) for x in X]
+            tasks.append(EvaluationTask(objective, tuple(map(float, incumbent)), tuple(train + held_out)))
+            outcomes = self.pool.map(evaluate_task, tasks)
+            if self.stop.is_set():  # shutting down: the pool may have been closed under this batch
+                continue
+
+            rows, values, train_results = [], [], []
+            for i, (x, outcome) in enumerate(zip(X, outcomes[:-1])):
+                row, results = _evaluation_row(i, x, outcome, train)
+                rows.append(row)
+                values.append(math.nan if row["value"] is None else row["value"])
+                train_results.extend(results)
+            incumbent_value, validation_value, incumbent_error = _incumbent_values(outcomes[-1], len(train))
+
+            metadata_before_update = objective.metadata()
+            optimizer.tell(X, np.asarray(values, dtype=float))
+            objective.update(train_results)
+
+            failed = sum(r["status"] == "failed" for r in rows)
+            state.advance(rows, failed, time.monotonic() - started)
+            finite = [v for v in values if math.isfinite(v)]
+            stats: dict[str, Any] = {"popsize": len(rows), "failed": failed}
+            stats.update(dict(getattr(optimizer, "stats", None) or {}))
+            if incumbent_error:
+                stats["incumbent_error"] = incumbent_error
+            iteration = {
+                "index": index, "evaluations": state.evaluations, "timesteps": state.timesteps,
+                "best": max(finite) if finite else None, "mean": float(np.mean(finite)) if finite else None,
+                "std": float(np.std(finite)) if finite else None, "incumbent": incumbent_value,
+                "validation": validation_value, "wall_s": time.monotonic() - started, "stats": stats,
+            }
+            updates = state.job_updates(optimizer, index, metadata_before_update)
+            with self.sessions() as session:
+                written = store.record_iteration(
+                    session, job_id=job_id, runner_id=self.runner_id, iteration=iteration, evaluations=rows,
+                    optimizer_state=optimizer.state_dict(), objective_state=objective.state_dict(),
+                    job_updates=updates, keep_checkpoints=self.settings.keep_checkpoints,
+                    lease_s=self.settings.lease_s)
+            if not written:
+                log.warning("runner %s lost job %s; another runner continues it", self.runner_id, job_id)
+                return
+            state.commit(updates)
+            state.last_incumbent = incumbent_value
+            if self.on_iteration is not None:
+                self.on_iteration({"job_id": job_id, "iteration": iteration, "progress": state.progress(budget),
+                                   "best": {"params": state.best_params, "value": state.best_value,
+                                            "iteration": state.best_iteration}})
+            state.last_error = next((r["error"] for r in reversed(rows) if r["error"]), state.last_error)
+
+
+def _evaluation_row(index: int, x: np.ndarray, outcome: Any, seeds: list[int]) -> tuple[dict[str, Any], list]:
+    """The evaluation row of one candidate and its scenario results (empty when it failed)."""
+    row: dict[str, Any] = {"index": index, "params": [float(v) for v in x], "value": None, "returns": [],
+                           "steps": 0, "metrics": {}, "status": "failed", "error": None,
+                           "wall_s": float(outcome.wall_s or 0.0)}
+    if not outcome.ok:
+        row["error"] = outcome.error or "evaluation failed"
+        return row, []
+    try:
+        results = list(outcome.value)
+        summary = scenario_summary(results)
+        value = mean_value(results)
+    except Exception as exc:  # the objective returned something unusable
+        row["error"] = f"unusable result: {type(exc).__name__}: {exc}"
+        return row, []
+    row.update(returns=summary["returns"], steps=summary["steps"], metrics=summary["metrics"])
+    if not math.isfinite(value):
+        bad = [s for s, r in zip(seeds, summary["returns"]) if not math.isfinite(r)]
+        row["error"] = f"non-finite return on scenario seed(s) {bad}"
+        return row, []
+    row.update(value=value, status="ok")
+    return row, results
+
+
+def _incumbent_values(outcome: Any, n_train: int) -> tuple[float | None, float | None, str | None]:
+    """(training value, validation value, error) of the incumbent's evaluation."""
+    if not outcome.ok:
+        return None, None, outcome.error
+    try:
+        results = list(outcome.value)
+        train, held = mean_value(results[:n_train]), mean_value(results[n_train:]) if len(results) > n_train else None
+    except Exception as exc:
+        return None, None, f"{type(exc).__name__}: {exc}"
+    return store.finite_or_none(train), store.finite_or_none(held), None
+
+
+class _JobProgress:
+    """The counters of a running job, mirrored from and written back to its row."""
+
+    def __init__(self, **fields: Any) -> None:
+        self.__dict__.update(fields)
+
+    @classmethod
+    def from_job(cls, job: Any, *, next_index: int) -> _JobProgress:
+        return cls(next_index=next_index, evaluations=job.evaluations, failed=job.failed_evaluations,
+                   timesteps=job.timesteps, elapsed_s=job.elapsed_s, best_params=job.best_params,
+                   best_value=job.best_value, best_iteration=job.best_iteration, best_metadata=job.best_metadata,
+                   last_incumbent=None, last_error=None, pending={})
+
+    def advance(self, rows: list[dict[str, Any]], failed: int, wall_s: float) -> None:
+        """Count one iteration (in the pending values, committed by :meth:`commit`)."""
+        self.pending = {
+            "evaluations": self.evaluations + len(rows), "failed": self.failed + failed,
+            "timesteps": self.timesteps + sum(int(r["steps"]) for r in rows if r["status"] == "ok"),
+            "elapsed_s": self.elapsed_s + wall_s,
+        }
+        self.evaluations, self.timesteps = self.pending["evaluations"], self.pending["timesteps"]
+
+    def job_updates(self, optimizer: Any, index: int, metadata: dict[str, Any]) -> dict[str, Any]:
+        """The job row's new counters and, if the optimizer found a better candidate, the new best."""
+        updates = {"iterations": index + 1, "evaluations": self.pending["evaluations"],
+                   "failed_evaluations": self.pending["failed"], "timesteps": self.pending["timesteps"],
+                   "elapsed_s": self.pending["elapsed_s"]}
+        params, value = optimizer.best
+        if params is not None and math.isfinite(value) and (self.best_value is None or value > self.best_value):
+            updates.update(best_params=[float(v) for v in params], best_value=float(value), best_iteration=index,
+                           best_metadata=metadata)
+        return updates
+
+    def commit(self, updates: dict[str, Any]) -> None:
+        """Adopt the values written to the database."""
+        self.next_index = updates["iterations"]
+        self.failed, self.elapsed_s = updates["failed_evaluations"], updates["elapsed_s"]
+        for key in ("best_params", "best_value", "best_iteration", "best_metadata"):
+            if key in updates:
+                setattr(self, key, updates[key])
+
+    def stop_reason(self, budget: Any, optimizer: Any, eval_cap: int) -> dict[str, Any] | None:
+        """Which limit is reached before the next iteration (None: go on)."""
+        reached = {}
+        if budget.max_evaluations is not None and self.evaluations >= budget.max_evaluations:
+            reached["max_evaluations"] = budget.max_evaluations
+        if budget.max_iterations is not None and self.next_index >= budget.max_iterations:
+            reached["max_iterations"] = budget.max_iterations
+        if budget.max_timesteps is not None and self.timesteps >= budget.max_timesteps:
+            reached["max_timesteps"] = budget.max_timesteps
+        if budget.max_seconds is not None and self.elapsed_s >= budget.max_seconds:
+            reached["max_seconds"] = budget.max_seconds
+        if budget.target is not None and self.last_incumbent is not None and self.last_incumbent >= budget.target:
+            reached["target"] = budget.target
+        if self.evaluations >= eval_cap:
+            reached["stored_evaluations_cap"] = eval_cap
+        if not reached:
+            reached.update({f"optimizer:{k}": v for k, v in optimizer.stop_reasons().items()})
+        return store.jsonable(reached) or None
+
+    def progress(self, budget: Any) -> dict[str, Any]:
+        """Iterations, evaluations, timesteps and the fraction of the budget used."""
+        return progress_dict(iterations=self.next_index, evaluations=self.evaluations, timesteps=self.timesteps,
+                             elapsed_s=self.elapsed_s, failed=self.failed, budget=budget.model_dump())
+
+    def failure_error(self, settings: Settings) -> str | None:
+        """The job's error once too many evaluations failed (None: go on)."""
+        if self.evaluations < settings.min_evaluations_before_failing:
+            return None
+        share = self.failed / self.evaluations
+        if share <= settings.max_failed_fraction:
+            return None
+        return (f"{self.failed} of {self.evaluations} evaluations failed ({share:.0%}, more than the allowed "
+                f"{settings.max_failed_fraction:.0%}, POLSEARCH_MAX_FAILED_FRACTION); last error: "
+                f"{self.last_error or 'see the evaluations'}")
+
+
+# -- entry points ----------------------------------------------------------------------
+def registry_for(settings: Settings) -> ObjectiveRegistry:
+    """The objective registry of a service with these settings."""
+    return ObjectiveRegistry(settings.plugin_entries())
+
+
+def work(workers: int | None, backend: str = "local", *, settings: Settings | None = None) -> None:
+    """Run a job runner with its own pool until interrupted (``polsearch worker``); blocking."""
+    settings = settings or get_settings()
+    engine = prepare(settings)
+    registry = registry_for(settings)
+    pool = make_pool(backend, workers if workers is not None else settings.workers, settings.eval_timeout_s)
+    runner = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry)
+    try:
+        runner.run_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        pool.close()
+        engine.dispose()
+
+
+def run_inline(spec: dict[str, Any], *, workers: int | None = None,
+               on_iteration: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Run one job in this process on a temporary SQLite database (``polsearch run``).
+
+    ``on_iteration`` gets ``{"job_id", "iteration": row, "progress": {...}, "best": {...}}``
+    after every iteration. Returns the final job as ``GET /v1/jobs/{id}`` shows it.
+    A bad spec raises :class:`~service.spec.SpecError` (a ``ValueError``).
+    """
+    base = get_settings()
+    with tempfile.TemporaryDirectory(prefix="polsearch-run-") as tmp:
+        settings = base.model_copy(update={"database_url": f"sqlite:///{tmp}/run.db", "auto_migrate": True})
+        upgrade(settings.database_url)
+        engine = prepare(settings)
+        registry = registry_for(settings)
+        parsed = JobSpec.model_validate(spec)
+        build(parsed, registry, settings)
+        sessions = session_factory(engine)
+        with sessions() as session:
+            job = store.create_job(session, name=parsed.display_name, spec=parsed.model_dump())
+        pool = make_pool("local", workers if workers is not None else settings.workers, settings.eval_timeout_s)
+        try:
+            runner = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry,
+                               on_iteration=on_iteration)
+            runner.run_next()
+        finally:
+            pool.close()
+        with sessions() as session:
+            result = job_public(store.get_job(session, job_id=job.id)).model_dump(mode="json")
+        engine.dispose()
+        return result

@@ -1,0 +1,177 @@
+"""Pydantic schemas of the REST API's requests and responses (the public shapes of SPEC.md)."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any, Generic, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from service.models import EvaluationModel, IterationModel, JobModel
+from service.spec import ObjectiveSpec
+
+T = TypeVar("T")
+
+
+def _utc(value: dt.datetime | None) -> dt.datetime | None:
+    """A stored naive-UTC datetime with its offset made explicit."""
+    return None if value is None else value.replace(tzinfo=dt.timezone.utc)
+
+
+def progress_dict(*, iterations: int, evaluations: int, timesteps: int, elapsed_s: float, failed: int,
+                  budget: dict[str, Any]) -> dict[str, Any]:
+    """A job's progress: counters and the fraction of its tightest countable budget (None if only a target)."""
+    done = {"max_evaluations": evaluations, "max_iterations": iterations, "max_timesteps": timesteps,
+            "max_seconds": elapsed_s}
+    fractions = [done[k] / budget[k] for k in done if budget.get(k)]
+    return {"iterations": iterations, "evaluations": evaluations, "timesteps": timesteps,
+            "failed_evaluations": failed, "elapsed_s": elapsed_s,
+            "fraction": min(1.0, max(fractions)) if fractions else None}
+
+
+class Page(BaseModel, Generic[T]):
+    """One page of a list: ``items`` and the ``total`` number of rows matching."""
+
+    items: list[T]
+    total: int
+    limit: int
+    offset: int
+
+
+class Progress(BaseModel):
+    """How far a job is: counters and the used fraction of its tightest countable budget."""
+
+    iterations: int
+    evaluations: int
+    timesteps: int
+    failed_evaluations: int
+    elapsed_s: float
+    fraction: float | None
+
+
+class Best(BaseModel):
+    """The best candidate so far; ``metadata`` is what using it needs (e.g. observation normalization)."""
+
+    params: list[float]
+    value: float
+    iteration: int
+    metadata: dict[str, Any] = Field(default_factory=dict)
+
+
+class JobPublic(BaseModel):
+    """A job as the API shows it."""
+
+    id: int
+    name: str
+    state: str
+    spec: dict[str, Any]
+    created_at: dt.datetime
+    started_at: dt.datetime | None
+    finished_at: dt.datetime | None
+    progress: Progress
+    budget: dict[str, Any]
+    best: Best | None
+    error: str | None
+    stop_reason: dict[str, Any] | None
+    cancel_requested: bool
+
+
+def best_public(job: JobModel) -> Best | None:
+    """The job's best candidate, or None before the first finite return."""
+    if job.best_params is None or job.best_value is None:
+        return None
+    return Best(params=job.best_params, value=job.best_value, iteration=job.best_iteration or 0,
+                metadata=job.best_metadata or {})
+
+
+def job_public(job: JobModel) -> JobPublic:
+    """The public view of a job row."""
+    budget = job.spec.get("budget", {})
+    return JobPublic(
+        id=job.id, name=job.name, state=job.state, spec=job.spec, created_at=_utc(job.created_at),
+        started_at=_utc(job.started_at), finished_at=_utc(job.finished_at),
+        progress=Progress(**progress_dict(iterations=job.iterations, evaluations=job.evaluations,
+                                          timesteps=job.timesteps, elapsed_s=job.elapsed_s,
+                                          failed=job.failed_evaluations, budget=budget)),
+        budget=budget, best=best_public(job), error=job.error, stop_reason=job.stop_reason,
+        cancel_requested=job.cancel_requested)
+
+
+class IterationPublic(BaseModel):
+    """One learning-curve row."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    index: int
+    evaluations: int
+    timesteps: int
+    best: float | None
+    mean: float | None
+    std: float | None
+    incumbent: float | None
+    validation: float | None
+    wall_s: float
+    stats: dict[str, Any]
+
+
+class EvaluationPublic(BaseModel):
+    """One candidate's evaluation on the training scenarios."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    iteration: int
+    index: int
+    params: list[float]
+    value: float | None
+    returns: list[float | None]
+    steps: int
+    metrics: dict[str, Any]
+    status: str
+    error: str | None
+    wall_s: float
+
+
+def iteration_public(row: IterationModel) -> IterationPublic:
+    """The public view of an iteration row."""
+    return IterationPublic.model_validate(row)
+
+
+def evaluation_public(row: EvaluationModel) -> EvaluationPublic:
+    """The public view of an evaluation row."""
+    return EvaluationPublic.model_validate(row)
+
+
+class EvaluateRequest(BaseModel):
+    """``POST /v1/evaluate``: score ``params`` of an objective on the given scenario seeds."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+    objective: ObjectiveSpec
+    params: list[float] = Field(min_length=1)
+    scenarios: list[int] = Field(default_factory=lambda: [0], min_length=1)
+
+
+class ScenarioPublic(BaseModel):
+    """One scenario's outcome (``return`` is null when it was not finite)."""
+
+    model_config = ConfigDict(populate_by_name=True)
+
+    seed: int
+    return_: float | None = Field(serialization_alias="return", validation_alias="return")
+    steps: int
+    metrics: dict[str, Any]
+
+
+class EvaluateResponse(BaseModel):
+    """The mean return over the scenarios (null if any was not finite) and each scenario's outcome."""
+
+    value: float | None
+    scenarios: list[ScenarioPublic]
+
+
+class Health(BaseModel):
+    """``GET /healthz``: the service answers and its database is reachable at the right schema."""
+
+    status: str
+    database: str
+    schema_revision: str | None

@@ -1,0 +1,44 @@
+"""``polsearch serve``: the API, a job runner and its worker pool in one process."""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+import uvicorn
+
+from service.app import create_app
+from service.config import Settings, get_settings
+from service.db import prepare
+from service.runner import JobRunner, make_pool, registry_for
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8000
+# How long shutdown waits for the runner to reach the end of an iteration.
+_RUNNER_STOP_WAIT_S = 5.0
+
+
+def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, workers: int | None = None, backend: str = "local",
+          *, settings: Settings | None = None) -> None:
+    """Serve the API on ``host:port`` and run jobs on a pool of ``workers`` processes; blocking.
+
+    On shutdown (Ctrl-C, SIGTERM) the runner stops after its current
+    iteration, or gives the job back to the queue; it resumes from its
+    checkpoint at the next start.
+    """
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    settings = settings or get_settings()
+    engine = prepare(settings)
+    registry = registry_for(settings)
+    pool = make_pool(backend, workers if workers is not None else settings.workers, settings.eval_timeout_s)
+    runner = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry)
+    thread = threading.Thread(target=runner.run_forever, name="job-runner", daemon=True)
+    thread.start()
+    try:
+        uvicorn.run(create_app(settings=settings, engine=engine, registry=registry), host=host, port=port,
+                    log_level="info")
+    finally:
+        runner.stop.set()
+        thread.join(_RUNNER_STOP_WAIT_S)
+        pool.close()
+        engine.dispose()

@@ -1,0 +1,249 @@
+"""Plain database functions over the models (keyword-only arguments, no web types).
+
+Errors: :class:`NotFound` (no such job) and :class:`Conflict` (the job's
+state does not allow the operation); the API turns them into 404 and 409.
+Functions that change data commit their own transaction unless noted.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import math
+from typing import Any, Sequence
+
+from sqlalchemy import delete, func, or_, select, update
+from sqlalchemy.orm import Session
+
+from service.models import (FINISHED_STATES, CheckpointModel, EvaluationModel, IterationModel, JobModel, utcnow)
+
+
+class NotFound(LookupError):
+    """No row with the given id."""
+
+
+class Conflict(RuntimeError):
+    """The operation does not fit the job's current state."""
+
+
+def finite_or_none(value: Any) -> float | None:
+    """``value`` as a float, or None when it is missing or not finite (JSON and SQL have no NaN)."""
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def jsonable(value: Any) -> Any:
+    """A copy of ``value`` that JSON columns accept on every database: non-finite floats become None."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if hasattr(value, "tolist"):  # numpy scalars and arrays
+        return jsonable(value.tolist())
+    return value
+
+
+# -- jobs ------------------------------------------------------------------------------
+def create_job(session: Session, *, name: str, spec: dict[str, Any]) -> JobModel:
+    """Insert a queued job."""
+    job = JobModel(name=name, state="queued", spec=spec, iterations=0, evaluations=0, failed_evaluations=0,
+                   timesteps=0, elapsed_s=0.0, cancel_requested=False, created_at=utcnow())
+    session.add(job)
+    session.commit()
+    return job
+
+
+def get_job(session: Session, *, job_id: int) -> JobModel:
+    """The job ``job_id``; :class:`NotFound` if there is none."""
+    job = session.get(JobModel, job_id)
+    if job is None:
+        raise NotFound(f"job {job_id} not found")
+    return job
+
+
+def list_jobs(session: Session, *, state: str | None = None, limit: int = 50,
+              offset: int = 0) -> tuple[Sequence[JobModel], int]:
+    """Jobs, newest first, optionally of one state; with the total count."""
+    query = select(JobModel)
+    count = select(func.count()).select_from(JobModel)
+    if state is not None:
+        query = query.where(JobModel.state == state)
+        count = count.where(JobModel.state == state)
+    items = session.scalars(query.order_by(JobModel.id.desc()).limit(limit).offset(offset)).all()
+    return items, int(session.scalar(count) or 0)
+
+
+def cancel_job(session: Session, *, job_id: int) -> JobModel:
+    """Cancel a queued job at once, or ask the runner of a running one to stop after this iteration."""
+    job = get_job(session, job_id=job_id)
+    if job.state in FINISHED_STATES:
+        raise Conflict(f"job {job_id} is already {job.state}")
+    if job.state == "queued":
+        job.state, job.finished_at = "cancelled", utcnow()
+    job.cancel_requested = True
+    session.commit()
+    return job
+
+
+def delete_job(session: Session, *, job_id: int) -> None:
+    """Delete a job that is not running, with its iterations, evaluations and checkpoints."""
+    job = get_job(session, job_id=job_id)
+    if job.state == "running":
+        raise Conflict(f"job {job_id} is running; cancel it first")
+    for model in (EvaluationModel, IterationModel, CheckpointModel):
+        session.execute(delete(model).where(model.job_id == job_id))
+    session.delete(job)
+    session.commit()
+
+
+# -- learning curve and evaluations ----------------------------------------------------------
+def list_iterations(session: Session, *, job_id: int, limit: int = 1000,
+                    offset: int = 0) -> tuple[Sequence[IterationModel], int]:
+    """The job's iteration rows in order, with their total count."""
+    get_job(session, job_id=job_id)
+    where = IterationModel.job_id == job_id
+    items = session.scalars(select(IterationModel).where(where).order_by(IterationModel.index)
+                            .limit(limit).offset(offset)).all()
+    return items, int(session.scalar(select(func.count()).select_from(IterationModel).where(where)) or 0)
+
+
+def list_evaluations(session: Session, *, job_id: int, iteration: int | None = None, limit: int = 100,
+                     offset: int = 0) -> tuple[Sequence[EvaluationModel], int]:
+    """The job's evaluation rows by (iteration, index), optionally of one iteration, with the total."""
+    get_job(session, job_id=job_id)
+    where = [EvaluationModel.job_id == job_id]
+    if iteration is not None:
+        where.append(EvaluationModel.iteration == iteration)
+    items = session.scalars(select(EvaluationModel).where(*where)
+                            .order_by(EvaluationModel.iteration, EvaluationModel.index)
+                            .limit(limit).offset(offset)).all()
+    return items, int(session.scalar(select(func.count()).select_from(EvaluationModel).where(*where)) or 0)
+
+
+def get_iteration(session: Session, *, job_id: int, index: int) -> IterationModel:
+    """Iteration row ``index`` of the job; :class:`NotFound` if it was not written."""
+    row = session.scalars(select(IterationModel).where(IterationModel.job_id == job_id,
+                                                       IterationModel.index == index)).first()
+    if row is None:
+        raise NotFound(f"iteration {index} of job {job_id} not found")
+    return row
+
+
+def latest_checkpoint(session: Session, *, job_id: int) -> CheckpointModel | None:
+    """The newest checkpoint of the job (None before its first iteration)."""
+    return session.scalars(select(CheckpointModel).where(CheckpointModel.job_id == job_id)
+                           .order_by(CheckpointModel.iteration.desc()).limit(1)).first()
+
+
+# -- the runner's lease --------------------------------------------------------------------
+def claim_job(session: Session, *, runner_id: str, lease_s: float,
+              dead_runners: Sequence[str] = ()) -> JobModel | None:
+    """Take the oldest queued job, or a running one whose lease expired or whose runner is dead.
+
+    The candidate is read with ``FOR UPDATE SKIP LOCKED`` (PostgreSQL; SQLite
+    serializes writers anyway) and taken with a compare-and-set update, so
+    two runners never both win the same job.
+    """
+    now = utcnow()
+    takeover = or_(JobModel.lease_expires_at < now, JobModel.runner_id.in_(list(dead_runners)))
+    candidate = session.scalars(
+        select(JobModel).where(or_(JobModel.state == "queued", (JobModel.state == "running") & takeover))
+        .order_by(JobModel.id).limit(1).with_for_update(skip_locked=True)).first()
+    if candidate is None:
+        session.rollback()
+        return None
+    taken = session.execute(
+        update(JobModel).where(JobModel.id == candidate.id, JobModel.state == candidate.state,
+                               (JobModel.runner_id == candidate.runner_id) if candidate.runner_id is not None
+                               else JobModel.runner_id.is_(None))
+        .values(state="running", runner_id=runner_id, lease_expires_at=now + dt.timedelta(seconds=lease_s),
+                started_at=candidate.started_at or now)
+        .execution_options(synchronize_session=False))
+    session.commit()
+    if taken.rowcount != 1:
+        return None
+    session.refresh(candidate)
+    return candidate
+
+
+def running_runner_ids(session: Session) -> list[str]:
+    """The runner ids holding running jobs."""
+    return [r for r in session.scalars(select(JobModel.runner_id).where(JobModel.state == "running")) if r]
+
+
+def renew_lease(session: Session, *, job_id: int, runner_id: str, lease_s: float) -> bool:
+    """Extend this runner's lease on the job; False when the runner no longer holds it."""
+    result = session.execute(
+        update(JobModel).where(JobModel.id == job_id, JobModel.runner_id == runner_id, JobModel.state == "running")
+        .values(lease_expires_at=utcnow() + dt.timedelta(seconds=lease_s))
+        .execution_options(synchronize_session=False))
+    session.commit()
+    return result.rowcount == 1
+
+
+def _owned_job(session: Session, *, job_id: int, runner_id: str) -> JobModel | None:
+    """The job if this runner still holds it (locked for update on PostgreSQL), else None."""
+    return session.scalars(select(JobModel).where(JobModel.id == job_id, JobModel.runner_id == runner_id,
+                                                  JobModel.state == "running").with_for_update()).first()
+
+
+def record_iteration(session: Session, *, job_id: int, runner_id: str, iteration: dict[str, Any],
+                     evaluations: Sequence[dict[str, Any]], optimizer_state: Any, objective_state: dict[str, Any],
+                     job_updates: dict[str, Any], keep_checkpoints: int, lease_s: float) -> bool:
+    """Write one iteration, its evaluations, the checkpoint and the job's counters in ONE transaction.
+
+    Returns False (and writes nothing) when this runner no longer holds the job.
+    """
+    job = _owned_job(session, job_id=job_id, runner_id=runner_id)
+    if job is None:
+        session.rollback()
+        return False
+    index = iteration["index"]
+    session.add(IterationModel(job_id=job_id, created_at=utcnow(), **jsonable(iteration)))
+    session.add_all(EvaluationModel(job_id=job_id, iteration=index, **jsonable(row)) for row in evaluations)
+    session.add(CheckpointModel(job_id=job_id, iteration=index, optimizer_state=jsonable(optimizer_state),
+                                objective_state=jsonable(objective_state), created_at=utcnow()))
+    session.flush()
+    stale = session.scalars(select(CheckpointModel.id).where(CheckpointModel.job_id == job_id)
+                            .order_by(CheckpointModel.iteration.desc()).offset(keep_checkpoints)).all()
+    if stale:
+        session.execute(delete(CheckpointModel).where(CheckpointModel.id.in_(stale)))
+    for key, value in jsonable(job_updates).items():
+        setattr(job, key, value)
+    job.lease_expires_at = utcnow() + dt.timedelta(seconds=lease_s)
+    session.commit()
+    return True
+
+
+def finish_job(session: Session, *, job_id: int, runner_id: str, state: str, error: str | None = None,
+               stop_reason: dict[str, Any] | None = None) -> bool:
+    """End a job this runner holds (succeeded, failed or cancelled) and drop the lease."""
+    job = _owned_job(session, job_id=job_id, runner_id=runner_id)
+    if job is None:
+        session.rollback()
+        return False
+    job.state, job.error, job.stop_reason = state, error, jsonable(stop_reason)
+    job.finished_at, job.runner_id, job.lease_expires_at = utcnow(), None, None
+    session.commit()
+    return True
+
+
+def release_job(session: Session, *, job_id: int, runner_id: str) -> bool:
+    """Give a running job back to the queue (the runner stops); it resumes from its checkpoint."""
+    job = _owned_job(session, job_id=job_id, runner_id=runner_id)
+    if job is None:
+        session.rollback()
+        return False
+    job.state, job.runner_id, job.lease_expires_at = "queued", None, None
+    session.commit()
+    return True
+
+
+def cancel_requested(session: Session, *, job_id: int) -> bool:
+    """Whether someone asked to cancel the job (True also when it was deleted)."""
+    flag = session.scalar(select(JobModel.cancel_requested).where(JobModel.id == job_id))
+    session.rollback()
+    return True if flag is None else bool(flag)
