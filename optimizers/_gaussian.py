@@ -118,8 +118,8 @@ class GaussianSearchOptimizer(Optimizer):
     min_popsize: int = 2
 
     def __init__(self, dim: int, x0: Any, seed: int, *, popsize: int | None, sigma0: float,
-                 covariance: str, covariance_rate: float, min_std: float, max_std: float | None, tol_std: float,
-                 bounds: Any) -> None:
+                 covariance: str, covariance_rate: float, min_std: float, max_std: float | None,
+                 tol_std: float, bounds: Any) -> None:
         super().__init__(dim, x0, seed, bounds=bounds)
         self.popsize = (self._default_popsize() if popsize is None
                         else check_positive_int("popsize", popsize, self.min_popsize))
@@ -165,8 +165,9 @@ class GaussianSearchOptimizer(Optimizer):
                extra_variance: float = 0.0, update_covariance: bool = True) -> None:
         """Weighted update: new mean ``sum w x``; C the weighted covariance plus ``extra_variance`` I.
 
-        ``update_covariance`` false moves only the mean. ``around_old_mean`` centres the covariance on the mean the candidates were
-        drawn from (PI^2-CMA, PoWER) instead of the new mean (maximum likelihood: CEM, RWR).
+        ``around_old_mean`` centres the covariance on the mean the candidates were drawn
+        from (PI^2-CMA, PoWER) instead of the new mean (maximum likelihood: CEM, RWR);
+        ``update_covariance`` false moves only the mean.
         C is blended as ``(1 - covariance_rate) C_old + covariance_rate C_estimate``
         (so ``C_new >= (1 - covariance_rate) C_old`` in every direction), then clipped
         into ``[min_std^2, max_std^2]`` along its principal axes.

@@ -15,12 +15,13 @@ TRANSFORMS = ("exponential", "shifted")
 class PoWER(GaussianSearchOptimizer):
     """PoWER with an importance-sampling memory of the best ``memory`` roll-outs across iterations.
 
-    Every told candidate with a finite return enters a memory that keeps the ``memory`` highest
-    returns seen so far (ties: the older entry stays). The update uses the
-    memory, not only the last batch::
+    Every told candidate with a finite return enters a memory that keeps the
+    ``memory`` highest returns seen so far (ties: the older entry stays); failed
+    roll-outs never do. The update uses the memory, not only the last batch::
 
         theta_new = theta + sum_i w_i (x_i - theta) / sum_i w_i
-        C_new     =         sum_i w_i (x_i - theta)(x_i - theta)^T / sum_i w_i
+        C_est     =         sum_i w_i (x_i - theta)(x_i - theta)^T / sum_i w_i
+        C_new     = (1 - covariance_rate) C_old + covariance_rate C_est
 
     (``theta`` the current mean; ``C`` only when ``adapt_covariance``, then
     clipped into ``[min_std^2, max_std^2]`` along its principal axes).
@@ -31,8 +32,8 @@ class PoWER(GaussianSearchOptimizer):
     "exponential" ``w = exp(beta (R - max R) / (max R - min R))`` with max and
     min over the memory (the best entry weighs 1, the worst ``exp(-beta)``), or
     "shifted" ``w = R - min R`` over the memory (the worst entry weighs 0).
-    Both are invariant to adding a constant to every return; "exponential"
-    also to scaling them. All weights are uniform when the memory's returns
+    Both are invariant to adding a constant to every return and to
+    multiplying them by a positive number. All weights are uniform when the memory's returns
     are equal.
 
     Parameters
