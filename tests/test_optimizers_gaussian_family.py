@@ -28,20 +28,21 @@ def minimize(name, function, seed, budget, target, **params):
     return -opt.best[1], opt.evaluations
 
 
-# (algorithm, 10-D function shifted by 0.5, target f(best), evaluation budget), default parameters.
+# (algorithm, 10-D function shifted by 0.5, target f(best), evaluation budget, parameters besides the defaults)
 CONVERGENCE = [
-    ("cem", "sphere", 1e-6, 5000),
-    ("rwr", "sphere", 1e-6, 6000),
-    ("pi2", "sphere", 1e-6, 5000),
-    ("pi2", "ellipsoid", 1e-6, 8000),
-    ("power", "sphere", 1e-6, 2000),
+    ("cem", "sphere", 1e-6, 5000, {}),
+    ("rwr", "sphere", 1e-6, 6000, {}),
+    ("rwr", "ellipsoid", 1e-6, 8000, {"covariance": "diagonal"}),
+    ("pi2", "sphere", 1e-6, 5000, {}),
+    ("pi2", "ellipsoid", 1e-6, 8000, {}),
+    ("power", "sphere", 1e-6, 2000, {}),
 ]
 
 
-@pytest.mark.parametrize("name,function,target,budget", CONVERGENCE)
+@pytest.mark.parametrize("name,function,target,budget,params", CONVERGENCE)
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_reaches_target_within_budget(name, function, target, budget, seed):
-    value, used = minimize(name, function, seed, budget, target)
+def test_reaches_target_within_budget(name, function, target, budget, params, seed):
+    value, used = minimize(name, function, seed, budget, target, **params)
     assert value <= target, f"{name} on {function}: f(best) = {value:.3g} after {used} evaluations"
 
 
