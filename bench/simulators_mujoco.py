@@ -13,6 +13,10 @@ second are printed with the ratios:
 - bare mj_step: ``data.ctrl[:] = policy(qpos/qvel)`` and ``mj_step(nstep=frame_skip)``
   for as many steps as the polsearch episode took, without reward, termination
   or observation code.
+
+It also prints the cost of one ``step`` call with and without the wrappers
+that ``gymnasium.make`` adds, measured on the same environment by alternating
+``wrapped.step`` and ``wrapped.unwrapped.step`` (wall clock, median).
 """
 
 from __future__ import annotations
@@ -63,6 +67,22 @@ class BareLoop:
             mujoco.mj_step(model, data, nstep=self.frame_skip)
 
 
+def step_costs(env_id: str, policy, steps: int) -> tuple[float, float]:
+    """Median microseconds of a wrapped and of a bare ``step`` call, alternated on one env."""
+    wrapped = gymnasium.make(env_id)
+    bare_step, times = wrapped.unwrapped.step, {True: [], False: []}
+    obs, _ = wrapped.reset(seed=0)
+    for i in range(steps):
+        use_wrapper = i % 2 == 0
+        action = policy(obs)
+        t = time.perf_counter_ns()
+        obs, _, terminated, truncated, _ = (wrapped.step if use_wrapper else bare_step)(action)
+        times[use_wrapper].append(time.perf_counter_ns() - t)
+        if terminated or truncated:
+            obs, _ = wrapped.reset(seed=i)
+    return float(np.median(times[True])) / 1e3, float(np.median(times[False])) / 1e3
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="Hopper-v5")
@@ -104,6 +124,9 @@ def main() -> None:
     print(f"  ratio polsearch / gymnasium.make: {rate['polsearch'] / rate['gymnasium.make']:.3f}"
           f"  (target >= 1.2)")
     print(f"  ratio polsearch / bare mj_step:   {rate['polsearch'] / rate['bare mj_step']:.3f}")
+    with_wrappers, without = step_costs(args.env, policy, steps)
+    print(f"  one step call: {with_wrappers:.1f} us through gymnasium.make's wrappers, "
+          f"{without:.1f} us bare ({with_wrappers - without:.1f} us of wrapper overhead)")
 
 
 if __name__ == "__main__":
