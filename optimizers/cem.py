@@ -30,7 +30,7 @@ class CEM(GaussianSearchOptimizer):
     elite_fraction: fraction of each population refitted, in (0, 1]; the elite has ceil(elite_fraction * popsize) members (at least 1).
     sigma0: initial standard deviation of every coordinate (C starts at sigma0^2 I).
     covariance: "diagonal" (one variance per coordinate; the classic CEM) or "full" (a dim x dim matrix that learns correlations; wants an elite larger than dim).
-    covariance_rate: in (0, 1]: C_new = (1 - covariance_rate) C_old + covariance_rate C_elite (1: the classic CEM refit; below 1: "smoothed" CEM, which collapses less early).
+    covariance_rate: in (0, 1]: C_new = (1 - covariance_rate) C_old + covariance_rate (C_elite + Z_t I) (1: the classic CEM refit; below 1: "smoothed" CEM, which collapses less early).
     noise_schedule: extra variance added after each refit: "none", "constant" (Z_t = a) or "decaying" (Z_t = a * max(1 - t / noise_iterations, 0)), with a = noise * sigma0^2.
     noise: the extra variance a at iteration 0, as a multiple of sigma0^2 (>= 0).
     noise_iterations: iterations after which the decaying noise reaches zero (> 0).
