@@ -94,12 +94,16 @@ class LinearHoverController:
         return DEFAULT_GAINS.copy()
 
     def __call__(self, obs) -> np.ndarray:
-        """Stick offsets (collective, elevator, aileron, rudder) for one observation."""
-        o = obs.tolist() if isinstance(obs, np.ndarray) else list(obs)
+        """Stick offsets (collective, elevator, aileron, rudder) for one observation array."""
+        return np.array(self.act_values(obs.tolist() if isinstance(obs, np.ndarray) else list(obs)))
+
+    def act_values(self, o: list) -> tuple[float, float, float, float]:
+        """The same action from and to plain floats (the fast path of rollout loops)."""
         lim = self.position_limit_m
-        ex = min(max(o[EX], -lim), lim)
-        ey = min(max(o[EY], -lim), lim)
-        ez = min(max(o[EZ], -lim), lim)
+        ex, ey, ez = o[EX], o[EY], o[EZ]
+        ex = ex if -lim <= ex <= lim else (lim if ex > lim else -lim)
+        ey = ey if -lim <= ey <= lim else (lim if ey > lim else -lim)
+        ez = ez if -lim <= ez <= lim else (lim if ez > lim else -lim)
         k = self._gains
         collective = k[0] * ez + k[1] * o[W]
         elevator = k[2] * ex + k[3] * o[U] + k[4] * o[Q] + k[5] * o[NY]
@@ -111,5 +115,7 @@ class LinearHoverController:
             elevator += k[13] * min(max(o[IX], -ilim), ilim)
             aileron += k[14] * min(max(o[IY], -ilim), ilim)
         a = self.action_limit
-        return np.array([min(max(collective, -a), a), min(max(elevator, -a), a),
-                         min(max(aileron, -a), a), min(max(rudder, -a), a)])
+        if -a <= collective <= a and -a <= elevator <= a and -a <= aileron <= a and -a <= rudder <= a:
+            return collective, elevator, aileron, rudder
+        return (min(max(collective, -a), a), min(max(elevator, -a), a),
+                min(max(aileron, -a), a), min(max(rudder, -a), a))

@@ -8,7 +8,8 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from simulators._jsbsim import FT, STICK_HIGH, STICK_LOW, STICKS, new_fdm, node
+from simulators._hover_episode import REWARD_TERMS, Episode, Limits
+from simulators._jsbsim import FT, new_fdm
 from simulators._trim import HoverTrim, hold_in_hover, initialize, set_wind, trim_hover
 
 KNOT = 0.514444      # metres per second per knot
@@ -32,23 +33,6 @@ NOISE_STD = np.repeat([0.1, 0.05, 0.01, 0.005], 3)
 INITIAL_STD = (0.1, 0.1, 0.01)
 
 OBS_DIM = 15
-REWARD_TERMS = ("position", "velocity", "attitude", "control", "control_rate")
-
-_STATE = ("position/from-start-neu-n-ft", "position/from-start-neu-e-ft", "position/h-agl-ft",
-          "velocities/u-fps", "velocities/v-fps", "velocities/w-fps",
-          "velocities/p-rad_sec", "velocities/q-rad_sec", "velocities/r-rad_sec",
-          "attitude/phi-rad", "attitude/theta-rad", "attitude/psi-rad",
-          "propulsion/engine/rotor-rpm")
-
-
-def ned_to_body(phi: float, theta: float, psi: float) -> tuple[tuple[float, float, float], ...]:
-    """Rows of the NED-to-body rotation matrix for Euler angles (rad, z-y-x order)."""
-    sf, cf = math.sin(phi), math.cos(phi)
-    st, ct = math.sin(theta), math.cos(theta)
-    sp, cp = math.sin(psi), math.cos(psi)
-    return ((ct * cp, ct * sp, -st),
-            (sf * st * cp - cf * sp, sf * st * sp + cf * cp, sf * ct),
-            (cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct))
 
 
 def wind_ned(speed_mps: float, from_deg: float) -> tuple[float, float, float]:
@@ -238,20 +222,13 @@ class HoverEnv(gymnasium.Env):
             fdm["atmosphere/turbulence/milspec/severity"] = severity
         fdm["simulation/randomseed"] = turbulence_seed
 
-        self._state_nodes = [node(fdm, n) for n in _STATE]
-        self._stick_nodes = [node(fdm, n) for n in STICKS]
-        self._trim_rows = ned_to_body(trim.phi, trim.theta, trim.psi)
-        self._target = (float(offset[0]), float(offset[1]), -self.height_m + float(offset[2]))
-        self._pending = [(0.0, 0.0, 0.0, 0.0)] * self.actuator_delay
-        self._previous = (0.0, 0.0, 0.0, 0.0)
-        self._integral = [0.0, 0.0, 0.0]
-        self._steps = 0
-        self._saturated = 0
-        self._sum_e2 = 0.0
-        self._sum_yaw2 = 0.0
-        self._totals = [0.0] * len(REWARD_TERMS)
-        self._sticks = tuple(zip(trim.controls, STICK_LOW, STICK_HIGH))
-        obs = self._observe()[0]
+        target = (float(offset[0]), float(offset[1]), -self.height_m + float(offset[2]))
+        limits = Limits(self.max_position_error_m, self.max_attitude_rad, self.min_height_m,
+                        *self.rpm_range)
+        self._episode = Episode(fdm, trim=trim, target_ned_m=target, dt=self.dt, weights=self.weights,
+                                cost_cap=self.cost_cap, limits=limits,
+                                actuator_delay=self.actuator_delay, noise=self._noise)
+        obs = np.array(self._episode.observe())
         return obs, {"trim_controls": trim.controls, "wind_dir_deg": float(wind_dir)}
 
     # ------------------------------------------------------------------- step
@@ -260,136 +237,44 @@ class HoverEnv(gymnasium.Env):
         if self.fdm is None:
             raise RuntimeError("call reset() before step()")
         a0, a1, a2, a3 = action.tolist() if isinstance(action, np.ndarray) else action
-        if self.actuator_delay:
-            self._pending.append((a0, a1, a2, a3))
-            a0, a1, a2, a3 = self._pending.pop(0)
-        applied = []
-        saturated = False
-        for stick_node, (trim_value, low, high), offset in zip(self._stick_nodes, self._sticks,
-                                                              (a0, a1, a2, a3)):
-            command = trim_value + offset
-            if command < low:
-                command, saturated = low, True
-            elif command > high:
-                command, saturated = high, True
-            elif command != command:     # NaN action: hold the trim
-                command, saturated = trim_value, True
-            stick_node.set_double_value(command)
-            applied.append(command - trim_value)
-        self._saturated += saturated
-        self.fdm.run()
-        self._steps += 1
-        obs, e2, n2, v2 = self._observe(cost=True)
-
-        dt = self.dt
-        p0, p1, p2, p3 = self._previous
-        u0, u1, u2, u3 = applied
-        effort = u0 * u0 + u1 * u1 + u2 * u2 + u3 * u3
-        rate = ((u0 - p0) ** 2 + (u1 - p1) ** 2 + (u2 - p2) ** 2 + (u3 - p3) ** 2) / (dt * dt)
-        self._previous = (u0, u1, u2, u3)
-        wp, wv, wa, wu, wr = self.weights
-        terms = (wp * e2 * dt, wv * v2 * dt, wa * n2 * dt, wu * effort * dt, wr * rate * dt)
-        cost = terms[0] + terms[1] + terms[2] + terms[3] + terms[4]
-        cap = self.cost_cap * dt
-        reason = self._termination(e2, cost)
-        if cost > cap or reason:
-            cost = cap
-        if not reason:
-            for i, t in enumerate(terms):
-                self._totals[i] += t
-        reward = -cost
+        values, cost, reason = self._episode.tick(a0, a1, a2, a3)
+        steps = self._episode.steps()
         terminated = bool(reason)
-        truncated = not terminated and self._steps >= self.max_steps
-        info = {"cost_" + name: t for name, t in zip(REWARD_TERMS, terms)}
+        truncated = not terminated and steps >= self.max_steps
+        info = {"cost_" + name: t for name, t in zip(REWARD_TERMS, self._episode.last_terms())}
+        reward = -cost
         if terminated:
-            remaining = self.max_steps - self._steps
-            reward -= cap * remaining + self.cost_cap * self.duration_s
-            obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
+            reward -= self._crash_penalty(steps)
+            values = [x if math.isfinite(x) else 0.0 for x in values]
         if terminated or truncated:
-            info.update(self.episode_metrics(reason))
-        return obs, reward, terminated, truncated, info
+            info.update(self._episode.metrics(reason))
+            self.fdm = None
+        return np.array(values), reward, terminated, truncated, info
 
-    def episode_metrics(self, reason: str = "") -> dict[str, Any]:
-        """RMS position error (m), RMS yaw error (deg), saturated fraction, crash flag, totals."""
-        n = max(self._steps, 1)
-        metrics = {
-            "rms_position_m": math.sqrt(self._sum_e2 / n),
-            "rms_yaw_deg": math.degrees(math.sqrt(self._sum_yaw2 / n)),
-            "saturated_fraction": self._saturated / n,
-            "crashed": bool(reason),
-            "termination": reason,
-        }
-        metrics.update({"total_cost_" + name: t for name, t in zip(REWARD_TERMS, self._totals)})
-        return metrics
+    def rollout(self, act, seed: int | None = None) -> tuple[float, int, dict[str, Any]]:
+        """One whole episode from ``reset(seed=seed)`` in a tight loop: ``(return, steps, metrics)``.
 
-    # -------------------------------------------------------------- internals
-    def _observe(self, cost: bool = False):
-        """Observation array, plus squared position error, attitude error and velocity."""
-        (north, east, h, u, v, w, p, q, r, phi, theta, psi, rpm) = [
-            nd.get_double_value() for nd in self._state_nodes]
-        self._rpm, self._h, self._phi, self._theta = rpm, h * FT, phi, theta
-        tn, te, td = self._target
-        en, ee, ed = north * FT - tn, east * FT - te, -h * FT - td
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rows = ned_to_body(phi, theta, psi)
-        (t00, t01, t02), (t10, t11, t12), (t20, t21, t22) = self._trim_rows
-        # R = C_body @ C_trim^T rotates trim-frame coordinates into the body frame.
-        m00 = r00 * t00 + r01 * t01 + r02 * t02
-        m11 = r10 * t10 + r11 * t11 + r12 * t12
-        m22 = r20 * t20 + r21 * t21 + r22 * t22
-        m21 = r20 * t10 + r21 * t11 + r22 * t12
-        m12 = r10 * t20 + r11 * t21 + r12 * t22
-        m02 = r00 * t20 + r01 * t21 + r02 * t22
-        m20 = r20 * t00 + r21 * t01 + r22 * t02
-        m10 = r10 * t00 + r11 * t01 + r12 * t02
-        m01 = r00 * t10 + r01 * t11 + r02 * t12
-        cos_angle = 0.5 * (m00 + m11 + m22 - 1.0)
-        if cos_angle > 0.9999999:
-            k = 0.5
-        else:
-            angle = math.acos(max(-1.0, cos_angle))
-            k = 0.5 * angle / max(math.sin(angle), 1e-9)
-        nx, ny, nz = k * (m21 - m12), k * (m02 - m20), k * (m10 - m01)
-        ex = r00 * en + r01 * ee + r02 * ed
-        ey = r10 * en + r11 * ee + r12 * ed
-        ez = r20 * en + r21 * ee + r22 * ed
-        vx, vy, vz = u * FT, v * FT, w * FT
-        values = [ex, ey, ez, vx, vy, vz, p, q, r, nx, ny, nz]
-        e2 = en * en + ee * ee + ed * ed
-        yaw = (psi - self.trim.psi + math.pi) % (2.0 * math.pi) - math.pi
-        if cost and e2 == e2 and yaw == yaw:
-            self._sum_e2 += e2
-            self._sum_yaw2 += yaw * yaw
-        if self._noise is not None:
-            noise = self._noise[self._steps]
-            values = [x + d for x, d in zip(values, noise)]
-            en_o, ee_o, ed_o = (rows[0][i] * values[0] + rows[1][i] * values[1] + rows[2][i] * values[2]
-                                for i in range(3))
-        else:
-            en_o, ee_o, ed_o = en, ee, ed
-        integral = self._integral
-        if cost:
-            integral[0] += en_o * self.dt
-            integral[1] += ee_o * self.dt
-            integral[2] += ed_o * self.dt
-        i0, i1, i2 = integral
-        values.append(r00 * i0 + r01 * i1 + r02 * i2)
-        values.append(r10 * i0 + r11 * i1 + r12 * i2)
-        values.append(r20 * i0 + r21 * i1 + r22 * i2)
-        return np.array(values), e2, nx * nx + ny * ny + nz * nz, vx * vx + vy * vy + vz * vz
+        ``act`` maps the observation as a list of 15 floats to 4 stick offsets
+        (any sequence); the dynamics, reward and termination are exactly those
+        of :meth:`step`, without building arrays and info dicts each step.
+        """
+        self.reset(seed=seed)
+        tick = self._episode.tick
+        values = self._episode.observe()
+        total, reason, steps = 0.0, "", 0
+        for steps in range(1, self.max_steps + 1):
+            a0, a1, a2, a3 = act(values)
+            values, cost, reason = tick(a0, a1, a2, a3)
+            total -= cost
+            if reason:
+                total -= self._crash_penalty(steps)
+                break
+        self.fdm = None
+        return total, steps, self._episode.metrics(reason)
 
-    def _termination(self, e2: float, cost: float) -> str:
-        """The reason to end the episode now, or ``""``."""
-        if not (math.isfinite(cost) and math.isfinite(self._rpm) and math.isfinite(self._h)):
-            return "non-finite state"
-        if e2 > self.max_position_error_m ** 2:
-            return "left the safety box"
-        if abs(self._phi) > self.max_attitude_rad or abs(self._theta) > self.max_attitude_rad:
-            return "attitude beyond limits"
-        if self._h < self.min_height_m:
-            return "too low"
-        if not self.rpm_range[0] <= self._rpm <= self.rpm_range[1]:
-            return "rotor rpm out of range"
-        return ""
+    def _crash_penalty(self, steps: int) -> float:
+        """The termination charge: the capped cost for each remaining step, plus one episode's worth."""
+        return self.cost_cap * (self.dt * (self.max_steps - steps) + self.duration_s)
 
     def close(self):
         """Release the JSBSim instance."""

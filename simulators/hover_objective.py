@@ -1,0 +1,83 @@
+"""The ``helicopter-hover`` objective: hover gains and a scenario seed become an episode return."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from policies.hover import LinearHoverController
+from simulators._jsbsim import FT
+from simulators.helicopter import KNOT, HoverEnv
+from simulators.objective import Objective, ScenarioResult
+
+# Built environments, one per parameter set, cached in each (worker) process.
+_ENVS: dict[tuple, HoverEnv] = {}
+
+METRICS = ("rms_position_m", "rms_yaw_deg", "saturated_fraction", "crashed")
+
+
+class HelicopterHover(Objective):
+    """Return of the linear hover controller (``policies.hover``) on one hover scenario.
+
+    ``theta`` is the controller's gain vector (12 gains, 15 with ``integral``);
+    ``x0`` is the documented hand-tuned default. The scenario seed fixes the
+    initial perturbation, the wind direction (when ``wind_dir_deg`` is None),
+    the turbulence and the sensor noise, so the return is a deterministic
+    function of ``(theta, seed)``. The object holds its parameters only; the
+    JSBSim environment is built and cached per process.
+
+    Parameters
+    ----------
+    duration_s: episode length (s).
+    dt: simulation and control step (s).
+    height_m: hover height above ground (m).
+    wind_mps: steady wind speed (m/s).
+    wind_dir_deg: direction the wind blows from (deg); None draws one per scenario.
+    turbulence: none, light, moderate or severe (MIL-F-8785C).
+    sensor_noise: multiple of the nominal sensor noise (0 = exact observations).
+    actuator_delay: steps between an action and its effect.
+    integral: use the extended controller with integral terms (15 gains).
+    initial_noise: multiple of the initial-state perturbation.
+    """
+
+    name = "helicopter-hover"
+
+    def __init__(self, *, duration_s: float = 30.0, dt: float = 1.0 / 120.0,
+                 height_m: float = 75.0 * FT, wind_mps: float = 10.0 * KNOT,
+                 wind_dir_deg: float | None = None, turbulence: str = "light",
+                 sensor_noise: float = 0.0, actuator_delay: int = 0, integral: bool = False,
+                 initial_noise: float = 1.0):
+        if not isinstance(integral, (bool, np.bool_)):
+            raise ValueError(f"integral must be true or false, got {integral!r}")
+        self.params: dict[str, Any] = dict(
+            duration_s=duration_s, dt=dt, height_m=height_m, wind_mps=wind_mps,
+            wind_dir_deg=wind_dir_deg, turbulence=turbulence, sensor_noise=sensor_noise,
+            actuator_delay=actuator_delay, initial_noise=initial_noise)
+        HoverEnv(**self.params)          # validates every parameter (ValueError naming it)
+        self.integral = bool(integral)
+        self.dimension = LinearHoverController.dimension(self.integral)
+
+    @property
+    def x0(self) -> np.ndarray:
+        """The hand-tuned default gains."""
+        return LinearHoverController.default_gains(self.integral)
+
+    def env(self) -> HoverEnv:
+        """This process's environment for these parameters (built on first use)."""
+        key = tuple(sorted(self.params.items()))
+        if key not in _ENVS:
+            _ENVS[key] = HoverEnv(**self.params)
+        return _ENVS[key]
+
+    def evaluate(self, theta: np.ndarray, seed: int) -> ScenarioResult:
+        """Episode return of the gains ``theta`` on scenario ``seed``, with hover metrics."""
+        controller = LinearHoverController(np.asarray(theta, dtype=float), integral=self.integral)
+        total, steps, info = self.env().rollout(controller.act_values, int(seed))
+        metrics = {name: info[name] for name in METRICS}
+        metrics["termination"] = info["termination"]
+        return ScenarioResult(value=float(total), steps=steps, metrics=metrics)
+
+    def metadata(self) -> dict[str, Any]:
+        """The environment parameters the gains were tuned for."""
+        return {"params": dict(self.params), "integral": self.integral}
