@@ -10,9 +10,10 @@ second are printed with the ratios:
 
 - polsearch: ``GymnasiumObjective.evaluate`` (bare env, own time limit, obs statistics);
 - gymnasium.make: the same episode loop through ``gymnasium.make(env_id)``;
-- bare mj_step: ``data.ctrl[:] = policy(qpos/qvel)`` and ``mj_step(nstep=frame_skip)``
-  for as many steps as the polsearch episode took, without reward, termination
-  or observation code.
+- bare mj_step: ``data.ctrl[:] = policy(last obs_dim entries of (qpos, qvel))``
+  and ``mj_step(nstep=frame_skip)`` for as many steps as the polsearch episode
+  took, without reward, termination or observation code (for tasks whose
+  observation is no longer than qpos and qvel: Hopper, Walker2d, Swimmer, HalfCheetah).
 
 It also prints the cost of one ``step`` call with and without the wrappers
 that ``gymnasium.make`` adds, measured on the same environment by alternating
@@ -56,14 +57,17 @@ class BareLoop:
         self.model, self.data, self.frame_skip = env.model, env.data, env.frame_skip
         self.qpos0, self.qvel0 = env.init_qpos.copy(), env.init_qvel.copy()
         self.policy = policy
+        self.obs_dim = policy.obs_dim
+        if self.obs_dim > self.model.nq + self.model.nv:
+            raise ValueError(f"{env_id}: observation longer than qpos and qvel; no bare loop")
 
     def run(self, steps: int) -> None:
-        model, data, policy = self.model, self.data, self.policy
+        model, data, policy, start = self.model, self.data, self.policy, -self.obs_dim
         mujoco.mj_resetData(model, data)
         data.qpos[:], data.qvel[:] = self.qpos0, self.qvel0
         mujoco.mj_forward(model, data)
         for _ in range(steps):
-            data.ctrl[:] = policy(np.concatenate((data.qpos[1:], data.qvel)))
+            data.ctrl[:] = policy(np.concatenate((data.qpos, data.qvel))[start:])
             mujoco.mj_step(model, data, nstep=self.frame_skip)
 
 
