@@ -259,10 +259,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     bar = ProgressBar(spec.get("budget"))
 
-    def on_iteration(progress: dict[str, Any]) -> None:
-        best = progress.get("best")
-        best_value = best.get("value") if isinstance(best, dict) else best
-        bar.update(progress, best_value)
+    def on_iteration(event: dict[str, Any]) -> None:
+        bar.update(event.get("progress") or {}, (event.get("best") or {}).get("value"), "running")
 
     try:
         job = runner.run_inline(spec, workers=args.workers, on_iteration=on_iteration)
