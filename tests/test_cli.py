@@ -1,7 +1,9 @@
 """The ``polsearch`` command line as a user runs it: real subprocesses against a real server.
 
-The module starts ``polsearch serve`` itself (random free port, SQLite in a
-temporary directory, an API token), so ``serve`` is exercised as well.
+The module migrates a fresh database with ``polsearch db upgrade`` and starts
+``polsearch serve`` itself (random free port, an API token), once per
+database of ``tests/conftest.py`` (SQLite file, PostgreSQL schema), so
+``db upgrade`` and ``serve`` are exercised as well.
 """
 
 from __future__ import annotations
@@ -44,12 +46,17 @@ def _env(**extra: str) -> dict[str, str]:
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory):
-    """``polsearch serve`` on a free port with its own SQLite file and an API token; yields the URL."""
+def server(database_url: str, tmp_path_factory: pytest.TempPathFactory):
+    """``polsearch db upgrade``, then ``polsearch serve`` on a free port with an API token; yields the URL."""
     tmp = tmp_path_factory.mktemp("cli-server")
+    env = _env(POLSEARCH_DATABASE_URL=database_url, POLSEARCH_API_TOKEN=TOKEN, POLSEARCH_AUTO_MIGRATE="false",
+               POLSEARCH_POLL_S="0.1")
+    upgraded = subprocess.run([*POLSEARCH, "db", "upgrade"], cwd=tmp, env=env, capture_output=True, text=True,
+                              timeout=60)
+    assert upgraded.returncode == 0, upgraded.stderr
+    assert "up to date" in upgraded.stderr
     port = _free_port()
     url = f"http://127.0.0.1:{port}"
-    env = _env(POLSEARCH_DATABASE_URL=f"sqlite:///{tmp / 'cli.db'}", POLSEARCH_API_TOKEN=TOKEN)
     log = open(tmp / "serve.log", "wb")
     proc = subprocess.Popen([*POLSEARCH, "serve", "--port", str(port), "--workers", "2"],
                             cwd=tmp, env=env, stdout=log, stderr=subprocess.STDOUT)
