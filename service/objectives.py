@@ -43,6 +43,14 @@ BUILTIN: dict[str, tuple[str, dict[str, Any]]] = {
 _PARAM_LINE = re.compile(r"^(\w+):\s*(.*)$")
 
 
+class ParameterError(ValueError):
+    """A request's objective parameter is unknown or missing; ``param`` names it."""
+
+    def __init__(self, param: str, message: str) -> None:
+        super().__init__(message)
+        self.param = param
+
+
 class PluginObjective(Objective):
     """Adapts a plugin's plain object (``dimension``, ``evaluate``, optional ``x0``/``bounds``) to Objective."""
 
@@ -94,10 +102,11 @@ class ObjectiveEntry:
         if not self.accepts_any_keyword():
             for key in params:
                 if key not in allowed:
-                    raise ValueError(unknown_name_message(f"parameter for objective {self.name}:", key, list(allowed)))
+                    raise ParameterError(key, unknown_name_message(f"parameter for objective {self.name}:", key,
+                                                                   list(allowed)))
         missing = [n for n, p in allowed.items() if p.default is inspect.Parameter.empty and n not in params]
         if missing:
-            raise ValueError(f"objective {self.name} needs parameter(s): {', '.join(missing)}")
+            raise ParameterError(missing[0], f"objective {self.name} needs parameter(s): {', '.join(missing)}")
         objective = self.factory()(**self.fixed, **params)
         if not isinstance(objective, Objective):
             objective = PluginObjective(objective, self.name)

@@ -19,7 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 import optimizers
 from optimizers.base import Optimizer
 from service.config import Settings
-from service.objectives import ObjectiveRegistry
+from service.objectives import ObjectiveRegistry, ParameterError
 from simulators.objective import Objective
 
 NAME_MAX_LENGTH = 200
@@ -141,6 +141,8 @@ def build_objective(spec: ObjectiveSpec, registry: ObjectiveRegistry) -> Objecti
         raise SpecError(("objective", "name"), str(exc)) from None
     try:
         return registry.build(entry.name, dict(spec.params))
+    except ParameterError as exc:
+        raise SpecError(("objective", "params", exc.param), str(exc)) from None
     except (ValueError, TypeError) as exc:
         raise SpecError(_param_loc(("objective", "params"), spec.params, str(exc)), str(exc)) from None
     except Exception as exc:  # a plugin's factory may raise anything; the request still gets a 4xx

@@ -1,0 +1,170 @@
+"""Shared fixtures: databases (SQLite and PostgreSQL) and a live polsearch server on a free port.
+
+``live_server`` (module scope, parametrized ``sqlite`` / ``postgresql``) is
+``polsearch serve`` as a real subprocess: uvicorn on 127.0.0.1, a runner and
+a 2-process pool, its own database, the test objectives of
+``tests/service_objectives.py`` registered through ``POLSEARCH_PLUGINS``.
+It has ``.url``, ``.database_url``, ``.kill()`` (SIGKILL to the whole
+process group), ``.stop()`` and ``.log()``. ``start_server(database_url,
+tmp_dir, **env)`` starts more of them.
+
+PostgreSQL: database ``test`` at 127.0.0.1:5432 (``POLSEARCH_TEST_POSTGRES_URL``
+overrides); each module gets a fresh schema that is dropped afterwards.
+Without a server the PostgreSQL cases are skipped with the reason, except
+when ``CI`` is set: there a missing PostgreSQL fails.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+import httpx
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+POSTGRES_URL = os.environ.get("POLSEARCH_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
+TEST_PLUGINS = ",".join(f"{name}=tests.service_objectives:{factory}" for name, factory in (
+    ("slow-sphere", "SlowSphere"), ("flaky", "Flaky")))
+DATABASES = ["sqlite", "postgresql"]
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nobody listens on right now."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _psycopg_dsn(url: str) -> str:
+    return url.replace("postgresql+psycopg://", "postgresql://", 1)
+
+
+def postgres_unavailable() -> str | None:
+    """Why PostgreSQL cannot be used (None when it answers)."""
+    try:
+        import psycopg
+    except ImportError:
+        return "psycopg is not installed"
+    try:
+        with psycopg.connect(_psycopg_dsn(POSTGRES_URL), connect_timeout=3):
+            return None
+    except Exception as exc:
+        return f"no PostgreSQL at {POSTGRES_URL}: {type(exc).__name__}: {exc}".splitlines()[0]
+
+
+@contextmanager
+def postgres_schema() -> Iterator[str]:
+    """A fresh PostgreSQL schema; yields a URL whose connections use it, drops it afterwards."""
+    import psycopg
+
+    reason = postgres_unavailable()
+    if reason:
+        if os.environ.get("CI"):
+            pytest.fail(f"CI is set and PostgreSQL is required: {reason}")
+        pytest.skip(reason)
+    schema = f"polsearch_test_{uuid.uuid4().hex[:10]}"
+    with psycopg.connect(_psycopg_dsn(POSTGRES_URL), autocommit=True) as conn:
+        conn.execute(f'CREATE SCHEMA "{schema}"')
+    sep = "&" if "?" in POSTGRES_URL else "?"
+    try:
+        yield f"{POSTGRES_URL}{sep}options=-csearch_path%3D{schema}"
+    finally:
+        with psycopg.connect(_psycopg_dsn(POSTGRES_URL), autocommit=True) as conn:
+            conn.execute(f'DROP SCHEMA IF EXISTS "{schema}" CASCADE')
+
+
+@contextmanager
+def make_database(kind: str, tmp: Path) -> Iterator[str]:
+    """An empty database of ``kind`` (``sqlite`` or ``postgresql``); yields its URL."""
+    if kind == "sqlite":
+        yield f"sqlite:///{tmp / f'polsearch-{uuid.uuid4().hex[:6]}.db'}"
+    else:
+        with postgres_schema() as url:
+            yield url
+
+
+class LiveServer:
+    """A ``serve()`` subprocess (its own process group) on a free port."""
+
+    def __init__(self, database_url: str, tmp: Path, env: dict[str, str]) -> None:
+        self.database_url = database_url
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.log_path = tmp / f"serve-{self.port}.log"
+        full_env = {k: v for k, v in os.environ.items() if not k.startswith("POLSEARCH_")}
+        full_env.update(POLSEARCH_DATABASE_URL=database_url, POLSEARCH_AUTO_MIGRATE="true",
+                        POLSEARCH_PLUGINS=TEST_PLUGINS, POLSEARCH_HEARTBEAT_S="1", POLSEARCH_POLL_S="0.1",
+                        PYTHONPATH=str(ROOT))
+        full_env.update(env)
+        code = f"from service.server import serve; serve('127.0.0.1', {self.port}, 2)"
+        with open(self.log_path, "wb") as log:
+            self.process = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=full_env, stdout=log,
+                                            stderr=subprocess.STDOUT, start_new_session=True)
+        self._wait_ready()
+
+    def log(self) -> str:
+        """What the server printed so far."""
+        return self.log_path.read_text(errors="replace")
+
+    def _wait_ready(self, timeout_s: float = 90.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.process.poll() is not None:
+                raise RuntimeError(f"server exited with {self.process.returncode}:\n{self.log()}")
+            try:
+                if httpx.get(f"{self.url}/healthz", timeout=1.0).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.1)
+        self.kill()
+        raise RuntimeError(f"server did not answer within {timeout_s} s:\n{self.log()}")
+
+    def kill(self) -> None:
+        """SIGKILL the server and its worker processes at once (a crash), and reap it."""
+        try:
+            os.killpg(self.process.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        self.process.wait(timeout=30)
+
+    def stop(self) -> None:
+        """Shut the server down as Ctrl-C would; kill it if it does not exit in time."""
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                pass
+        self.kill()
+
+
+def start_server(database_url: str, tmp: Path, **env: str) -> LiveServer:
+    """Start a live server on ``database_url`` with extra ``POLSEARCH_*`` settings in ``env``."""
+    return LiveServer(database_url, tmp, env)
+
+
+@pytest.fixture(scope="module", params=DATABASES)
+def database_url(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """An empty database per module: SQLite file, or a fresh PostgreSQL schema."""
+    with make_database(request.param, tmp_path_factory.mktemp(request.param)) as url:
+        yield url
+
+
+@pytest.fixture(scope="module")
+def live_server(database_url: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+    """A running polsearch server on ``database_url`` (shared by the tests of a module)."""
+    server = start_server(database_url, tmp_path_factory.mktemp("server"))
+    try:
+        yield server
+    finally:
+        server.stop()
