@@ -25,9 +25,10 @@ from alembic.script import ScriptDirectory
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.orm import Session, sessionmaker
 
+import migrations
 from service.config import Settings, get_settings, sqlite_path
 
-MIGRATIONS_DIR = Path(__file__).resolve().parent.parent / "migrations"
+MIGRATIONS_DIR = Path(migrations.__file__).resolve().parent  # packaged with polsearch
 SQLITE_BUSY_TIMEOUT_MS = 30_000
 
 

@@ -1,0 +1,65 @@
+"""Schema management: Alembic upgrade/downgrade, models in sync with migrations, start-up schema check."""
+
+from __future__ import annotations
+
+import pytest
+from alembic.autogenerate import compare_metadata
+from alembic.runtime.migration import MigrationContext
+from sqlalchemy import inspect, text
+
+from service.config import Settings
+from service.db import SchemaOutOfDate, current_revision, downgrade, head_revision, make_engine, prepare, upgrade
+from service.models import Base
+from tests.conftest import DATABASES, make_database
+
+TABLES = {"jobs", "iterations", "evaluations", "checkpoints"}
+
+
+@pytest.mark.parametrize("kind", DATABASES)
+def test_upgrade_downgrade_upgrade(kind, tmp_path):
+    with make_database(kind, tmp_path) as url:
+        engine = make_engine(url)
+        try:
+            assert current_revision(engine) is None
+            upgrade(url)
+            assert current_revision(engine) == head_revision()
+            assert TABLES <= set(inspect(engine).get_table_names())
+            with engine.connect() as conn:  # the migrated schema is exactly what the models declare
+                assert compare_metadata(MigrationContext.configure(conn), Base.metadata) == []
+            downgrade(url, "base")
+            assert current_revision(engine) is None
+            assert not TABLES & set(inspect(engine).get_table_names())
+            upgrade(url)
+            assert current_revision(engine) == head_revision()
+        finally:
+            engine.dispose()
+
+
+@pytest.mark.parametrize("kind", DATABASES)
+def test_service_refuses_an_out_of_date_schema_unless_it_may_migrate(kind, tmp_path):
+    with make_database(kind, tmp_path) as url:
+        with pytest.raises(SchemaOutOfDate, match="polsearch db upgrade"):
+            prepare(Settings(database_url=url, auto_migrate=False))
+        upgrade(url, "0001")
+        prepare(Settings(database_url=url, auto_migrate=False)).dispose()
+
+
+def test_embedded_sqlite_migrates_itself_and_runs_in_wal_mode(tmp_path):
+    url = f"sqlite:///{tmp_path / 'sub' / 'fresh.db'}"
+    settings = Settings(database_url=url)
+    assert settings.migrate_at_start and not Settings(database_url="postgresql://x@h/db").migrate_at_start
+    engine = prepare(settings)
+    try:
+        assert current_revision(engine) == head_revision()
+        with engine.connect() as conn:
+            assert conn.execute(text("PRAGMA journal_mode")).scalar() == "wal"
+            assert conn.execute(text("PRAGMA busy_timeout")).scalar() >= 1000
+            assert conn.execute(text("PRAGMA foreign_keys")).scalar() == 1
+    finally:
+        engine.dispose()
+
+
+def test_database_url_is_normalized_to_psycopg():
+    assert Settings(database_url="postgres://u@h/db").database_url == "postgresql+psycopg://u@h/db"
+    assert Settings(database_url="postgresql://u@h/db").database_url == "postgresql+psycopg://u@h/db"
+    assert Settings(database_url="postgresql+psycopg://u@h/db").database_url == "postgresql+psycopg://u@h/db"

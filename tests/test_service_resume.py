@@ -1,0 +1,68 @@
+"""Crash safety: kill -9 the whole service mid-job, start it again, get the uninterrupted result."""
+
+from __future__ import annotations
+
+import random
+import time
+
+import httpx
+import pytest
+
+from tests.conftest import DATABASES, make_database, start_server
+from tests.service_helpers import all_pages, curve_without_timing, wait_for
+
+ITERATIONS = 14
+SPEC = {
+    "name": "resume",
+    "algorithm": {"name": "cmaes", "params": {"popsize": 6, "sigma0": 0.8}},
+    "objective": {"name": "slow-sphere", "params": {"dimension": 5, "delay_s": 0.02}},
+    "pegasus": {"scenarios": 2, "validation": 2, "resample": True},
+    "budget": {"max_iterations": ITERATIONS},
+    "seed": 11,
+}
+
+
+def evaluation_rows(client: httpx.Client, job_id: int) -> list[dict]:
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in all_pages(client, f"/v1/jobs/{job_id}/evaluations")]
+
+
+@pytest.mark.parametrize("kind", DATABASES)
+def test_kill_minus_nine_mid_job_resumes_to_the_uninterrupted_result(kind, tmp_path):
+    chooser = random.Random()
+    kill_after = chooser.randint(1, ITERATIONS - 3)
+    extra_wait = chooser.uniform(0.0, 0.3)
+    print(f"killing after iteration {kill_after} + {extra_wait:.2f} s")
+    with make_database(kind, tmp_path) as url:
+        first = start_server(url, tmp_path)
+        try:
+            with httpx.Client(base_url=first.url, timeout=30) as client:
+                job_id = client.post("/v1/jobs", json=SPEC).raise_for_status().json()["id"]
+                wait_for(client, job_id, until=lambda j: j["progress"]["iterations"] >= kill_after)
+                time.sleep(extra_wait)
+        finally:
+            first.kill()
+
+        second = start_server(url, tmp_path)
+        try:
+            with httpx.Client(base_url=second.url, timeout=30) as client:
+                seen = client.get(f"/v1/jobs/{job_id}").json()
+                assert seen["progress"]["iterations"] < ITERATIONS, "the kill came too late to test anything"
+                resumed = wait_for(client, job_id, timeout_s=120)
+                assert resumed["state"] == "succeeded", resumed["error"]
+                reference_id = client.post("/v1/jobs", json=SPEC).raise_for_status().json()["id"]
+                reference = wait_for(client, reference_id, timeout_s=120)
+                assert reference["state"] == "succeeded", reference["error"]
+
+                assert resumed["best"] == reference["best"]
+                assert resumed["progress"]["evaluations"] == reference["progress"]["evaluations"] == ITERATIONS * 6
+                curve = all_pages(client, f"/v1/jobs/{job_id}/iterations")
+                assert len(curve) == ITERATIONS
+                assert curve_without_timing(curve) == curve_without_timing(
+                    all_pages(client, f"/v1/jobs/{reference_id}/iterations"))
+                rows = evaluation_rows(client, job_id)
+                assert len(rows) == ITERATIONS * 6
+                assert sorted((r["iteration"], r["index"]) for r in rows) == [
+                    (i, j) for i in range(ITERATIONS) for j in range(6)]
+                assert rows == evaluation_rows(client, reference_id)
+        finally:
+            second.stop()
