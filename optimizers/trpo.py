@@ -138,7 +138,7 @@ class TRPO:
     Parameters
     ----------
     batch_timesteps: simulator steps collected per iteration (over all chunks).
-    rollout_chunks: independent chunks the batch is split into (each with its own seed; may run in parallel).
+    rollout_chunks: independent chunks the batch is split into, each of batch_timesteps // rollout_chunks steps with its own seed (they may run in parallel; the result does not depend on how).
     max_kl: trust region: the largest mean KL(old || new) over the batch an accepted step may have.
     cg_iters: conjugate-gradient iterations for the natural-gradient direction.
     cg_damping: added to the Fisher matrix (F + damping I) in conjugate gradient.
