@@ -56,14 +56,19 @@ async def _conflict(_request: Request, exc: Conflict) -> JSONResponse:
     return JSONResponse(status_code=409, content={"detail": str(exc)})
 
 
-def create_app(*, settings: Settings, engine: Engine, registry: ObjectiveRegistry) -> FastAPI:
-    """The API over ``engine`` (whose schema the caller has prepared); OpenAPI docs at ``/docs``."""
+def create_app(*, settings: Settings, engine: Engine, registry: ObjectiveRegistry,
+               evaluate_pool: Any = None) -> FastAPI:
+    """The API over ``engine`` (whose schema the caller has prepared); OpenAPI docs at ``/docs``.
+
+    ``evaluate_pool`` runs ``POST /v1/evaluate``; without one it runs in the API process.
+    """
     app = FastAPI(title="polsearch", version="0.1.0",
                   description="Derivative-free optimization and policy search as a service.")
     app.state.settings = settings
     app.state.engine = engine
     app.state.sessions = session_factory(engine)
     app.state.registry = registry
+    app.state.evaluate_pool = evaluate_pool
     app.include_router(router)
     app.add_exception_handler(RequestValidationError, _schema_error)
     app.add_exception_handler(SpecError, _spec_error)

@@ -29,6 +29,7 @@ import tempfile
 import threading
 import time
 import uuid
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -170,6 +171,8 @@ class JobRunner:
         with self.sessions() as session:
             job = store.get_job(session, job_id=job_id)
             checkpoint = store.latest_checkpoint(session, job_id=job_id)
+            last_row = None if checkpoint is None else store.get_iteration(
+                session, job_id=job_id, index=checkpoint.iteration)
         try:
             spec = JobSpec.model_validate(job.spec)
             objective = build_objective(spec.objective, self.registry)
@@ -177,17 +180,12 @@ class JobRunner:
         except (SpecError, ValueError) as exc:
             self._finish(job_id, "failed", error=f"the job can no longer be built: {exc}")
             return
+        progress = _Progress.of(job)
         if checkpoint is not None:
             optimizer.load_state_dict(checkpoint.optimizer_state)
             objective.load_state_dict(checkpoint.objective_state or {})
-        state = _JobProgress.from_job(job, next_index=0 if checkpoint is None else checkpoint.iteration + 1)
-        if checkpoint is not None:
-            with self.sessions() as session:
-                state.last_incumbent = store.get_iteration(session, job_id=job_id, index=checkpoint.iteration).incumbent
-        pegasus, budget = spec.pegasus, spec.budget
-        fixed_train = None if pegasus.resample else training_seeds(spec.seed, pegasus.scenarios)
-        held_out = validation_seeds(spec.seed, pegasus.validation)
-        eval_cap = self.settings.max_evaluations
+            progress.next_index, progress.last_incumbent = checkpoint.iteration + 1, last_row.incumbent
+        scenarios = _Scenarios(spec)
 
         while True:
             if self.stop.is_set() or heartbeat.lost:
@@ -195,71 +193,84 @@ class JobRunner:
                     store.release_job(session, job_id=job_id, runner_id=self.runner_id)
                 return
             with self.sessions() as session:
-                if store.cancel_requested(session, job_id=job_id):
-                    self._finish(job_id, "cancelled")
-                    return
-            error = state.failure_error(self.settings)
-            if error:
-                self._finish(job_id, "failed", error=error)
+                cancelled = store.cancel_requested(session, job_id=job_id)
+            error = progress.failure_error(self.settings)
+            reason = progress.stop_reason(spec.budget, optimizer, self.settings.max_evaluations)
+            if cancelled or error or reason:
+                state = "cancelled" if cancelled else "failed" if error else "succeeded"
+                self._finish(job_id, state, error=error, stop_reason=None if cancelled or error else reason)
                 return
-            reason = state.stop_reason(budget, optimizer, eval_cap)
-            if reason:
-                self._finish(job_id, "succeeded", stop_reason=reason)
+            if not self._iterate(job_id, spec, optimizer, objective, progress, scenarios):
                 return
 
-            started = time.monotonic()
-            index = state.next_index
-            train = fixed_train if fixed_train is not None else training_seeds(spec.seed, pegasus.scenarios, index)
-            incumbent = optimizer.mean.copy()
-            X = optimizer.ask()
-            tasks = [EvaluationTask(objective, tuple(map(float, x)), tuple(train)) for x in X]
-            tasks.append(EvaluationTask(objective, tuple(map(float, incumbent)), tuple(train + held_out)))
-            outcomes = self.pool.map(evaluate_task, tasks)
-            if self.stop.is_set():  # shutting down: the pool may have been closed under this batch
-                continue
+    def _iterate(self, job_id: int, spec: JobSpec, optimizer: Any, objective: Any, progress: _Progress,
+                 scenarios: _Scenarios) -> bool:
+        """One iteration: ask, evaluate, tell, update, persist. False when the job is no longer ours."""
+        started = time.monotonic()
+        index = progress.next_index
+        train, held_out = scenarios.training(index), scenarios.validation
+        incumbent = optimizer.mean.copy()
+        X = optimizer.ask()
+        tasks = [EvaluationTask(objective, tuple(map(float, x)), tuple(train)) for x in X]
+        tasks.append(EvaluationTask(objective, tuple(map(float, incumbent)), tuple(train + held_out)))
+        outcomes = self.pool.map(evaluate_task, tasks)
+        if self.stop.is_set():  # shutting down: the pool may have been closed under this batch
+            return True
 
-            rows, values, train_results = [], [], []
-            for i, (x, outcome) in enumerate(zip(X, outcomes[:-1])):
-                row, results = _evaluation_row(i, x, outcome, train)
-                rows.append(row)
-                values.append(math.nan if row["value"] is None else row["value"])
-                train_results.extend(results)
-            incumbent_value, validation_value, incumbent_error = _incumbent_values(outcomes[-1], len(train))
+        rows, train_results = [], []
+        for i, (x, outcome) in enumerate(zip(X, outcomes[:-1])):
+            row, results = _evaluation_row(i, x, outcome, train)
+            rows.append(row)
+            train_results.extend(results)
+        values = np.array([math.nan if r["value"] is None else r["value"] for r in rows], dtype=float)
+        incumbent_value, validation_value, incumbent_error = _incumbent_values(outcomes[-1], len(train))
 
-            metadata_before_update = objective.metadata()
-            optimizer.tell(X, np.asarray(values, dtype=float))
-            objective.update(train_results)
+        metadata = objective.metadata()  # what the candidates of this iteration were evaluated with
+        optimizer.tell(X, values)
+        objective.update(train_results)
 
-            failed = sum(r["status"] == "failed" for r in rows)
-            state.advance(rows, failed, time.monotonic() - started)
-            finite = [v for v in values if math.isfinite(v)]
-            stats: dict[str, Any] = {"popsize": len(rows), "failed": failed}
-            stats.update(dict(getattr(optimizer, "stats", None) or {}))
-            if incumbent_error:
-                stats["incumbent_error"] = incumbent_error
-            iteration = {
-                "index": index, "evaluations": state.evaluations, "timesteps": state.timesteps,
-                "best": max(finite) if finite else None, "mean": float(np.mean(finite)) if finite else None,
-                "std": float(np.std(finite)) if finite else None, "incumbent": incumbent_value,
-                "validation": validation_value, "wall_s": time.monotonic() - started, "stats": stats,
-            }
-            updates = state.job_updates(optimizer, index, metadata_before_update)
-            with self.sessions() as session:
-                written = store.record_iteration(
-                    session, job_id=job_id, runner_id=self.runner_id, iteration=iteration, evaluations=rows,
-                    optimizer_state=optimizer.state_dict(), objective_state=objective.state_dict(),
-                    job_updates=updates, keep_checkpoints=self.settings.keep_checkpoints,
-                    lease_s=self.settings.lease_s)
-            if not written:
-                log.warning("runner %s lost job %s; another runner continues it", self.runner_id, job_id)
-                return
-            state.commit(updates)
-            state.last_incumbent = incumbent_value
-            if self.on_iteration is not None:
-                self.on_iteration({"job_id": job_id, "iteration": iteration, "progress": state.progress(budget),
-                                   "best": {"params": state.best_params, "value": state.best_value,
-                                            "iteration": state.best_iteration}})
-            state.last_error = next((r["error"] for r in reversed(rows) if r["error"]), state.last_error)
+        updates = progress.updates(rows, time.monotonic() - started, optimizer, index, metadata)
+        finite = values[np.isfinite(values)]
+        stats: dict[str, Any] = {"popsize": len(rows), "failed": sum(r["status"] == "failed" for r in rows)}
+        stats.update(dict(getattr(optimizer, "stats", None) or {}))
+        if incumbent_error:
+            stats["incumbent_error"] = incumbent_error
+        iteration = {
+            "index": index, "evaluations": updates["evaluations"], "timesteps": updates["timesteps"],
+            "best": float(finite.max()) if finite.size else None,
+            "mean": float(finite.mean()) if finite.size else None,
+            "std": float(finite.std()) if finite.size else None,
+            "incumbent": incumbent_value, "validation": validation_value,
+            "wall_s": time.monotonic() - started, "stats": stats,
+        }
+        with self.sessions() as session:
+            written = store.record_iteration(
+                session, job_id=job_id, runner_id=self.runner_id, iteration=iteration, evaluations=rows,
+                optimizer_state=optimizer.state_dict(), objective_state=objective.state_dict(),
+                job_updates=updates, keep_checkpoints=self.settings.keep_checkpoints, lease_s=self.settings.lease_s)
+        if not written:
+            log.warning("runner %s lost job %s; another runner continues it", self.runner_id, job_id)
+            return False
+        progress.apply(updates, incumbent=incumbent_value,
+                       error=next((r["error"] for r in reversed(rows) if r["error"]), None))
+        if self.on_iteration is not None:
+            self.on_iteration({"job_id": job_id, "iteration": iteration, "progress": progress.public(spec.budget),
+                               "best": {"params": progress.best_params, "value": progress.best_value,
+                                        "iteration": progress.best_iteration}})
+        return True
+
+
+class _Scenarios:
+    """The PEGASUS seeds of a job: training set per iteration (fixed or resampled) and validation set."""
+
+    def __init__(self, spec: JobSpec) -> None:
+        self.seed, self.count, self.resample = spec.seed, spec.pegasus.scenarios, spec.pegasus.resample
+        self.fixed = training_seeds(self.seed, self.count)
+        self.validation = validation_seeds(self.seed, spec.pegasus.validation)
+
+    def training(self, index: int) -> list[int]:
+        """The training seeds of iteration ``index``."""
+        return training_seeds(self.seed, self.count, index) if self.resample else self.fixed
 
 
 def _evaluation_row(index: int, x: np.ndarray, outcome: Any, seeds: list[int]) -> tuple[dict[str, Any], list]:
@@ -298,46 +309,53 @@ def _incumbent_values(outcome: Any, n_train: int) -> tuple[float | None, float |
     return store.finite_or_none(train), store.finite_or_none(held), None
 
 
-class _JobProgress:
-    """The counters of a running job, mirrored from and written back to its row."""
+@dataclass
+class _Progress:
+    """A running job's counters, as last written to its row, and what the stop rules need."""
 
-    def __init__(self, **fields: Any) -> None:
-        self.__dict__.update(fields)
+    next_index: int
+    evaluations: int
+    failed: int
+    timesteps: int
+    elapsed_s: float
+    best_params: list[float] | None
+    best_value: float | None
+    best_iteration: int | None
+    last_incumbent: float | None = None
+    last_error: str | None = None
 
     @classmethod
-    def from_job(cls, job: Any, *, next_index: int) -> _JobProgress:
-        return cls(next_index=next_index, evaluations=job.evaluations, failed=job.failed_evaluations,
+    def of(cls, job: Any) -> _Progress:
+        """The counters of a job row (a fresh job, or one resumed from its checkpoint)."""
+        return cls(next_index=job.iterations, evaluations=job.evaluations, failed=job.failed_evaluations,
                    timesteps=job.timesteps, elapsed_s=job.elapsed_s, best_params=job.best_params,
-                   best_value=job.best_value, best_iteration=job.best_iteration, best_metadata=job.best_metadata,
-                   last_incumbent=None, last_error=None, pending={})
+                   best_value=job.best_value, best_iteration=job.best_iteration)
 
-    def advance(self, rows: list[dict[str, Any]], failed: int, wall_s: float) -> None:
-        """Count one iteration (in the pending values, committed by :meth:`commit`)."""
-        self.pending = {
-            "evaluations": self.evaluations + len(rows), "failed": self.failed + failed,
+    def updates(self, rows: list[dict[str, Any]], wall_s: float, optimizer: Any, index: int,
+                metadata: dict[str, Any]) -> dict[str, Any]:
+        """The job row after iteration ``index``: counters and, if the optimizer found a better candidate, best."""
+        updates = {
+            "iterations": index + 1, "evaluations": self.evaluations + len(rows),
+            "failed_evaluations": self.failed + sum(r["status"] == "failed" for r in rows),
             "timesteps": self.timesteps + sum(int(r["steps"]) for r in rows if r["status"] == "ok"),
             "elapsed_s": self.elapsed_s + wall_s,
         }
-        self.evaluations, self.timesteps = self.pending["evaluations"], self.pending["timesteps"]
-
-    def job_updates(self, optimizer: Any, index: int, metadata: dict[str, Any]) -> dict[str, Any]:
-        """The job row's new counters and, if the optimizer found a better candidate, the new best."""
-        updates = {"iterations": index + 1, "evaluations": self.pending["evaluations"],
-                   "failed_evaluations": self.pending["failed"], "timesteps": self.pending["timesteps"],
-                   "elapsed_s": self.pending["elapsed_s"]}
         params, value = optimizer.best
         if params is not None and math.isfinite(value) and (self.best_value is None or value > self.best_value):
             updates.update(best_params=[float(v) for v in params], best_value=float(value), best_iteration=index,
                            best_metadata=metadata)
         return updates
 
-    def commit(self, updates: dict[str, Any]) -> None:
-        """Adopt the values written to the database."""
-        self.next_index = updates["iterations"]
-        self.failed, self.elapsed_s = updates["failed_evaluations"], updates["elapsed_s"]
-        for key in ("best_params", "best_value", "best_iteration", "best_metadata"):
-            if key in updates:
-                setattr(self, key, updates[key])
+    def apply(self, updates: dict[str, Any], *, incumbent: float | None, error: str | None) -> None:
+        """Adopt what was written for an iteration."""
+        self.next_index, self.evaluations = updates["iterations"], updates["evaluations"]
+        self.failed, self.timesteps, self.elapsed_s = (updates["failed_evaluations"], updates["timesteps"],
+                                                       updates["elapsed_s"])
+        if "best_value" in updates:
+            self.best_params, self.best_value = updates["best_params"], updates["best_value"]
+            self.best_iteration = updates["best_iteration"]
+        self.last_incumbent = incumbent
+        self.last_error = error or self.last_error
 
     def stop_reason(self, budget: Any, optimizer: Any, eval_cap: int) -> dict[str, Any] | None:
         """Which limit is reached before the next iteration (None: go on)."""
@@ -358,11 +376,6 @@ class _JobProgress:
             reached.update({f"optimizer:{k}": v for k, v in optimizer.stop_reasons().items()})
         return store.jsonable(reached) or None
 
-    def progress(self, budget: Any) -> dict[str, Any]:
-        """Iterations, evaluations, timesteps and the fraction of the budget used."""
-        return progress_dict(iterations=self.next_index, evaluations=self.evaluations, timesteps=self.timesteps,
-                             elapsed_s=self.elapsed_s, failed=self.failed, budget=budget.model_dump())
-
     def failure_error(self, settings: Settings) -> str | None:
         """The job's error once too many evaluations failed (None: go on)."""
         if self.evaluations < settings.min_evaluations_before_failing:
@@ -373,6 +386,11 @@ class _JobProgress:
         return (f"{self.failed} of {self.evaluations} evaluations failed ({share:.0%}, more than the allowed "
                 f"{settings.max_failed_fraction:.0%}, POLSEARCH_MAX_FAILED_FRACTION); last error: "
                 f"{self.last_error or 'see the evaluations'}")
+
+    def public(self, budget: Any) -> dict[str, Any]:
+        """Iterations, evaluations, timesteps and the fraction of the budget used (as the API shows them)."""
+        return progress_dict(iterations=self.next_index, evaluations=self.evaluations, timesteps=self.timesteps,
+                             elapsed_s=self.elapsed_s, failed=self.failed, budget=budget.model_dump())
 
 
 # -- entry points ----------------------------------------------------------------------

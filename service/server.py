@@ -32,13 +32,18 @@ def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, workers: int | Non
     registry = registry_for(settings)
     pool = make_pool(backend, workers if workers is not None else settings.workers, settings.eval_timeout_s)
     runner = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry)
+    # POST /v1/evaluate runs in a pool of its own: an objective that crashes or hangs
+    # must not take the API down, and it need not wait for the runner's batch.
+    evaluate_pool = make_pool(backend, 1, settings.eval_timeout_s)
     thread = threading.Thread(target=runner.run_forever, name="job-runner", daemon=True)
     thread.start()
     try:
-        uvicorn.run(create_app(settings=settings, engine=engine, registry=registry), host=host, port=port,
-                    log_level="info")
+        app = create_app(settings=settings, engine=engine, registry=registry, evaluate_pool=evaluate_pool)
+        uvicorn.run(app, host=host, port=port, log_level="info")
     finally:
         runner.stop.set()
         thread.join(_RUNNER_STOP_WAIT_S)
-        pool.close()
+        pool.close()  # a batch still running fails; the runner then gives its job back
+        thread.join(_RUNNER_STOP_WAIT_S)
+        evaluate_pool.close()
         engine.dispose()

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import importlib.util
-import math
 
 import httpx
 import pytest
@@ -244,4 +243,8 @@ def test_catalogues_and_evaluate(client):
     assert nan["value"] is None and nan["scenarios"][0]["return"] is None
     raised = client.post("/v1/evaluate", json={"objective": {"name": "flaky"}, "params": [2.0, 0.0, 0.0]})
     assert raised.status_code == 422 and "flaky objective refuses" in raised.text
-    assert not math.isnan(client.get("/healthz").json().get("schema_revision") and 0.0)
+    killed = client.post("/v1/evaluate", json={"objective": {"name": "flaky", "params": {"kill_above": 1.0}},
+                                               "params": [0.0, 0.0, 2.0]})
+    assert killed.status_code == 422 and "worker process died" in killed.text
+    health = client.get("/healthz").json()
+    assert health["status"] == "ok" and health["schema_revision"]
