@@ -8,6 +8,7 @@ database of ``tests/conftest.py`` (SQLite file, PostgreSQL schema), so
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import socket
@@ -18,6 +19,8 @@ from pathlib import Path
 
 import httpx
 import pytest
+
+from service.progress import ProgressBar
 
 ROOT = Path(__file__).resolve().parents[1]
 _SCRIPT = Path(sys.executable).with_name("polsearch")  # the installed console script
@@ -197,3 +200,29 @@ def test_run_example_in_process() -> None:
     assert len(best["params"]) == spec["objective"]["params"]["dimension"]
     assert best["value"] > -1e-3  # CMA-ES solves the sphere within the example's budget
     assert "succeeded" in result.stderr.strip().splitlines()[-1]
+
+
+def test_worker_option_errors_are_one_line() -> None:
+    _assert_one_line_error(polsearch("worker", "--ray-address", "auto"), 2, "--ray-address needs --backend ray")
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        _assert_one_line_error(polsearch("worker", "--backend", "ray"), 2, "ray", "polsearch[ray]")
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_progress_bar_redraws_one_line_on_a_terminal() -> None:
+    stream = _Terminal()
+    bar = ProgressBar({"max_evaluations": 100}, stream=stream, width=10)
+    bar.update({"iterations": 1, "evaluations": 10, "fraction": 0.1}, -5.0, "running")
+    bar.update({"iterations": 5, "evaluations": 50, "fraction": 0.5}, -0.25, "running")
+    bar.update({"iterations": 10, "evaluations": 100, "fraction": 1.0}, -0.125, "succeeded", final=True)
+    text = stream.getvalue()
+    assert text.count("\n") == 1 and text.endswith("\n") and text.count("\r") == 3
+    last = text.rsplit("\r", 1)[1]
+    assert last.startswith("[##########] 100% | iter 10 | evals 100/100 | best -0.125")
+    assert "succeeded" in last
