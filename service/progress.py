@@ -45,7 +45,7 @@ class ProgressBar:
 
     def __init__(self, budget: dict[str, Any] | None = None, *, stream: TextIO | None = None,
                  width: int = 24, min_interval_s: float = 2.0) -> None:
-        self.budget = budget or {}
+        self.budget = budget if isinstance(budget, dict) else {}
         self.stream = stream if stream is not None else sys.stderr
         self.width = width
         self.min_interval_s = min_interval_s
