@@ -401,6 +401,7 @@ def registry_for(settings: Settings) -> ObjectiveRegistry:
 
 def work(workers: int | None, backend: str = "local", *, settings: Settings | None = None) -> None:
     """Run a job runner with its own pool until interrupted (``polsearch worker``); blocking."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     settings = settings or get_settings()
     engine = prepare(settings)
     registry = registry_for(settings)

@@ -6,7 +6,8 @@ a 2-process pool, its own database, the test objectives of
 ``tests/service_objectives.py`` registered through ``POLSEARCH_PLUGINS``.
 It has ``.url``, ``.database_url``, ``.kill()`` (SIGKILL to the whole
 process group), ``.stop()`` and ``.log()``. ``start_server(database_url,
-tmp_dir, **env)`` starts more of them.
+tmp_dir, **env)`` starts more of them, ``start_worker(...)`` a
+``service.runner.work`` process (runner and pool without the API).
 
 PostgreSQL: database ``test`` at 127.0.0.1:5432 (``POLSEARCH_TEST_POSTGRES_URL``
 overrides); each module gets a fresh schema that is dropped afterwards.
@@ -92,28 +93,58 @@ def make_database(kind: str, tmp: Path) -> Iterator[str]:
             yield url
 
 
-class LiveServer:
-    """A ``serve()`` subprocess (its own process group) on a free port."""
+def service_env(database_url: str, **extra: str) -> dict[str, str]:
+    """The environment of a service subprocess: no inherited POLSEARCH_* settings, test plugins, fast polling."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("POLSEARCH_")}
+    env.update(POLSEARCH_DATABASE_URL=database_url, POLSEARCH_AUTO_MIGRATE="true", POLSEARCH_PLUGINS=TEST_PLUGINS,
+               POLSEARCH_HEARTBEAT_S="1", POLSEARCH_POLL_S="0.1", PYTHONPATH=str(ROOT))
+    env.update(extra)
+    return env
 
-    def __init__(self, database_url: str, tmp: Path, env: dict[str, str]) -> None:
+
+class ServiceProcess:
+    """A service subprocess in its own process group (so that a kill takes its pool workers too)."""
+
+    def __init__(self, code: str, database_url: str, log_path: Path, env: dict[str, str]) -> None:
         self.database_url = database_url
-        self.port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.log_path = tmp / f"serve-{self.port}.log"
-        full_env = {k: v for k, v in os.environ.items() if not k.startswith("POLSEARCH_")}
-        full_env.update(POLSEARCH_DATABASE_URL=database_url, POLSEARCH_AUTO_MIGRATE="true",
-                        POLSEARCH_PLUGINS=TEST_PLUGINS, POLSEARCH_HEARTBEAT_S="1", POLSEARCH_POLL_S="0.1",
-                        PYTHONPATH=str(ROOT))
-        full_env.update(env)
-        code = f"from service.server import serve; serve('127.0.0.1', {self.port}, 2)"
-        with open(self.log_path, "wb") as log:
-            self.process = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=full_env, stdout=log,
+        self.log_path = log_path
+        with open(log_path, "wb") as log:
+            self.process = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT,
+                                            env=service_env(database_url, **env), stdout=log,
                                             stderr=subprocess.STDOUT, start_new_session=True)
-        self._wait_ready()
 
     def log(self) -> str:
-        """What the server printed so far."""
+        """What the process printed so far."""
         return self.log_path.read_text(errors="replace")
+
+    def kill(self) -> None:
+        """SIGKILL the process and its worker processes at once (a crash), and reap it."""
+        try:
+            os.killpg(self.process.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        self.process.wait(timeout=30)
+
+    def stop(self) -> None:
+        """Shut down as Ctrl-C would; kill what is left if it does not exit in time."""
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                pass
+        self.kill()
+
+
+class LiveServer(ServiceProcess):
+    """``serve()`` (API, runner, 2-process pool) on a free port of 127.0.0.1; ready when /healthz answers."""
+
+    def __init__(self, database_url: str, tmp: Path, env: dict[str, str]) -> None:
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        super().__init__(f"from service.server import serve; serve('127.0.0.1', {self.port}, 2)", database_url,
+                         tmp / f"serve-{self.port}.log", env)
+        self._wait_ready()
 
     def _wait_ready(self, timeout_s: float = 90.0) -> None:
         deadline = time.monotonic() + timeout_s
@@ -129,23 +160,11 @@ class LiveServer:
         self.kill()
         raise RuntimeError(f"server did not answer within {timeout_s} s:\n{self.log()}")
 
-    def kill(self) -> None:
-        """SIGKILL the server and its worker processes at once (a crash), and reap it."""
-        try:
-            os.killpg(self.process.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        self.process.wait(timeout=30)
 
-    def stop(self) -> None:
-        """Shut the server down as Ctrl-C would; kill it if it does not exit in time."""
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGINT)
-            try:
-                self.process.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                pass
-        self.kill()
+def start_worker(database_url: str, tmp: Path, **env: str) -> ServiceProcess:
+    """``service.runner.work(2)`` (runner and pool, no API) on ``database_url``."""
+    return ServiceProcess("from service.runner import work; work(2)", database_url,
+                          tmp / f"worker-{uuid.uuid4().hex[:6]}.log", env)
 
 
 def start_server(database_url: str, tmp: Path, **env: str) -> LiveServer:

@@ -8,7 +8,10 @@ import time
 import httpx
 import pytest
 
-from tests.conftest import DATABASES, make_database, start_server
+from service import store
+from service.db import make_engine, session_factory, upgrade
+from service.spec import JobSpec
+from tests.conftest import DATABASES, make_database, start_server, start_worker
 from tests.service_helpers import all_pages, curve_without_timing, wait_for
 
 ITERATIONS = 14
@@ -66,3 +69,42 @@ def test_kill_minus_nine_mid_job_resumes_to_the_uninterrupted_result(kind, tmp_p
                 assert rows == evaluation_rows(client, reference_id)
         finally:
             second.stop()
+
+
+def test_kill_minus_nine_of_a_worker_process_then_serve_finishes_its_job(tmp_path):
+    """``service.runner.work`` (runner + pool, no API) dies mid-job; a server's runner takes over at once."""
+    spec = JobSpec.model_validate({**SPEC, "name": "worker-resume"})
+    with make_database("postgresql", tmp_path) as url:
+        upgrade(url)
+        engine = make_engine(url)
+        sessions = session_factory(engine)
+        with sessions() as session:
+            job_id = store.create_job(session, name="worker-resume", spec=spec.model_dump(mode="json")).id
+        worker = start_worker(url, tmp_path)
+        try:
+            deadline = time.monotonic() + 60
+            kill_after = random.Random().randint(1, ITERATIONS - 4)
+            while True:
+                with sessions() as session:
+                    if store.get_job(session, job_id=job_id).iterations >= kill_after:
+                        break
+                assert time.monotonic() < deadline, worker.log()
+                time.sleep(0.05)
+        finally:
+            worker.kill()
+        assert f"took job {job_id}" in worker.log()
+        engine.dispose()
+
+        server = start_server(url, tmp_path)
+        try:
+            with httpx.Client(base_url=server.url, timeout=30) as client:
+                resumed = wait_for(client, job_id, timeout_s=120)
+                reference = wait_for(client, client.post("/v1/jobs", json=SPEC).raise_for_status().json()["id"],
+                                     timeout_s=120)
+                assert resumed["state"] == reference["state"] == "succeeded"
+                assert resumed["best"] == reference["best"]
+                assert curve_without_timing(all_pages(client, f"/v1/jobs/{job_id}/iterations")) == \
+                    curve_without_timing(all_pages(client, f"/v1/jobs/{reference['id']}/iterations"))
+                assert evaluation_rows(client, job_id) == evaluation_rows(client, reference["id"])
+        finally:
+            server.stop()
