@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import warnings
+
 import pytest
-from fastapi.testclient import TestClient
 
 from service.app import create_app
 from service.config import Settings
 from service.db import prepare
 from service.runner import registry_for
+
+with warnings.catch_warnings():  # starlette warns about its httpx dependency; nothing to act on here
+    warnings.simplefilter("ignore")
+    from fastapi.testclient import TestClient
 
 JOB = {"algorithm": {"name": "cem"}, "objective": {"name": "sphere", "params": {"dimension": 2}},
        "budget": {"max_iterations": 1}}

@@ -108,3 +108,29 @@ def test_kill_minus_nine_of_a_worker_process_then_serve_finishes_its_job(tmp_pat
                 assert evaluation_rows(client, job_id) == evaluation_rows(client, reference["id"])
         finally:
             server.stop()
+
+
+def test_graceful_shutdown_gives_the_job_back_and_the_next_start_finishes_it(tmp_path):
+    with make_database("sqlite", tmp_path) as url:
+        server = start_server(url, tmp_path)
+        try:
+            with httpx.Client(base_url=server.url, timeout=30) as client:
+                job_id = client.post("/v1/jobs", json=SPEC).raise_for_status().json()["id"]
+                wait_for(client, job_id, until=lambda j: j["progress"]["iterations"] >= 2)
+        finally:
+            server.stop()  # SIGINT, as Ctrl-C
+        assert server.process.returncode == 0, server.log()
+        engine = make_engine(url)
+        with session_factory(engine)() as session:
+            job = store.get_job(session, job_id=job_id)
+            assert (job.state, job.runner_id) == ("queued", None)
+            assert 2 <= job.iterations < ITERATIONS and job.failed_evaluations == 0
+        engine.dispose()
+        again = start_server(url, tmp_path)
+        try:
+            with httpx.Client(base_url=again.url, timeout=30) as client:
+                job = wait_for(client, job_id, timeout_s=120)
+                assert job["state"] == "succeeded" and job["progress"]["failed_evaluations"] == 0
+                assert len(evaluation_rows(client, job_id)) == ITERATIONS * 6
+        finally:
+            again.stop()
