@@ -2,6 +2,7 @@
 
     python bench/trpo.py                                  # both tasks, 1M steps each, seed 0
     python bench/trpo.py --env Hopper-v5 --timesteps 200000 --seeds 0 1
+    python bench/trpo.py --env hover --timesteps 300000    # the 12 hover gains (policies.hover)
 
 Prints, per iteration, the timesteps so far, the mean return of the batch's
 complete episodes (stochastic policy), the accepted KL, the entropy, the
@@ -29,6 +30,13 @@ script prints them only as the reference point they are:
   for hundreds of iterations) than the default here; the matching number
   printed below is "average over all training episodes". These setup details
   are quoted from memory and should be checked against the paper.
+
+``--env hover`` tunes the 12 gains of ``policies.hover.LinearHoverController``
+(the structure CMA-ES tunes) with TRPO, Gaussian exploration noise on the
+sticks, on ``helicopter-hover`` episodes of ``--hover-duration`` seconds, and
+prints the held-out return (``--eval-episodes`` validation scenarios, through
+the ``helicopter-hover`` objective) of the default gains and of TRPO's gains.
+No published figure exists for this task.
 """
 
 from __future__ import annotations
@@ -45,7 +53,7 @@ import numpy as np
 sys.path[0] = str(pathlib.Path(__file__).resolve().parents[1])
 
 from optimizers.trpo import TRPO  # noqa: E402
-from policies.mlp import BoundGaussianPolicy, GaussianMLP  # noqa: E402
+from policies.mlp import BoundGaussianPolicy, GaussianMLP, gaussian_hover_policy  # noqa: E402
 from simulators.locomotion import get_env, max_episode_steps  # noqa: E402
 from simulators.rollout import collect_trajectories, run_episode  # noqa: E402
 
@@ -95,6 +103,42 @@ def run(env_id: str, seed: int, args: argparse.Namespace) -> dict[str, float]:
             "wall_s": time.perf_counter() - start, "steps_per_s": opt.timesteps / (time.perf_counter() - start)}
 
 
+def run_hover(seed: int, args: argparse.Namespace) -> dict[str, float]:
+    """TRPO on the hover gains; prints the curve and the held-out return of default and tuned gains."""
+    from simulators.hover_objective import HelicopterHover  # JSBSim only for this task
+
+    objective = HelicopterHover(duration_s=args.hover_duration)
+    env = objective.env()
+    policy = gaussian_hover_policy(init_log_std=float(np.log(args.hover_std)))
+    opt = TRPO(policy, seed=seed, batch_timesteps=args.batch, max_kl=args.max_kl, gamma=args.gamma,
+               gae_lambda=args.gae_lambda, baseline=args.baseline)
+    validation = [2_000_000 + i for i in range(args.eval_episodes)]
+
+    def held_out(gains: np.ndarray) -> float:
+        return float(np.mean([objective.evaluate(gains, s).value for s in validation]))
+
+    default = held_out(opt.mean)
+    print(f"\n== hover seed {seed}: {args.timesteps} steps, batch {args.batch}, {args.hover_duration} s episodes, "
+          f"stick noise std {args.hover_std}, gamma {args.gamma}; held-out return of the default gains {default:.2f}")
+    print(f"{'iter':>4} {'steps':>8} {'batch_ret':>9} {'kl':>7} {'entropy':>7} {'held_out':>8} {'wall_s':>7}")
+    start = time.perf_counter()
+    while opt.timesteps < args.timesteps:
+        request = opt.ask()
+        trajectories = []
+        for seeds, rng, steps in request.streams():
+            trajectories += collect_trajectories(env, request.bind(policy), seeds, rng=rng, timesteps=steps)
+        s = opt.tell(request, trajectories)
+        det = held_out(opt.mean) if s["iteration"] % args.eval_every == 0 else float("nan")
+        ret = float("nan") if s["mean_return"] is None else s["mean_return"]
+        print(f"{s['iteration']:>4} {s['timesteps']:>8} {ret:>9.2f} {s['kl']:>7.4f} {s['entropy']:>7.3f} "
+              f"{det:>8.2f} {time.perf_counter() - start:>7.1f}", flush=True)
+    final = held_out(opt.mean)
+    print(f"hover: held-out return default gains {default:.2f}, TRPO gains {final:.2f} "
+          f"(change {final - default:+.2f}); gains {np.round(opt.mean, 3).tolist()}")
+    return {"final": final, "default": default, "wall_s": time.perf_counter() - start,
+            "steps_per_s": opt.timesteps / (time.perf_counter() - start)}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--env", nargs="+", default=["Swimmer-v5", "Hopper-v5"])
@@ -109,14 +153,21 @@ def main() -> None:
     parser.add_argument("--normalize-observations", action="store_true")
     parser.add_argument("--eval-every", type=int, default=10, help="iterations between deterministic evaluations")
     parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--hover-duration", type=float, default=10.0, help="hover episode length (s)")
+    parser.add_argument("--hover-std", type=float, default=0.05, help="initial stick noise std (hover)")
     args = parser.parse_args()
 
     summary = []
     for env_id in args.env:
         for seed in args.seeds:
-            summary.append((env_id, seed, run(env_id, seed, args)))
+            result = run_hover(seed, args) if env_id == "hover" else run(env_id, seed, args)
+            summary.append((env_id, seed, result))
     print(f"\n{'env':<12} {'seed':>4} {'final det.':>10} {'avg train':>10} {'steps/s':>8}  published TRPO")
     for env_id, seed, r in summary:
+        if env_id == "hover":
+            print(f"{env_id:<12} {seed:>4} {r['final']:>10.2f} {'-':>10} {r['steps_per_s']:>8.0f}  "
+                  f"none (held-out return of the default gains: {r['default']:.2f})")
+            continue
         source, mean, std = PUBLISHED.get(env_id, ("(none)", float("nan"), float("nan")))
         print(f"{env_id:<12} {seed:>4} {r['final']:>10.1f} {r['average']:>10.1f} {r['steps_per_s']:>8.0f}  "
               f"{mean:.1f} +- {std:.1f} ({source}; ratio avg/published {r['average'] / mean:.2f})")
