@@ -54,7 +54,9 @@ class HoverEnv(gymnasium.Env):
     wind condition in the process. Actions are stick offsets from that trim; the
     task is to stay at the target point, at the trim attitude, with gentle
     control. Every episode uses a fresh JSBSim instance, so a scenario seed and
-    a policy give a bit-identical return in any process.
+    a policy give a bit-identical return in any process. :meth:`rollout` runs a
+    whole episode in a tight loop (same dynamics, reward and termination as
+    :meth:`step`) for objectives that need speed.
 
     ## Action Space
     ``Box(-1, 1, (4,), float64)``: offsets from the trim sticks. The command
@@ -121,7 +123,8 @@ class HoverEnv(gymnasium.Env):
     | ``height_m``           | 22.86    | hover height above ground (75 ft)                     |
     | ``wind_mps``           | 5.144    | steady wind speed (10 kt)                             |
     | ``wind_dir_deg``       | None     | direction the wind blows from; None: random per seed  |
-    | ``turbulence``         | "light"  | none, light, moderate or severe (MIL-F-8785C)         |
+    | ``turbulence``         | "light"  | none, light, moderate, severe: MIL-F-8785C with a     |
+    |                        |          | 20-ft wind of 15, 30, 45 kt (JSBSim ``turb-type`` 3)  |
     | ``sensor_noise``       | 0.0      | multiple of the nominal sensor noise                  |
     | ``actuator_delay``     | 0        | steps between an action and its effect                |
     | ``initial_noise``      | 1.0      | multiple of the initial-state perturbation            |
@@ -156,7 +159,8 @@ class HoverEnv(gymnasium.Env):
         if height_m <= min_height_m:
             raise ValueError(f"height_m must be above min_height_m={min_height_m}, got {height_m!r}")
         _check_nonnegative("wind_mps", wind_mps)
-        if wind_dir_deg is not None and not math.isfinite(wind_dir_deg):
+        if wind_dir_deg is not None and (isinstance(wind_dir_deg, bool) or not isinstance(
+                wind_dir_deg, (int, float, np.number)) or not math.isfinite(wind_dir_deg)):
             raise ValueError(f"wind_dir_deg must be a finite number or None, got {wind_dir_deg!r}")
         if turbulence not in TURBULENCE:
             raise ValueError(f"turbulence must be one of {', '.join(TURBULENCE)}, got {turbulence!r}")

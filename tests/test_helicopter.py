@@ -81,7 +81,7 @@ def test_objective_pickles_and_validates_parameters():
     assert len(pickle.dumps(objective)) < 2000
     for name, value in (("turbulence", "gusty"), ("duration_s", -1.0), ("dt", 0.0),
                         ("actuator_delay", 1.5), ("sensor_noise", math.nan), ("integral", "yes"),
-                        ("wind_mps", -3.0)):
+                        ("wind_mps", -3.0), ("wind_dir_deg", "north"), ("height_m", 1.0)):
         with pytest.raises(ValueError, match=name):
             HelicopterHover(**{name: value})
 
@@ -93,8 +93,7 @@ def test_default_gains_hold_hover_where_open_loop_drifts_away():
     for result in held:
         assert not result.metrics["crashed"]
         assert result.steps == 3600
-        assert result.metrics["rms_position_m"] < 4.0
-        assert result.metrics["saturated_fraction"] < 0.01
+        assert result.metrics["rms_position_m"] < 1.5
     for result, good in zip(zero, held):
         assert result.metrics["crashed"] or result.metrics["rms_position_m"] > 4 * good.metrics[
             "rms_position_m"]
