@@ -140,13 +140,17 @@ def build_objective(spec: ObjectiveSpec, registry: ObjectiveRegistry) -> Objecti
     except ValueError as exc:
         raise SpecError(("objective", "name"), str(exc)) from None
     try:
-        return registry.build(entry.name, dict(spec.params))
+        objective = registry.build(entry.name, dict(spec.params))
     except ParameterError as exc:
         raise SpecError(("objective", "params", exc.param), str(exc)) from None
     except (ValueError, TypeError) as exc:
         raise SpecError(_param_loc(("objective", "params"), spec.params, str(exc)), str(exc)) from None
     except Exception as exc:  # a plugin's factory may raise anything; the request still gets a 4xx
         raise SpecError(("objective", "params"), f"{type(exc).__name__}: {exc}") from None
+    if getattr(objective, "direction", "maximize") != "maximize":
+        raise SpecError(("objective", "name"), f"objective {spec.name!r} minimizes; the service maximizes returns, "
+                                               "so the objective must return -f instead")
+    return objective
 
 
 def build(spec: JobSpec, registry: ObjectiveRegistry, settings: Settings) -> BuiltJob:
@@ -207,8 +211,8 @@ def build_optimizer(spec: JobSpec, objective: Objective) -> Optimizer:
         if key not in allowed:
             raise SpecError(("algorithm", "params", key), optimizers.unknown_name_message(
                 f"parameter for {spec.algorithm.name}:", key, allowed))
-    x0 = np.asarray(spec.x0 if spec.x0 is not None else objective.x0, dtype=float)
     try:
+        x0 = np.asarray(spec.x0 if spec.x0 is not None else objective.x0, dtype=float)
         return optimizers.make(spec.algorithm.name, objective.dimension, x0, spec.seed, **params)
     except (ValueError, TypeError) as exc:
         message = str(exc)
