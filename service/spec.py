@@ -183,8 +183,8 @@ def build(spec: JobSpec, registry: ObjectiveRegistry, settings: Settings) -> Bui
         raise SpecError(("x0",), f"must have {dimension} entries (the objective's dimension), got {len(spec.x0)}")
     optimizer = build_optimizer(spec, objective)
     popsize = getattr(optimizer, "popsize", None)
-    if not isinstance(popsize, int):
-        popsize = len(optimizer.ask())
+    if not isinstance(popsize, int):  # ask a twin, so that the optimizer returned is untouched
+        popsize = len(build_optimizer(spec, objective).ask())
     if popsize > settings.max_population:
         raise SpecError(("algorithm", "params"), f"population of {popsize} exceeds the cap {settings.max_population}")
     if popsize * dimension > settings.max_population_x_dimension:
