@@ -217,6 +217,7 @@ class TRPO:
         self.history: list[dict[str, Any]] = []
         self._best_x: np.ndarray | None = None
         self._best_value = -math.inf
+        self._best_norm: tuple[np.ndarray, np.ndarray] | None = None
         self._pending: RolloutRequest | None = None
 
     def _check_x0(self, x0: Any) -> np.ndarray | None:
@@ -276,6 +277,11 @@ class TRPO:
             return None
         return self.obs_stats.mean.copy(), self.obs_stats.std.copy()
 
+    @property
+    def best_observation_normalization(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(mean, std)`` that go with ``best[0]`` (the normalization of that iteration), None when off."""
+        return None if self._best_norm is None else (self._best_norm[0].copy(), self._best_norm[1].copy())
+
     # -- ask / tell -----------------------------------------------------------------
     def ask(self) -> RolloutRequest:
         """The rollouts wanted under the current policy (the same request again until told)."""
@@ -318,6 +324,8 @@ class TRPO:
         if mean_return is not None and mean_return > self._best_value:
             self._best_value = mean_return
             self._best_x = self.policy.split(request.params)[0].copy()
+            if request.obs_mean is not None:
+                self._best_norm = (request.obs_mean.copy(), request.obs_std.copy())
         self.iteration += 1
         self.timesteps += int(obs.shape[0])
         self.episodes += len(returns)
@@ -434,6 +442,7 @@ class TRPO:
             "obs_stats": self.obs_stats.to_dict(),
             "best_x": None if self._best_x is None else self._best_x.tolist(),
             "best_value": self._best_value if math.isfinite(self._best_value) else None,
+            "best_norm": None if self._best_norm is None else [a.tolist() for a in self._best_norm],
             "pending": None if self._pending is None else self._pending.to_dict(),
             "history": [dict(h) for h in self.history],
         }
@@ -452,6 +461,8 @@ class TRPO:
         self.obs_stats = RunningStats.from_dict(state["obs_stats"])
         self._best_x = None if state["best_x"] is None else np.asarray(state["best_x"], dtype=float)
         self._best_value = -math.inf if state["best_value"] is None else float(state["best_value"])
+        self._best_norm = (None if state["best_norm"] is None
+                           else tuple(np.asarray(a, dtype=float) for a in state["best_norm"]))
         self._pending = None if state["pending"] is None else RolloutRequest.from_dict(state["pending"])
         self.history = [dict(h) for h in state["history"]]
 

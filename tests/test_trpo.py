@@ -263,6 +263,11 @@ def test_resume_through_json_is_exact(params):
     assert second.best[1] == full.best[1]
     np.testing.assert_array_equal(second.mean, full.mean)
     assert second.history == full.history
+    if params.get("normalize_observations"):
+        for a, b in zip(second.best_observation_normalization, full.best_observation_normalization):
+            np.testing.assert_array_equal(a, b)
+    else:
+        assert second.best_observation_normalization is None
 
 
 def test_tell_needs_the_pending_request():
