@@ -13,10 +13,14 @@ A *mean function* is any object with the :class:`MeanFunction` interface:
   with hand-written backpropagation and forward-mode products.
 - :class:`AffineInParamsMean`: any controller whose action is affine in its
   parameters for a fixed observation, ``u = c(obs) + Phi(obs) @ theta``
-  (e.g. ``policies.hover.LinearHoverController``, whose saturations act on
-  the observation only). Its Jacobian is the feature matrix ``Phi(obs)``.
+  (e.g. ``policies.hover.LinearHoverController``, whose error saturations act
+  on the observation only). Its Jacobian is the feature matrix ``Phi(obs)``.
+  :func:`gaussian_hover_policy` builds one over the hover controller's gains;
+  the controller's final clip of the sticks is left to the environment.
 
-Everything is numpy; no automatic differentiation.
+:class:`GaussianMLP` is the usual MLP policy; :class:`BoundGaussianPolicy`
+fixes the parameters (and an observation normalization) and acts on single
+observations, for rollouts. Everything is numpy; no automatic differentiation.
 """
 
 from __future__ import annotations
