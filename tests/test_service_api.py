@@ -184,6 +184,16 @@ BAD_JOBS = [
       "params": {"dimension": 1000}}}, ["body", "algorithm", "params"], "population x dimension"),
     ({"surprise": 1}, ["body", "surprise"], ""),
     ({"name": ""}, ["body", "name"], ""),
+    ({"name": "x" * 1000}, ["body", "name"], ""),
+    ({"algorithm": "cem"}, ["body", "algorithm"], ""),
+    ({"algorithm": {"name": "cem", "params": [1, 2]}}, ["body", "algorithm", "params"], ""),
+    ({"objective": {"name": "sphere", "params": None}}, ["body", "objective", "params"], ""),
+    ({"algorithm": {"name": "cem", "params": {"bounds": [[0, 0], [1, 1]]}}},
+     ["body", "algorithm", "params", "bounds"], "bounds"),
+    ({"x0": ["a", "b", "c", "d"]}, ["body", "x0", 0], ""),
+    ({"seed": 2**40}, ["body", "seed"], ""),
+    ({"budget": {"target": float("nan")}}, ["body", "budget", "target"], ""),
+    ({"pegasus": {"resample": "yes"}}, ["body", "pegasus", "resample"], ""),
 ]
 
 
@@ -204,8 +214,13 @@ def test_bad_input_is_a_4xx_naming_the_field_and_changes_nothing(client, live_se
     for raw in (b"{not json", b"[1, 2]", b"null", b""):
         response = client.post("/v1/jobs", content=raw, headers={"content-type": "application/json"})
         assert response.status_code == 422, (raw, response.text)
-    assert client.post("/v1/evaluate", json={"objective": {"name": "sphere", "params": {"dimension": 2}},
-                                             "params": [1.0]}).status_code == 422
+    sphere2 = {"name": "sphere", "params": {"dimension": 2}}
+    for bad, loc in (({"objective": sphere2, "params": [1.0]}, ["body", "params"]),
+                     ({"objective": sphere2, "params": [1.0, 2.0], "scenarios": [-1]}, ["body", "scenarios", 0]),
+                     ({"objective": sphere2, "params": [1.0, 2.0], "scenarios": list(range(101))}, ["body", "scenarios"]),
+                     ({"objective": {"name": "nope"}, "params": [1.0]}, ["body", "objective", "name"])):
+        response = client.post("/v1/evaluate", json=bad)
+        assert response.status_code == 422 and response.json()["detail"][0]["loc"][:len(loc)] == loc, response.text
     assert client.get("/v1/jobs", params={"state": "bogus"}).status_code == 422
     assert client.get("/v1/jobs", params={"limit": 0}).status_code == 422
     assert dump_database(live_server.database_url) == before
