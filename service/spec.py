@@ -140,6 +140,11 @@ def build_objective(spec: ObjectiveSpec, registry: ObjectiveRegistry) -> Objecti
     except ValueError as exc:
         raise SpecError(("objective", "name"), str(exc)) from None
     try:
+        entry.factory()
+    except Exception as exc:  # a missing or broken plugin module
+        raise SpecError(("objective", "name"), f"objective {entry.name!r} is registered but cannot be loaded: "
+                                               f"{type(exc).__name__}: {exc}") from None
+    try:
         objective = registry.build(entry.name, dict(spec.params))
     except ParameterError as exc:
         raise SpecError(("objective", "params", exc.param), str(exc)) from None
