@@ -35,6 +35,7 @@ from typing import Any, Callable
 
 import numpy as np
 from sqlalchemy import Engine
+from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
 from service import store
@@ -151,6 +152,9 @@ class JobRunner:
         heartbeat.start()
         try:
             self._run_job(job.id, heartbeat)
+        except OperationalError:  # the database is away: keep the job; its lease runs out and it resumes
+            log.exception("database error while running job %s", job.id)
+            raise
         except Exception as exc:  # a bug or a broken objective must fail the job, not the runner
             log.exception("job %s failed", job.id)
             with self.sessions() as session:
