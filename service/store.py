@@ -11,7 +11,7 @@ import datetime as dt
 import math
 from typing import Any, Sequence
 
-from sqlalchemy import delete, func, or_, select, update
+from sqlalchemy import delete, func, insert, or_, select, update
 from sqlalchemy.orm import Session
 
 from service.models import (FINISHED_STATES, CheckpointModel, EvaluationModel, IterationModel, JobModel, utcnow)
@@ -203,7 +203,9 @@ def record_iteration(session: Session, *, job_id: int, runner_id: str, iteration
         return False
     index = iteration["index"]
     session.add(IterationModel(job_id=job_id, created_at=utcnow(), **jsonable(iteration)))
-    session.add_all(EvaluationModel(job_id=job_id, iteration=index, **jsonable(row)) for row in evaluations)
+    if evaluations:  # one multi-row INSERT, not an ORM object per row
+        session.execute(insert(EvaluationModel), [{"job_id": job_id, "iteration": index, **jsonable(row)}
+                                                  for row in evaluations])
     session.add(CheckpointModel(job_id=job_id, iteration=index, optimizer_state=jsonable(optimizer_state),
                                 objective_state=jsonable(objective_state), created_at=utcnow()))
     session.flush()
