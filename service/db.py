@@ -111,8 +111,8 @@ def check_schema(engine: Engine) -> None:
 def prepare(settings: Settings | None = None) -> Engine:
     """An engine for the configured database with its schema at head (migrated or checked)."""
     settings = settings or get_settings()
-    if settings.migrate_at_start:
-        upgrade(settings.database_url)
     engine = make_engine(settings.database_url)
+    if settings.migrate_at_start and current_revision(engine) != head_revision():
+        upgrade(settings.database_url)
     check_schema(engine)
     return engine
