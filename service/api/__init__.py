@@ -3,6 +3,7 @@
 from fastapi import APIRouter
 
 from service.api import algorithms, evaluate, health, jobs, objectives
+from service.api import dashboard, replay
 
 router = APIRouter()
 router.include_router(health.router)
@@ -10,5 +11,7 @@ router.include_router(algorithms.router)
 router.include_router(objectives.router)
 router.include_router(jobs.router)
 router.include_router(evaluate.router)
+router.include_router(replay.router)
+router.include_router(dashboard.router)
 
 __all__ = ["router"]

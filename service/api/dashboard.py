@@ -1,0 +1,110 @@
+"""The dashboard: HTML pages at ``/``, their bundled assets, and the read-only data they poll.
+
+Pages (plain HTML, CSS and JavaScript from ``service/static``; no CDN, no build step):
+
+- ``/``                   jobs table, filter by state, live update
+- ``/jobs/{id}``          learning curve, progress, spec, best parameters, iterations, cancel
+- ``/jobs/{id}/flight``   hover flight of a helicopter job's best gains (``/v1/jobs/{id}/replay``)
+- ``/compare?ids=1,2``    learning curves of several jobs on one plot
+
+Data beyond the jobs API: ``GET /v1/dashboard/summary`` (job counts by state) and
+``GET /v1/jobs/{id}/curve?max_points=N`` (the learning curve downsampled on the server).
+"""
+
+from __future__ import annotations
+
+import mimetypes
+from pathlib import Path
+from typing import Any
+
+from fastapi import APIRouter, Query
+from fastapi.responses import FileResponse
+from pydantic import BaseModel
+
+from service import dashboard_queries, store
+from service.api.deps import JobIdDep, SessionDep
+
+STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
+DEFAULT_CURVE_POINTS = 1000
+MAX_CURVE_POINTS = 20_000
+_NO_CACHE = {"Cache-Control": "no-cache"}
+
+router = APIRouter()
+
+
+class Summary(BaseModel):
+    """How many jobs there are, in total and in each state."""
+
+    total: int
+    states: dict[str, int]
+
+
+class CurveSeries(BaseModel):
+    """One downsampled series: parallel lists, one entry per kept iteration."""
+
+    index: list[int]
+    evaluations: list[int]
+    elapsed_s: list[float]
+    value: list[float]
+
+
+class Curve(BaseModel):
+    """A job's learning curve with at most ``max_points`` points per series."""
+
+    job_id: int
+    iterations: int
+    max_points: int
+    series: dict[str, CurveSeries]
+
+
+@router.get("/v1/dashboard/summary", response_model=Summary, tags=["dashboard"])
+def summary(session: SessionDep) -> Summary:
+    """Job counts by state (for the filter of the jobs page)."""
+    counts = dashboard_queries.state_counts(session)
+    return Summary(total=sum(counts.values()), states=counts)
+
+
+@router.get("/v1/jobs/{job_id}/curve", response_model=Curve, tags=["dashboard"])
+def curve(job_id: JobIdDep, session: SessionDep,
+          max_points: int = Query(DEFAULT_CURVE_POINTS, ge=4, le=MAX_CURVE_POINTS,
+                                  description="most points per series (min-max bucketing above it)")) -> Curve:
+    """Best, mean, incumbent, validation and best-so-far against evaluations and wall time, downsampled."""
+    return Curve(**dashboard_queries.learning_curve(session, job_id=job_id, max_points=max_points))
+
+
+def _page(name: str) -> FileResponse:
+    return FileResponse(STATIC_DIR / name, media_type="text/html", headers=_NO_CACHE)
+
+
+@router.get("/", include_in_schema=False)
+def jobs_page() -> FileResponse:
+    """The jobs table."""
+    return _page("index.html")
+
+
+@router.get("/jobs/{job_id}", include_in_schema=False)
+def job_page(job_id: JobIdDep) -> FileResponse:
+    """One job: curve, progress, spec, best parameters, iterations."""
+    return _page("job.html")
+
+
+@router.get("/jobs/{job_id}/flight", include_in_schema=False)
+def flight_page(job_id: JobIdDep) -> FileResponse:
+    """The hover flight of a helicopter job's best controller."""
+    return _page("flight.html")
+
+
+@router.get("/compare", include_in_schema=False)
+def compare_page() -> FileResponse:
+    """Learning curves of several jobs on one plot."""
+    return _page("compare.html")
+
+
+@router.get("/static/{path:path}", include_in_schema=False)
+def static_file(path: str) -> Any:
+    """A bundled asset; nothing outside ``service/static`` is ever served."""
+    target = (STATIC_DIR / path).resolve()
+    if not target.is_relative_to(STATIC_DIR) or not target.is_file():
+        raise store.NotFound(f"no asset {path!r}")
+    media_type = mimetypes.guess_type(target.name)[0] or "application/octet-stream"
+    return FileResponse(target, media_type=media_type, headers=_NO_CACHE)

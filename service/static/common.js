@@ -1,0 +1,120 @@
+/* Shared helpers of the dashboard pages: API calls (with the API token), formatting, the header. */
+"use strict";
+
+const PS = (() => {
+  const TOKEN_KEY = "polsearch.apiToken";
+  const POLL_MS = 2000;
+
+  function token() { return localStorage.getItem(TOKEN_KEY) || ""; }
+
+  class ApiError extends Error {
+    constructor(status, detail) {
+      super(typeof detail === "string" ? detail : JSON.stringify(detail));
+      this.status = status;
+      this.detail = detail;
+    }
+  }
+
+  /** fetch() of an API path as JSON; mutating requests carry `Authorization: Bearer <token>` when one is set. */
+  async function api(path, {method = "GET", body} = {}) {
+    const headers = {Accept: "application/json"};
+    if (method !== "GET" && token()) headers.Authorization = `Bearer ${token()}`;
+    if (body !== undefined) headers["Content-Type"] = "application/json";
+    const response = await fetch(path, {method, headers, body: body === undefined ? undefined : JSON.stringify(body)});
+    const text = await response.text();
+    let data = null;
+    try { data = text ? JSON.parse(text) : null; } catch (_) { data = text; }
+    if (!response.ok) throw new ApiError(response.status, (data && data.detail) || text || response.statusText);
+    return data;
+  }
+
+  /** A readable message for a failed call (401 says where the token goes). */
+  function explain(error) {
+    if (error.status === 401) return "This server needs an API token: enter it in the header (top right) and try again.";
+    if (Array.isArray(error.detail)) return error.detail.map((d) => `${(d.loc || []).join(".")}: ${d.msg}`).join("\n");
+    return error.message || String(error);
+  }
+
+  function esc(text) {
+    return String(text ?? "").replace(/[&<>"']/g, (c) => ({"&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;"})[c]);
+  }
+
+  function num(value, digits = 4) {
+    if (value === null || value === undefined || !isFinite(value)) return "–";
+    const a = Math.abs(value);
+    if (a !== 0 && (a >= 1e6 || a < 1e-3)) return value.toExponential(digits - 1);
+    return String(Number(value.toPrecision(digits + 2)));
+  }
+
+  function duration(seconds) {
+    if (seconds === null || seconds === undefined || !isFinite(seconds)) return "–";
+    if (seconds < 60) return `${seconds.toFixed(seconds < 10 ? 1 : 0)} s`;
+    const s = Math.round(seconds), h = Math.floor(s / 3600), m = Math.floor((s % 3600) / 60);
+    return h ? `${h} h ${String(m).padStart(2, "0")} min` : `${m} min ${String(s % 60).padStart(2, "0")} s`;
+  }
+
+  function when(iso) {
+    if (!iso) return "–";
+    const d = new Date(iso);
+    return d.toLocaleString(undefined, {year: "numeric", month: "2-digit", day: "2-digit",
+                                        hour: "2-digit", minute: "2-digit", second: "2-digit"});
+  }
+
+  /** Wall-clock time since the job started (to its end when finished). */
+  function elapsed(job) {
+    if (!job.started_at) return null;
+    const end = job.finished_at ? new Date(job.finished_at) : new Date();
+    return Math.max(0, (end - new Date(job.started_at)) / 1000);
+  }
+
+  const FINISHED = ["succeeded", "failed", "cancelled"];
+  function finished(job) { return FINISHED.includes(job.state); }
+
+  function badge(state) { return `<span class="badge ${esc(state)}" data-state="${esc(state)}">${esc(state)}</span>`; }
+
+  function progressBar(fraction, wide = false) {
+    const cls = `progress${wide ? " wide" : ""}${fraction === null || fraction === undefined ? " indeterminate" : ""}`;
+    const pct = fraction === null || fraction === undefined ? 0 : Math.round(fraction * 1000) / 10;
+    return `<span class="${cls}" role="progressbar" aria-valuenow="${pct}" aria-valuemin="0" aria-valuemax="100"><span style="width:${pct}%"></span></span>`;
+  }
+
+  /** The header: navigation and the API token field (kept in localStorage). */
+  function header(active) {
+    const el = document.createElement("header");
+    el.innerHTML = `<a class="brand" href="/">polsearch</a>
+      <nav><a href="/" class="${active === "jobs" ? "active" : ""}">Jobs</a>
+           <a href="/compare" class="${active === "compare" ? "active" : ""}">Compare</a>
+           <a href="/docs">API</a></nav>
+      <label class="token">API token <input id="api-token" type="password" autocomplete="off" placeholder="for cancel"></label>`;
+    document.body.prepend(el);
+    const input = el.querySelector("#api-token");
+    input.value = token();
+    input.addEventListener("change", () => {
+      if (input.value) localStorage.setItem(TOKEN_KEY, input.value.trim()); else localStorage.removeItem(TOKEN_KEY);
+    });
+  }
+
+  /** Call `step` now and then every POLL_MS while it returns true (paused while the tab is hidden). */
+  function poll(step) {
+    let paused = false;
+    async function tick() {
+      if (document.hidden) { paused = true; return; }
+      let again = true;
+      try { again = await step(); } catch (error) { console.error(error); }
+      if (again) setTimeout(tick, POLL_MS);
+    }
+    document.addEventListener("visibilitychange", () => {
+      if (!document.hidden && paused) { paused = false; tick(); }
+    });
+    tick();
+  }
+
+  /** The job id in a path like /jobs/12 or /jobs/12/flight. */
+  function jobIdFromPath() {
+    const match = location.pathname.match(/\/jobs\/(\d+)/);
+    return match ? Number(match[1]) : null;
+  }
+
+  return {api, explain, esc, num, duration, when, elapsed, finished, badge, progressBar, header, poll,
+          jobIdFromPath, token};
+})();
