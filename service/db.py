@@ -16,6 +16,7 @@ overrides the choice either way.
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 from alembic import command
@@ -115,4 +116,6 @@ def prepare(settings: Settings | None = None) -> Engine:
     if settings.migrate_at_start and current_revision(engine) != head_revision():
         upgrade(settings.database_url)
     check_schema(engine)
+    # Alembic logs every schema look-up at INFO ("Context impl ..."); /healthz makes one per call.
+    logging.getLogger("alembic.runtime.migration").setLevel(logging.WARNING)
     return engine

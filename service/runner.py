@@ -398,6 +398,11 @@ class _Progress:
 
 
 # -- entry points ----------------------------------------------------------------------
+def configure_logging() -> None:
+    """INFO-level log lines with time and source on stderr (the service entry points)."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+
+
 def registry_for(settings: Settings) -> ObjectiveRegistry:
     """The objective registry of a service with these settings."""
     return ObjectiveRegistry(settings.plugin_entries())
@@ -405,7 +410,7 @@ def registry_for(settings: Settings) -> ObjectiveRegistry:
 
 def work(workers: int | None, backend: str = "local", *, settings: Settings | None = None) -> None:
     """Run a job runner with its own pool until interrupted (``polsearch worker``); blocking."""
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    configure_logging()
     settings = settings or get_settings()
     engine = prepare(settings)
     registry = registry_for(settings)

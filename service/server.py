@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import logging
 import threading
 
 import uvicorn
@@ -10,7 +9,7 @@ import uvicorn
 from service.app import create_app
 from service.config import Settings, get_settings
 from service.db import prepare
-from service.runner import JobRunner, make_pool, registry_for
+from service.runner import JobRunner, configure_logging, make_pool, registry_for
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8000
@@ -26,7 +25,7 @@ def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, workers: int | Non
     iteration, or gives the job back to the queue; it resumes from its
     checkpoint at the next start.
     """
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    configure_logging()
     settings = settings or get_settings()
     engine = prepare(settings)
     registry = registry_for(settings)

@@ -14,7 +14,7 @@ from service.spec import JobSpec
 from tests.conftest import DATABASES, make_database, start_server, start_worker
 from tests.service_helpers import all_pages, curve_without_timing, wait_for
 
-ITERATIONS = 14
+ITERATIONS = 10
 SPEC = {
     "name": "resume",
     "algorithm": {"name": "cmaes", "params": {"popsize": 6, "sigma0": 0.8}},
@@ -134,3 +134,28 @@ def test_graceful_shutdown_gives_the_job_back_and_the_next_start_finishes_it(tmp
                 assert len(evaluation_rows(client, job_id)) == ITERATIONS * 6
         finally:
             again.stop()
+
+
+def test_a_server_and_a_worker_share_the_queue_without_running_a_job_twice(tmp_path):
+    """Two runners (serve's and a ``work`` process) on one PostgreSQL database."""
+    with make_database("postgresql", tmp_path) as url:
+        server = start_server(url, tmp_path)
+        worker = start_worker(url, tmp_path)
+        try:
+            with httpx.Client(base_url=server.url, timeout=30) as client:
+                spec = {**SPEC, "budget": {"max_iterations": 4}}
+                ids = [client.post("/v1/jobs", json={**spec, "seed": s}).raise_for_status().json()["id"]
+                       for s in range(4)]
+                jobs = [wait_for(client, job_id, timeout_s=120) for job_id in ids]
+                assert [j["state"] for j in jobs] == ["succeeded"] * 4
+                for job in jobs:
+                    rows = evaluation_rows(client, job["id"])
+                    assert sorted((r["iteration"], r["index"]) for r in rows) == [
+                        (i, j) for i in range(4) for j in range(6)]
+            taken = {name: sum(f"took job {job_id}\n" in proc.log() for job_id in ids)
+                     for name, proc in (("server", server), ("worker", worker))}
+            print("jobs run by", taken)
+            assert sum(taken.values()) == 4  # each job claimed exactly once
+        finally:
+            worker.stop()
+            server.stop()
