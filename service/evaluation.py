@@ -55,13 +55,19 @@ def _draw(rng: np.random.Generator, count: int, bounds: tuple[int, int]) -> list
 
 
 def scenario_summary(results: Sequence[ScenarioResult]) -> dict:
-    """Per-scenario returns, total steps and the metrics averaged over scenarios."""
+    """Per-scenario returns, total steps, and metrics over scenarios.
+
+    A metric that is a number (or flag) in every scenario is averaged (a flag
+    becomes the share of scenarios where it was true); any other metric is kept
+    as the list of its per-scenario values.
+    """
     returns = [float(r.value) for r in results]
     metrics: dict = {}
     keys = {k for r in results for k in r.metrics}
     for key in sorted(keys):
         values = [r.metrics.get(key) for r in results]
-        numeric = [float(v) for v in values if isinstance(v, (int, float, np.integer, np.floating))]
-        if len(numeric) == len(values):
-            metrics[key] = float(np.mean(numeric))
+        if all(isinstance(v, (int, float, np.integer, np.floating)) for v in values):
+            metrics[key] = float(np.mean([float(v) for v in values]))
+        else:
+            metrics[key] = values
     return {"returns": returns, "steps": int(sum(int(r.steps) for r in results)), "metrics": metrics}

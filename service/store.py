@@ -43,7 +43,9 @@ def jsonable(value: Any) -> Any:
         return [jsonable(v) for v in value]
     if hasattr(value, "tolist"):  # numpy scalars and arrays
         return jsonable(value.tolist())
-    return value
+    if value is None or isinstance(value, (bool, int, str)):
+        return value
+    return str(value)  # an objective's odd metric must not break the iteration's transaction
 
 
 # -- jobs ------------------------------------------------------------------------------

@@ -86,6 +86,7 @@ def test_short_helicopter_hover_cmaes_job(client):
     rows = all_pages(client, f"/v1/jobs/{job['id']}/evaluations")
     assert all(r["status"] == "ok" and r["steps"] > 0 for r in rows)
     assert {"rms_position_m", "crashed"} <= set(rows[0]["metrics"])
+    assert 0.0 <= rows[0]["metrics"]["crashed"] <= 1.0  # share of the scenarios that crashed
     assert job["progress"]["timesteps"] == sum(r["steps"] for r in rows)
 
 
