@@ -33,7 +33,8 @@ class FlightLog:
             ``y`` (right), ``z`` (down); equal to the true error when ``sensor_noise`` is 0.
         track_m: the same error in the earth frame, keys ``north``, ``east``, ``down``
             (rotated with the true attitude): the top view plots east against north.
-        attitude_deg: Euler angles of the airframe, keys ``phi``, ``theta``, ``psi`` (deg).
+        attitude_deg: Euler angles of the airframe, keys ``phi``, ``theta``, ``psi`` (deg; ``psi``
+            wrapped to [-180, 180), 0 = north).
         controls: stick offsets from trim the controller commanded, keys ``collective``,
             ``elevator``, ``aileron``, ``rudder`` (normalized).
         trim: the scenario's trim: ``controls`` (sticks) and ``phi_deg``, ``theta_deg``, ``psi_deg``.
@@ -92,6 +93,7 @@ def record_flight(theta: Sequence[float], seed: int, *, env_params: dict[str, An
         env.close()
     error = np.array(observations)
     phi, theta_, psi = np.array(attitudes).T
+    psi = (psi + math.pi) % (2 * math.pi) - math.pi
     log = FlightLog(seed=int(seed), dt=env.dt, t=(np.arange(steps) * env.dt).tolist())
     log.position_error_m = {axis: error[:, i].tolist() for i, axis in enumerate("xyz")}
     log.track_m = dict(zip(("north", "east", "down"), (c.tolist() for c in body_to_ned(error, phi, theta_, psi))))

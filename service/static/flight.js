@@ -11,8 +11,8 @@
   $("back").href = `/jobs/${jobId}`;
   $("seed").value = params.get("seed") || "0";
 
-  function lines(keys, data, unit) {
-    return keys.map(([key, label]) => ({name: key, label: `${label} (${unit})`, x: log.t, y: data[key]}));
+  function lines(keys, data) {
+    return keys.map(([key, label]) => ({name: key, label, x: log.t, y: data[key]}));
   }
 
   function render() {
@@ -26,13 +26,13 @@
       ["gains", `best of iteration ${log.iteration}: ${PS.esc(log.params.map((v) => PS.num(v)).join(", "))}`],
     ];
     $("metrics").innerHTML = facts.map(([k, v]) => `<dt>${k}</dt><dd data-metric="${k}">${v}</dd>`).join("");
-    PSPlot.lines($("position"), {series: lines([["x", "x forward"], ["y", "y right"], ["z", "z down"]], log.position_error_m, "m"),
+    PSPlot.lines($("position"), {series: lines([["x", "x forward"], ["y", "y right"], ["z", "z down"]], log.position_error_m),
                                  xLabel: "time (s)", yLabel: "error (m)"});
-    PSPlot.lines($("attitude"), {series: lines([["phi", "roll φ"], ["theta", "pitch θ"], ["psi", "yaw ψ"]], log.attitude_deg, "deg"),
+    PSPlot.lines($("attitude"), {series: lines([["phi", "roll φ"], ["theta", "pitch θ"], ["psi", "heading ψ"]], log.attitude_deg),
                                  xLabel: "time (s)", yLabel: "angle (deg)"});
     PSPlot.lines($("controls"), {series: lines([["collective", "collective"], ["elevator", "longitudinal"],
-                                                ["aileron", "lateral"], ["rudder", "pedals"]], log.controls, "norm."),
-                                 xLabel: "time (s)", yLabel: "offset"});
+                                                ["aileron", "lateral"], ["rudder", "pedals"]], log.controls),
+                                 xLabel: "time (s)", yLabel: "offset (normalized stick)"});
     const track = log.track_m;
     const n = track.north.length;
     PSPlot.lines($("track"), {

@@ -135,13 +135,15 @@ const PSPlot = (() => {
     }
 
     const legend = svg("g", {class: "legend"}, root);
-    let lx = MARGIN.left + 8;
+    let lx = MARGIN.left + 8, ly = MARGIN.top + 4;
     for (const s of all) {
+      const text = s.label || s.name;
+      const itemWidth = 26 + 6.5 * text.length;
+      if (lx > MARGIN.left + 8 && lx + itemWidth > width - MARGIN.right) { lx = MARGIN.left + 8; ly += 15; }
       const item = svg("g", {class: hidden.has(s.name) ? "off" : "", "data-series": s.name}, legend);
-      svg("rect", {x: lx, y: MARGIN.top + 4, width: 14, height: 3, fill: s.color}, item);
-      const label = svg("text", {x: lx + 18, y: MARGIN.top + 9}, item);
-      label.textContent = s.label || s.name;
-      lx += 26 + 6.5 * (s.label || s.name).length;
+      svg("rect", {x: lx, y: ly, width: 14, height: 3, fill: s.color}, item);
+      svg("text", {x: lx + 18, y: ly + 5}, item).textContent = text;
+      lx += itemWidth;
       item.addEventListener("click", () => {
         if (hidden.has(s.name)) hidden.delete(s.name); else hidden.add(s.name);
         if (opts.onToggle) opts.onToggle([...hidden]);

@@ -1,0 +1,324 @@
+"""The dashboard in real headless Chromium (Playwright) against a live server, and its curve endpoint.
+
+The server runs with an API token, so the cancel button is tested without and
+with the token. Screenshots go to ``test-artifacts/``. Without Chromium or
+Playwright the browser tests are skipped with the reason, except when ``CI`` is
+set: there they fail.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import importlib.util
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+from typing import Iterator
+
+import httpx
+import numpy as np
+import pytest
+from sqlalchemy import insert
+
+from service.dashboard_queries import minmax_indices
+from service.db import make_engine, session_factory
+from service.models import IterationModel, JobModel
+from tests.conftest import ROOT, LiveServer, make_database, start_server
+from tests.service_helpers import all_pages, wait_for
+
+CHROMIUM = os.environ.get("POLSEARCH_TEST_CHROMIUM", "/usr/bin/chromium")
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+ARTIFACTS = ROOT / "test-artifacts"
+TOKEN = "dashboard-test-token"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+
+HOVER_JOB = {"name": "hover-dashboard", "algorithm": {"name": "cmaes", "params": {"popsize": 4, "sigma0": 0.05}},
+             "objective": {"name": "helicopter-hover", "params": {"duration_s": 1.0, "wind_mps": 3.0}},
+             "pegasus": {"scenarios": 1, "validation": 1}, "budget": {"max_iterations": 3}, "seed": 0}
+SLOW_JOB = {"name": "slow-to-cancel", "algorithm": {"name": "cem", "params": {"popsize": 4}},
+            "objective": {"name": "slow-sphere", "params": {"dimension": 3, "delay_s": 0.2}},
+            "pegasus": {"scenarios": 1}, "budget": {"max_evaluations": 100_000}, "seed": 1}
+FAKE_SPEC = {"name": "bulk", "algorithm": {"name": "cem", "params": {}},
+             "objective": {"name": "sphere", "params": {"dimension": 4}},
+             "pegasus": {"scenarios": 1, "validation": 1, "resample": False},
+             "budget": {"max_iterations": 10_000}, "seed": 0, "x0": None}
+
+
+def browser_unavailable() -> str | None:
+    """Why the browser tests cannot run (None when Playwright and Chromium are there)."""
+    if importlib.util.find_spec("playwright") is None:
+        return "the Python package playwright is not installed"
+    if not (Path(CHROMIUM).is_file() or shutil.which(CHROMIUM)):
+        return f"no Chromium at {CHROMIUM} (Debian package 'chromium')"
+    return None
+
+
+@pytest.fixture(scope="module")
+def database_url(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """SQLite only: the browser does not care which database is behind the API."""
+    with make_database("sqlite", tmp_path_factory.mktemp("sqlite")) as url:
+        yield url
+
+
+@pytest.fixture(scope="module")
+def server(database_url: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
+    """A live server whose mutating requests need the API token."""
+    live = start_server(database_url, tmp_path_factory.mktemp("server"), POLSEARCH_API_TOKEN=TOKEN)
+    try:
+        yield live
+    finally:
+        live.stop()
+
+
+@pytest.fixture(scope="module")
+def client(server: LiveServer) -> Iterator[httpx.Client]:
+    with httpx.Client(base_url=server.url, timeout=60.0, headers=AUTH) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def hover_job(client: httpx.Client) -> dict:
+    """A finished three-iteration CMA-ES job on the helicopter hover."""
+    submitted = client.post("/v1/jobs", json=HOVER_JOB).raise_for_status().json()
+    job = wait_for(client, submitted["id"], timeout_s=120)
+    assert job["state"] == "succeeded", job["error"]
+    return job
+
+
+@pytest.fixture(scope="module")
+def browser():
+    reason = browser_unavailable()
+    if reason:
+        if os.environ.get("CI"):
+            pytest.fail(f"CI is set and the browser tests need Chromium and Playwright: {reason}")
+        pytest.skip(reason)
+    from playwright.sync_api import sync_playwright
+
+    ARTIFACTS.mkdir(exist_ok=True)
+    with sync_playwright() as playwright:
+        chromium = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            yield chromium
+        finally:
+            chromium.close()
+
+
+@pytest.fixture
+def page(browser, server: LiveServer):
+    """A fresh browser page; fails the test on any uncaught JavaScript error."""
+    context = browser.new_context(base_url=server.url, viewport={"width": 1280, "height": 900})
+    page = context.new_page()
+    page.set_default_timeout(30_000)
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    yield page
+    context.close()
+    assert not errors, f"JavaScript errors: {errors}"
+
+
+def open_page(page, path: str) -> None:
+    """Go to ``path`` and wait until the page has drawn its data."""
+    page.goto(path)
+    page.wait_for_selector('body[data-loaded="true"]')
+
+
+def points_of(page, selector: str) -> list[int]:
+    """Number of points of every polyline matching ``selector``."""
+    return page.eval_on_selector_all(selector, "lines => lines.map(l => l.points.numberOfItems)")
+
+
+def insert_jobs(database_url: str, count: int, *, iterations: int = 0) -> list[int]:
+    """Insert ``count`` succeeded jobs directly into the database, each with ``iterations`` curve rows."""
+    engine = make_engine(database_url)
+    rng = np.random.default_rng(0)
+    now = dt.datetime.now(dt.timezone.utc).replace(tzinfo=None)
+    try:
+        with session_factory(engine)() as session:
+            jobs = [JobModel(name=f"bulk-{i}", state="succeeded", spec=FAKE_SPEC, iterations=iterations,
+                             evaluations=8 * iterations, failed_evaluations=0, timesteps=0, elapsed_s=0.1 * iterations,
+                             cancel_requested=False, created_at=now, started_at=now, finished_at=now,
+                             best_params=[0.0] * 4, best_value=-float(i), best_iteration=0) for i in range(count)]
+            session.add_all(jobs)
+            session.flush()
+            ids = [job.id for job in jobs]
+            if iterations:
+                values = np.cumsum(rng.normal(0.1, 1.0, iterations))
+                rows = [{"job_id": job_id, "index": k, "evaluations": 8 * (k + 1), "timesteps": 0,
+                         "best": float(values[k] + 1.0), "mean": float(values[k]), "std": 1.0,
+                         "incumbent": float(values[k] + 0.5), "validation": float(values[k] + 0.2) if k % 10 else None,
+                         "wall_s": 0.1, "stats": {}, "created_at": now}
+                        for job_id in ids for k in range(iterations)]
+                session.execute(insert(IterationModel), rows)
+            session.commit()
+            return ids
+    finally:
+        engine.dispose()
+
+
+# -- the curve endpoint (no browser) ----------------------------------------------------------
+@pytest.mark.parametrize("max_points", [4, 5, 17, 100, 1000])
+def test_minmax_indices_keep_extremes_ends_and_order(max_points):
+    values = np.random.default_rng(max_points).normal(size=5000).cumsum()
+    kept = minmax_indices(values, max_points)
+    assert len(kept) <= max_points
+    assert kept[0] == 0 and kept[-1] == len(values) - 1
+    assert np.all(np.diff(kept) > 0)
+    assert np.argmax(values) in kept and np.argmin(values) in kept
+
+
+def test_minmax_indices_keeps_short_series_whole_and_rejects_tiny_budgets():
+    assert minmax_indices(np.arange(7.0), 7).tolist() == list(range(7))
+    with pytest.raises(ValueError, match="max_points"):
+        minmax_indices(np.arange(7.0), 3)
+
+
+def test_curve_endpoint_downsamples_a_long_job(client, database_url):
+    (job_id,) = insert_jobs(database_url, 1, iterations=10_000)
+    rows = all_pages(client, f"/v1/jobs/{job_id}/iterations", page=10_000)
+    curve = client.get(f"/v1/jobs/{job_id}/curve", params={"max_points": 500}).raise_for_status().json()
+    assert curve["iterations"] == 10_000 and curve["max_points"] == 500
+    wall = np.cumsum([r["wall_s"] for r in rows])
+    for name in ("best", "mean", "incumbent", "validation"):
+        series = curve["series"][name]
+        known = [r for r in rows if r[name] is not None]
+        assert 400 <= len(series["value"]) <= 500
+        assert max(series["value"]) == max(r[name] for r in known)
+        assert min(series["value"]) == min(r[name] for r in known)
+        assert series["index"][0] == known[0]["index"] and series["index"][-1] == known[-1]["index"]
+        for k, e, t, v in zip(series["index"], series["evaluations"], series["elapsed_s"], series["value"]):
+            assert (rows[k]["evaluations"], rows[k][name]) == (e, v)
+            assert t == pytest.approx(wall[k])
+    best_so_far = np.fmax.accumulate([r["best"] for r in rows])
+    assert curve["series"]["best_so_far"]["value"][-1] == best_so_far[-1]
+
+
+def test_curve_endpoint_without_downsampling_is_the_whole_curve(client, hover_job):
+    rows = all_pages(client, f"/v1/jobs/{hover_job['id']}/iterations")
+    curve = client.get(f"/v1/jobs/{hover_job['id']}/curve").raise_for_status().json()
+    for name in ("best", "mean", "incumbent", "validation"):
+        assert curve["series"][name]["value"] == [r[name] for r in rows]
+        assert curve["series"][name]["evaluations"] == [r["evaluations"] for r in rows]
+
+
+def test_curve_and_summary_errors(client):
+    assert client.get("/v1/jobs/999999/curve").status_code == 404
+    response = client.get("/v1/jobs/1/curve", params={"max_points": 2})
+    assert response.status_code == 422 and response.json()["detail"][0]["loc"] == ["query", "max_points"]
+    summary = client.get("/v1/dashboard/summary").raise_for_status().json()
+    assert summary["total"] == sum(summary["states"].values())
+    assert set(summary["states"]) == {"queued", "running", "succeeded", "failed", "cancelled"}
+
+
+def test_static_assets_are_bundled_and_confined(client):
+    assert client.get("/static/plot.js").headers["content-type"].startswith("text/javascript")
+    assert client.get("/static/%2e%2e/app.py").status_code == 404
+    html = client.get("/").text
+    assert "http://" not in html and "https://" not in html  # nothing from outside: works offline
+
+
+# -- the pages in Chromium -------------------------------------------------------------------
+def test_jobs_table_lists_a_finished_job(page, hover_job):
+    open_page(page, "/")
+    row = page.locator(f'tr[data-job-id="{hover_job["id"]}"]')
+    assert row.get_attribute("data-state") == "succeeded"
+    assert "hover-dashboard" in row.inner_text() and "cmaes" in row.inner_text()
+    page.screenshot(path=ARTIFACTS / "jobs.png", full_page=True)
+    page.click('#filters button[data-state="failed"]')
+    page.wait_for_selector(f'tr[data-job-id="{hover_job["id"]}"]', state="detached")
+    page.click('#filters button[data-state="succeeded"]')
+    page.wait_for_selector(f'tr[data-job-id="{hover_job["id"]}"]')
+
+
+def test_job_page_draws_the_learning_curve(page, client, hover_job):
+    open_page(page, f"/jobs/{hover_job['id']}")
+    iterations = hover_job["progress"]["iterations"]
+    assert iterations == 3
+    for name in ("best", "mean", "incumbent", "validation"):
+        assert points_of(page, f'#curve polyline[data-series="{name}"]') == [iterations]
+    page.select_option("#x-axis", "elapsed_s")
+    assert points_of(page, '#curve polyline[data-series="incumbent"]') == [iterations]
+    assert page.locator("#iterations tbody tr").count() == iterations
+    best = client.get(f"/v1/jobs/{hover_job['id']}/best").json()
+    assert page.locator("#best tbody tr").count() == len(best["params"]) == 12
+    assert page.locator("#cancel").is_hidden()
+    page.screenshot(path=ARTIFACTS / "job.png", full_page=True)
+    with page.expect_download() as download:
+        page.click("#download")
+    saved = json.loads(Path(download.value.path()).read_text())
+    assert saved["params"] == best["params"] and saved["value"] == best["value"]
+    assert download.value.suggested_filename == f"job-{hover_job['id']}-best.json"
+
+
+def test_flight_page_renders_the_replay(page, client, hover_job):
+    open_page(page, f"/jobs/{hover_job['id']}/flight?seed=7")
+    replay = client.get(f"/v1/jobs/{hover_job['id']}/replay", params={"seed": 7}).json()
+    samples = len(replay["t"])
+    assert samples == replay["metrics"]["steps"] > 0
+    assert points_of(page, "#position polyline") == [samples] * 3
+    assert points_of(page, "#attitude polyline") == [samples] * 3
+    assert points_of(page, "#controls polyline") == [samples] * 4
+    assert points_of(page, "#track polyline") == [samples]
+    assert page.locator("#track circle.marker").count() == 2
+    page.screenshot(path=ARTIFACTS / "flight.png", full_page=True)
+
+
+def test_flight_page_explains_a_job_that_is_not_a_helicopter(page, database_url):
+    (job_id,) = insert_jobs(database_url, 1)
+    page.goto(f"/jobs/{job_id}/flight")
+    page.wait_for_selector('body[data-loaded="error"]')
+    assert "not 'helicopter-hover'" in page.inner_text("#error")
+
+
+def test_compare_page_draws_one_curve_per_job(page, client, hover_job):
+    other = client.post("/v1/jobs", json={**HOVER_JOB, "name": "hover-cem",
+                                          "algorithm": {"name": "cem", "params": {"popsize": 4}}}).json()
+    other = wait_for(client, other["id"], timeout_s=120)
+    open_page(page, f"/compare?ids={hover_job['id']},{other['id']}&series=incumbent")
+    assert points_of(page, "#curve polyline") == [3, 3]
+    assert page.locator("#jobs tbody tr").count() == 2
+    page.screenshot(path=ARTIFACTS / "compare.png", full_page=True)
+
+
+def test_cancel_button_needs_the_token_then_cancels(page, client):
+    job = client.post("/v1/jobs", json=SLOW_JOB).raise_for_status().json()
+    try:
+        open_page(page, f"/jobs/{job['id']}")
+        page.click("#cancel")
+        page.wait_for_selector("#action-error:not(.hidden)")
+        assert "API token" in page.inner_text("#action-error")
+        assert client.get(f"/v1/jobs/{job['id']}").json()["cancel_requested"] is False
+        page.fill("#api-token", TOKEN)
+        page.dispatch_event("#api-token", "change")
+        page.click("#cancel")
+        page.wait_for_selector('#state [data-state="cancelled"]', timeout=60_000)
+        assert page.evaluate("localStorage.getItem('polsearch.apiToken')") == TOKEN
+        page.screenshot(path=ARTIFACTS / "cancelled.png", full_page=True)
+        assert client.get(f"/v1/jobs/{job['id']}").json()["state"] == "cancelled"
+    finally:
+        client.post(f"/v1/jobs/{job['id']}/cancel")
+
+
+def test_pages_stay_responsive_with_1000_jobs_and_10000_iterations(page, client, database_url):
+    insert_jobs(database_url, 1000)
+    (long_job,) = insert_jobs(database_url, 1, iterations=10_000)
+    total = client.get("/v1/jobs", params={"limit": 1}).json()["total"]
+    started = time.perf_counter()
+    open_page(page, "/")
+    jobs_s = time.perf_counter() - started
+    assert page.locator("#jobs tbody tr").count() == 50
+    assert page.inner_text("#range") == f"1–50 of {total}"
+    page.click("#next")
+    page.wait_for_function("document.getElementById('range').textContent.startsWith('51–100')")
+    started = time.perf_counter()
+    open_page(page, f"/jobs/{long_job}")
+    job_s = time.perf_counter() - started
+    curve = client.get(f"/v1/jobs/{long_job}/curve", params={"max_points": 1000}).json()
+    drawn = points_of(page, '#curve polyline[data-series="best"]')
+    assert drawn == [len(curve["series"]["best"]["value"])] and drawn[0] <= 1000
+    assert page.inner_text("#range") == "9976–10000 of 10000"
+    page.screenshot(path=ARTIFACTS / "long-job.png", full_page=True)
+    print(f"jobs page with {total} jobs: {jobs_s:.2f} s; job page with 10,000 iterations: {job_s:.2f} s")
+    assert jobs_s < 10 and job_s < 10, "a page took more than 10 s to draw"
