@@ -149,6 +149,7 @@ class TRPO:
     gae_lambda: GAE lambda (0: one-step TD advantages, 1: Monte-Carlo returns minus the baseline).
     standardize_advantages: scale the batch's advantages to mean 0, std 1.
     normalize_observations: feed the policy (obs - mean) / std with running statistics, frozen during each iteration; not for affine-in-parameters means, whose gains refer to raw observations.
+    learn_log_std: adapt the exploration noise (log-std) too; false keeps it at the policy's init_log_std and spends the whole trust region on the mean.
     baseline: value baseline: 'linear' (rllab feature regression) or 'mlp' (tanh MLP fit by Adam).
     value_hidden_sizes: hidden layer widths of the 'mlp' baseline.
     value_epochs: Adam passes over the batch per iteration for the 'mlp' baseline.
@@ -165,7 +166,7 @@ class TRPO:
                  cg_iters: int = 10, cg_damping: float = 0.1, fvp_subsample: float = 0.2,
                  backtrack_ratio: float = 0.8, max_backtracks: int = 15, gamma: float = 0.99,
                  gae_lambda: float = 0.97, standardize_advantages: bool = True,
-                 normalize_observations: bool = False, baseline: str = "linear",
+                 normalize_observations: bool = False, learn_log_std: bool = True, baseline: str = "linear",
                  value_hidden_sizes: Sequence[int] = (64, 64), value_epochs: int = 5,
                  value_learning_rate: float = 1e-3, value_batch_size: int = 64) -> None:
         if not isinstance(policy, GaussianPolicy):
@@ -192,11 +193,13 @@ class TRPO:
         if self.gae_lambda > 1:
             raise ValueError(f"gae_lambda must be in [0, 1], got {gae_lambda!r}")
         for name, flag in (("standardize_advantages", standardize_advantages),
-                           ("normalize_observations", normalize_observations)):
+                           ("normalize_observations", normalize_observations),
+                           ("learn_log_std", learn_log_std)):
             if not isinstance(flag, (bool, np.bool_)):
                 raise ValueError(f"{name} must be true or false, got {flag!r}")
         self.standardize_advantages = bool(standardize_advantages)
         self.normalize_observations = bool(normalize_observations)
+        self.learn_log_std = bool(learn_log_std)
         if self.normalize_observations and not isinstance(policy.mean_function, MLPMean):
             raise ValueError("normalize_observations is only for MLP/linear GaussianMLP policies: the "
                              "parameters of an affine-in-parameters controller refer to raw observations")
@@ -395,6 +398,8 @@ class TRPO:
 
         surr_old = surrogate(old)
         grad = policy.log_prob_grad(old, obs, actions, advantages / n)
+        if not self.learn_log_std:  # F is block-diagonal (mean | log-std): the step keeps log-std fixed
+            grad[policy.n_mean_params:] = 0.0
         k = max(1, int(round(self.fvp_subsample * n)))
         sub = np.sort(self.rng.choice(n, size=k, replace=False)) if k < n else np.arange(n)
         sub_obs = obs[sub]

@@ -270,6 +270,17 @@ def test_resume_through_json_is_exact(params):
         assert second.best_observation_normalization is None
 
 
+def test_fixed_log_std_moves_only_the_mean():
+    env, opt = pendulum_trpo(3, batch_timesteps=500, learn_log_std=False)
+    start = opt.params.copy()
+    for _ in range(2):
+        opt.tell(*collect(env, opt, 1000))
+    assert sum(h["accepted"] for h in opt.history) >= 1
+    n = opt.policy.n_mean_params
+    np.testing.assert_array_equal(opt.params[n:], start[n:])
+    assert not np.array_equal(opt.params[:n], start[:n])
+
+
 def test_tell_needs_the_pending_request():
     env, opt = pendulum_trpo(0, batch_timesteps=200)
     request, trajectories = collect(env, opt, 1000)
@@ -285,7 +296,7 @@ def test_tell_needs_the_pending_request():
     (dict(gae_lambda=-0.1), "gae_lambda"), (dict(baseline="quadratic"), "baseline"),
     (dict(fvp_subsample=0.0), "fvp_subsample"), (dict(backtrack_ratio=1.0), "backtrack_ratio"),
     (dict(value_hidden_sizes=[64, 0]), "value_hidden_sizes"), (dict(batch_timesteps=10, rollout_chunks=11), "rollout_chunks"),
-    (dict(normalize_observations="yes"), "normalize_observations"), (dict(x0=[1.0, 2.0]), "x0"),
+    (dict(normalize_observations="yes"), "normalize_observations"), (dict(learn_log_std=1), "learn_log_std"), (dict(x0=[1.0, 2.0]), "x0"),
 ])
 def test_bad_hyperparameters_raise_value_error_naming_them(kwargs, field):
     with pytest.raises(ValueError, match=field):
