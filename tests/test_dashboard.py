@@ -322,3 +322,59 @@ def test_pages_stay_responsive_with_1000_jobs_and_10000_iterations(page, client,
     page.screenshot(path=ARTIFACTS / "long-job.png", full_page=True)
     print(f"jobs page with {total} jobs: {jobs_s:.2f} s; job page with 10,000 iterations: {job_s:.2f} s")
     assert jobs_s < 10 and job_s < 10, "a page took more than 10 s to draw"
+
+
+# -- polsearch plot (matplotlib) ---------------------------------------------------------------
+@pytest.fixture(scope="module")
+def matplotlib_available() -> None:
+    if importlib.util.find_spec("matplotlib") is None:
+        if os.environ.get("CI"):
+            pytest.fail("CI is set and the plot tests need matplotlib (the 'plot' extra)")
+        pytest.skip("matplotlib is not installed (the 'plot' extra)")
+
+
+def test_plot_job_writes_the_learning_curve(matplotlib_available, server, client, hover_job, tmp_path):
+    from matplotlib.image import imread
+
+    from service.plotting import learning_curve_figure, plot_job
+
+    out = plot_job(server.url, hover_job["id"], ARTIFACTS / "plot-curve.png")
+    height, width, _ = imread(out).shape
+    assert (width, height) == (12 * 120, int(4.5 * 120))
+    curve = client.get(f"/v1/jobs/{hover_job['id']}/curve").json()
+    figure = learning_curve_figure(hover_job, curve)
+    by_evaluations = {line.get_label(): line for line in figure.axes[0].lines}
+    incumbent = by_evaluations["incumbent"]
+    assert list(incumbent.get_xdata()) == curve["series"]["incumbent"]["evaluations"]
+    assert list(incumbent.get_ydata()) == curve["series"]["incumbent"]["value"]
+    assert len(figure.axes[1].lines) == 5
+
+
+def test_plot_job_writes_the_hover_flight(matplotlib_available, server, client, hover_job, tmp_path):
+    from matplotlib.image import imread
+
+    from service.plotting import flight_figure, plot_job
+
+    out = plot_job(server.url, hover_job["id"], ARTIFACTS / "plot-flight.png", replay_seed=2)
+    assert imread(out).shape[:2] == (8 * 120, 12 * 120)
+    replay = client.get(f"/v1/jobs/{hover_job['id']}/replay", params={"seed": 2}).json()
+    figure = flight_figure(hover_job, replay)
+    position, track, attitude, controls = figure.axes
+    assert [len(line.get_xdata()) for line in position.lines] == [len(replay["t"])] * 3
+    assert list(track.lines[0].get_xdata()) == replay["track_m"]["east"]
+    assert len(controls.lines) == 4 and len(attitude.lines) == 3
+
+
+def test_plot_job_reports_what_is_wrong(matplotlib_available, server, tmp_path, database_url):
+    from service.client import ClientError
+    from service.plotting import PlotError, plot_job
+
+    with pytest.raises(PlotError, match="file type"):
+        plot_job(server.url, 1, tmp_path / "curve.xyz")
+    with pytest.raises(ClientError) as missing:
+        plot_job(server.url, 999999, tmp_path / "curve.png")
+    assert missing.value.status_code == 404
+    (sphere,) = insert_jobs(database_url, 1)
+    with pytest.raises(ClientError) as conflict:
+        plot_job(server.url, sphere, tmp_path / "flight.png", replay_seed=0)
+    assert conflict.value.status_code == 409 and "helicopter" in conflict.value.message
