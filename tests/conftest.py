@@ -9,14 +9,16 @@ process group), ``.stop()`` and ``.log()``. ``start_server(database_url,
 tmp_dir, **env)`` starts more of them, ``start_worker(...)`` a
 ``service.runner.work`` process (runner and pool without the API).
 
-PostgreSQL: database ``test`` at 127.0.0.1:5432 (``POLSEARCH_TEST_POSTGRES_URL``
-overrides); each module gets a fresh schema that is dropped afterwards.
+PostgreSQL: database ``test`` at 127.0.0.1:5432 as user postgres or root
+(``POLSEARCH_TEST_POSTGRES_URL`` overrides); each database fixture gets a
+fresh schema that is dropped afterwards.
 Without a server the PostgreSQL cases are skipped with the reason, except
 when ``CI`` is set: there a missing PostgreSQL fails.
 """
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 import socket
@@ -32,7 +34,9 @@ import httpx
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-POSTGRES_URL = os.environ.get("POLSEARCH_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
+# The test server trusts local connections as postgres or as root, whichever role exists.
+POSTGRES_URLS = ([os.environ["POLSEARCH_TEST_POSTGRES_URL"]] if os.environ.get("POLSEARCH_TEST_POSTGRES_URL") else
+                 [f"postgresql+psycopg://{user}@127.0.0.1:5432/test" for user in ("postgres", "root")])
 TEST_PLUGINS = ",".join(f"{name}=tests.service_objectives:{factory}" for name, factory in (
     ("slow-sphere", "SlowSphere"), ("flaky", "Flaky")))
 DATABASES = ["sqlite", "postgresql"]
@@ -49,17 +53,21 @@ def _psycopg_dsn(url: str) -> str:
     return url.replace("postgresql+psycopg://", "postgresql://", 1)
 
 
-def postgres_unavailable() -> str | None:
-    """Why PostgreSQL cannot be used (None when it answers)."""
+@functools.lru_cache(maxsize=1)
+def postgres_url() -> tuple[str | None, str | None]:
+    """``(url, None)`` of the first PostgreSQL URL that answers, else ``(None, why not)``."""
     try:
         import psycopg
     except ImportError:
-        return "psycopg is not installed"
-    try:
-        with psycopg.connect(_psycopg_dsn(POSTGRES_URL), connect_timeout=3):
-            return None
-    except Exception as exc:
-        return f"no PostgreSQL at {POSTGRES_URL}: {type(exc).__name__}: {exc}".splitlines()[0]
+        return None, "psycopg is not installed"
+    reason = None
+    for url in POSTGRES_URLS:
+        try:
+            with psycopg.connect(_psycopg_dsn(url), connect_timeout=3):
+                return url, None
+        except Exception as exc:
+            reason = f"no PostgreSQL at {url}: {type(exc).__name__}: {exc}".splitlines()[0]
+    return None, reason
 
 
 @contextmanager
@@ -67,19 +75,19 @@ def postgres_schema() -> Iterator[str]:
     """A fresh PostgreSQL schema; yields a URL whose connections use it, drops it afterwards."""
     import psycopg
 
-    reason = postgres_unavailable()
-    if reason:
+    url, reason = postgres_url()
+    if url is None:
         if os.environ.get("CI"):
             pytest.fail(f"CI is set and PostgreSQL is required: {reason}")
         pytest.skip(reason)
     schema = f"polsearch_test_{uuid.uuid4().hex[:10]}"
-    with psycopg.connect(_psycopg_dsn(POSTGRES_URL), autocommit=True) as conn:
+    with psycopg.connect(_psycopg_dsn(url), autocommit=True) as conn:
         conn.execute(f'CREATE SCHEMA "{schema}"')
-    sep = "&" if "?" in POSTGRES_URL else "?"
+    sep = "&" if "?" in url else "?"
     try:
-        yield f"{POSTGRES_URL}{sep}options=-csearch_path%3D{schema}"
+        yield f"{url}{sep}options=-csearch_path%3D{schema}"
     finally:
-        with psycopg.connect(_psycopg_dsn(POSTGRES_URL), autocommit=True) as conn:
+        with psycopg.connect(_psycopg_dsn(url), autocommit=True) as conn:
             conn.execute(f'DROP SCHEMA IF EXISTS "{schema}" CASCADE')
 
 
