@@ -130,14 +130,15 @@ def points_of(page, selector: str) -> list[int]:
     return page.eval_on_selector_all(selector, "lines => lines.map(l => l.points.numberOfItems)")
 
 
-def insert_jobs(database_url: str, count: int, *, iterations: int = 0) -> list[int]:
-    """Insert ``count`` succeeded jobs directly into the database, each with ``iterations`` curve rows."""
+def insert_jobs(database_url: str, count: int, *, iterations: int = 0, state: str = "succeeded",
+                error: str | None = None) -> list[int]:
+    """Insert ``count`` finished jobs directly into the database, each with ``iterations`` curve rows."""
     engine = make_engine(database_url)
     rng = np.random.default_rng(0)
     now = dt.datetime.now(dt.timezone.utc).replace(tzinfo=None)
     try:
         with session_factory(engine)() as session:
-            jobs = [JobModel(name=f"bulk-{i}", state="succeeded", spec=FAKE_SPEC, iterations=iterations,
+            jobs = [JobModel(name=f"bulk-{i}", state=state, error=error, spec=FAKE_SPEC, iterations=iterations,
                              evaluations=8 * iterations, failed_evaluations=0, timesteps=0, elapsed_s=0.1 * iterations,
                              cancel_requested=False, created_at=now, started_at=now, finished_at=now,
                              best_params=[0.0] * 4, best_value=-float(i), best_iteration=0) for i in range(count)]
@@ -270,6 +271,13 @@ def test_flight_page_explains_a_job_that_is_not_a_helicopter(page, database_url)
     page.goto(f"/jobs/{job_id}/flight")
     page.wait_for_selector('body[data-loaded="error"]')
     assert "not 'helicopter-hover'" in page.inner_text("#error")
+
+
+def test_job_page_shows_why_a_job_failed(page, database_url):
+    (job_id,) = insert_jobs(database_url, 1, state="failed", error="RuntimeError: the objective exploded")
+    open_page(page, f"/jobs/{job_id}")
+    assert "RuntimeError: the objective exploded" in page.inner_text("#error")
+    assert page.locator('#state [data-state="failed"]').count() == 1
 
 
 def test_compare_page_draws_one_curve_per_job(page, client, hover_job):
