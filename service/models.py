@@ -1,4 +1,4 @@
-"""SQLAlchemy 2 ORM models: jobs, their iterations, evaluations and optimizer checkpoints.
+"""SQLAlchemy 2 ORM models: jobs, their iterations, evaluations and optimizer checkpoints; runners.
 
 Schema choices:
 
@@ -28,6 +28,8 @@ NAME_LENGTH = 200
 STATE_LENGTH = 16
 RUNNER_ID_LENGTH = 200
 STATUS_LENGTH = 16
+HOST_LENGTH = 255
+BACKEND_LENGTH = 16
 
 JOB_STATES = ("queued", "running", "succeeded", "failed", "cancelled")
 FINISHED_STATES = ("succeeded", "failed", "cancelled")
@@ -145,3 +147,26 @@ class CheckpointModel(Base):
     optimizer_state: Mapped[Any] = mapped_column(JSON)
     objective_state: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     created_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
+
+
+class RunnerModel(Base):
+    """One job runner process: where it runs, its pool, and when it last gave a sign of life.
+
+    Upserted at start and on every heartbeat; ``stopped_at`` is set on a
+    graceful exit. A runner is live while its heartbeat is younger than the
+    lease. The jobs it holds are the running jobs whose ``runner_id`` is its id.
+    """
+
+    __tablename__ = "runners"
+
+    # "host:pid:token", the same id the runner writes into jobs.runner_id.
+    id: Mapped[str] = mapped_column(String(RUNNER_ID_LENGTH), primary_key=True)
+    host: Mapped[str] = mapped_column(String(HOST_LENGTH))
+    pid: Mapped[int] = mapped_column(Integer)
+    backend: Mapped[str] = mapped_column(String(BACKEND_LENGTH))
+    # Pool size (processes or Ray actors); null when the pool did not say.
+    workers: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    started_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
+    # Indexed: the workers endpoint filters live runners by it.
+    last_heartbeat: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow, index=True)
+    stopped_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True)

@@ -12,7 +12,7 @@ from service.db import SchemaOutOfDate, current_revision, downgrade, head_revisi
 from service.models import Base
 from tests.conftest import DATABASES, make_database
 
-TABLES = {"jobs", "iterations", "evaluations", "checkpoints"}
+TABLES = {"jobs", "iterations", "evaluations", "checkpoints", "runners"}
 
 
 @pytest.mark.parametrize("kind", DATABASES)
@@ -40,7 +40,10 @@ def test_service_refuses_an_out_of_date_schema_unless_it_may_migrate(kind, tmp_p
     with make_database(kind, tmp_path) as url:
         with pytest.raises(SchemaOutOfDate, match="polsearch db upgrade"):
             prepare(Settings(database_url=url, auto_migrate=False))
-        upgrade(url, "0001")
+        upgrade(url, "0001")  # behind head once later revisions exist
+        with pytest.raises(SchemaOutOfDate, match="this polsearch needs"):
+            prepare(Settings(database_url=url, auto_migrate=False))
+        upgrade(url)
         prepare(Settings(database_url=url, auto_migrate=False)).dispose()
 
 
