@@ -85,7 +85,18 @@ const PSPlot = (() => {
     const xs = [], ys = [];
     for (const s of visible) for (const [x, y] of s.pts) { xs.push(x); ys.push(y); }
     for (const m of opts.markers) { xs.push(m.x); ys.push(m.y); }
-    const plotW = width - MARGIN.left - MARGIN.right, plotH = height - MARGIN.top - MARGIN.bottom;
+    // The legend sits above the plot area, in as many rows as it needs.
+    const layout = [];
+    let lx = MARGIN.left, ly = 10;
+    for (const s of all) {
+      const text = s.label || s.name;
+      const itemWidth = 26 + 6.5 * text.length;
+      if (lx > MARGIN.left && lx + itemWidth > width - MARGIN.right) { lx = MARGIN.left; ly += 15; }
+      layout.push({s, x: lx, y: ly, text});
+      lx += itemWidth;
+    }
+    const top = all.length ? ly + 12 : MARGIN.top;
+    const plotW = width - MARGIN.left - MARGIN.right, plotH = height - top - MARGIN.bottom;
     let [x0, x1] = extent(xs, 0.02), [y0, y1] = extent(ys, 0.06);
     if (opts.equalAspect) {
       const scale = Math.max((x1 - x0) / plotW, (y1 - y0) / plotH);
@@ -94,25 +105,25 @@ const PSPlot = (() => {
       [y0, y1] = [cy - scale * plotH / 2, cy + scale * plotH / 2];
     }
     const sx = (x) => MARGIN.left + (x - x0) / (x1 - x0) * plotW;
-    const sy = (y) => MARGIN.top + (1 - (y - y0) / (y1 - y0)) * plotH;
+    const sy = (y) => top + (1 - (y - y0) / (y1 - y0)) * plotH;
 
     const grid = svg("g", {class: "grid"}, root);
     const axis = svg("g", {class: "axis"}, root);
     for (const t of ticks(x0, x1, Math.max(2, Math.round(plotW / 90)))) {
-      svg("line", {x1: sx(t), x2: sx(t), y1: MARGIN.top, y2: MARGIN.top + plotH}, grid);
-      svg("text", {x: sx(t), y: MARGIN.top + plotH + 15, "text-anchor": "middle"}, axis).textContent = opts.xFormat(t);
+      svg("line", {x1: sx(t), x2: sx(t), y1: top, y2: top + plotH}, grid);
+      svg("text", {x: sx(t), y: top + plotH + 15, "text-anchor": "middle"}, axis).textContent = opts.xFormat(t);
     }
     for (const t of ticks(y0, y1, Math.max(2, Math.round(plotH / 50)))) {
       svg("line", {x1: MARGIN.left, x2: MARGIN.left + plotW, y1: sy(t), y2: sy(t)}, grid);
       svg("text", {x: MARGIN.left - 6, y: sy(t) + 4, "text-anchor": "end"}, axis).textContent = formatTick(t);
     }
-    svg("path", {d: `M${MARGIN.left},${MARGIN.top}V${MARGIN.top + plotH}H${MARGIN.left + plotW}`, fill: "none"}, axis);
+    svg("path", {d: `M${MARGIN.left},${top}V${top + plotH}H${MARGIN.left + plotW}`, fill: "none"}, axis);
     svg("text", {x: MARGIN.left + plotW / 2, y: height - 6, "text-anchor": "middle"}, axis).textContent = opts.xLabel;
-    svg("text", {x: 12, y: MARGIN.top + plotH / 2, "text-anchor": "middle",
-                 transform: `rotate(-90 12 ${MARGIN.top + plotH / 2})`}, axis).textContent = opts.yLabel;
+    svg("text", {x: 12, y: top + plotH / 2, "text-anchor": "middle",
+                 transform: `rotate(-90 12 ${top + plotH / 2})`}, axis).textContent = opts.yLabel;
 
     const clipId = `clip-${Math.random().toString(36).slice(2)}`;
-    svg("rect", {x: MARGIN.left, y: MARGIN.top, width: plotW, height: plotH},
+    svg("rect", {x: MARGIN.left, y: top, width: plotW, height: plotH},
         svg("clipPath", {id: clipId}, svg("defs", {}, root)));
     const body = svg("g", {"clip-path": `url(#${clipId})`}, root);
     for (const s of all) {
@@ -130,20 +141,15 @@ const PSPlot = (() => {
       if (m.label) svg("text", {x: sx(m.x) + 6, y: sy(m.y) - 6, class: "marker-label", "font-size": 11}, body).textContent = m.label;
     }
     if (!xs.length) {
-      svg("text", {x: MARGIN.left + plotW / 2, y: MARGIN.top + plotH / 2, "text-anchor": "middle", class: "empty"},
+      svg("text", {x: MARGIN.left + plotW / 2, y: top + plotH / 2, "text-anchor": "middle", class: "empty"},
           root).textContent = "no data yet";
     }
 
     const legend = svg("g", {class: "legend"}, root);
-    let lx = MARGIN.left + 8, ly = MARGIN.top + 4;
-    for (const s of all) {
-      const text = s.label || s.name;
-      const itemWidth = 26 + 6.5 * text.length;
-      if (lx > MARGIN.left + 8 && lx + itemWidth > width - MARGIN.right) { lx = MARGIN.left + 8; ly += 15; }
+    for (const {s, x, y, text} of layout) {
       const item = svg("g", {class: hidden.has(s.name) ? "off" : "", "data-series": s.name}, legend);
-      svg("rect", {x: lx, y: ly, width: 14, height: 3, fill: s.color}, item);
-      svg("text", {x: lx + 18, y: ly + 5}, item).textContent = text;
-      lx += itemWidth;
+      svg("rect", {x, y: y - 4, width: 14, height: 3, fill: s.color}, item);
+      svg("text", {x: x + 18, y: y + 1}, item).textContent = text;
       item.addEventListener("click", () => {
         if (hidden.has(s.name)) hidden.delete(s.name); else hidden.add(s.name);
         if (opts.onToggle) opts.onToggle([...hidden]);
@@ -151,19 +157,19 @@ const PSPlot = (() => {
       });
     }
 
-    if (!opts.equalAspect && xs.length) addReadout(container, root, visible, {sx, sy, x0, x1, plotW, plotH, opts});
+    if (!opts.equalAspect && xs.length) addReadout(container, root, visible, {sx, x0, x1, top, plotW, plotH, opts});
     return root;
   }
 
   /** A vertical cursor and a tooltip with every visible series' value nearest to the mouse. */
   function addReadout(container, root, visible, ctx) {
-    const {sx, sy, x0, x1, plotW, plotH, opts} = ctx;
-    const cursor = svg("line", {y1: MARGIN.top, y2: MARGIN.top + plotH, stroke: "#8c959f", "stroke-dasharray": "3 3",
+    const {sx, x0, x1, top, plotW, plotH, opts} = ctx;
+    const cursor = svg("line", {y1: top, y2: top + plotH, stroke: "#8c959f", "stroke-dasharray": "3 3",
                                 visibility: "hidden"}, root);
     const tip = document.createElement("div");
     tip.className = "tooltip hidden";
     container.appendChild(tip);
-    const overlay = svg("rect", {x: MARGIN.left, y: MARGIN.top, width: plotW, height: plotH, fill: "transparent"}, root);
+    const overlay = svg("rect", {x: MARGIN.left, y: top, width: plotW, height: plotH, fill: "transparent"}, root);
     overlay.addEventListener("mousemove", (event) => {
       const box = root.getBoundingClientRect();
       const scale = box.width / root.viewBox.baseVal.width;
