@@ -1,7 +1,13 @@
-"""Ask/tell optimizers for derivative-free policy search (numpy only, returns maximized).
+"""Ask/tell optimizers for policy search (numpy only, returns maximized).
+
+Two kinds (:func:`kind`): ``episodic`` optimizers ask for parameter vectors
+and are told one return each (:class:`optimizers.base.Optimizer`);
+``trajectory`` ones (``trpo``) ask for rollouts of a stochastic policy and
+are told the trajectories, so they are built with a policy.
 
 ``make(name, dim, x0, seed, **params)`` builds one; ``describe()`` lists them
-with their hyperparameters and defaults; ``names()`` gives the registry keys.
+with their kind, hyperparameters and defaults; ``names()`` gives the registry
+keys, ``episodic_names()`` those of the episodic kind.
 """
 
 from __future__ import annotations
@@ -23,14 +29,28 @@ _REGISTRY: dict[str, str] = {
     "power": "optimizers.power:PoWER",
     "fd": "optimizers.fd:FiniteDifferences",
     "ars": "optimizers.ars:ARS",
+    "trpo": "optimizers.trpo:TRPO",
 }
 
-__all__ = ["Optimizer", "make", "describe", "names", "get_class", "NON_FINITE_POLICY"]
+EPISODIC = "episodic"
+TRAJECTORY = "trajectory"
+
+__all__ = ["Optimizer", "make", "describe", "names", "episodic_names", "kind", "get_class", "NON_FINITE_POLICY"]
 
 
 def names() -> list[str]:
     """Registered algorithm names, in registry order."""
     return list(_REGISTRY)
+
+
+def kind(name: str) -> str:
+    """``"episodic"`` (told one return per candidate) or ``"trajectory"`` (told rollouts); from the class's ``kind``."""
+    return getattr(get_class(name), "kind", EPISODIC)
+
+
+def episodic_names() -> list[str]:
+    """Registered names of the episodic optimizers (ask parameter vectors, tell returns)."""
+    return [name for name in names() if kind(name) == EPISODIC]
 
 
 def unknown_name_message(kind: str, name: Any, known: list[str]) -> str:
@@ -54,14 +74,29 @@ def hyperparameters(cls: type[Optimizer]) -> dict[str, inspect.Parameter]:
     return {n: p for n, p in sig.parameters.items() if p.kind is inspect.Parameter.KEYWORD_ONLY}
 
 
-def make(name: str, dim: int, x0: Any = None, seed: int = 0, **params: Any) -> Optimizer:
-    """Build the optimizer ``name``; unknown hyperparameters raise ``ValueError`` naming them."""
+def make(name: str, dim: int, x0: Any = None, seed: int = 0, *, policy: Any = None, **params: Any) -> Any:
+    """Build the optimizer ``name``; unknown hyperparameters raise ``ValueError`` naming them.
+
+    A trajectory optimizer needs ``policy`` (a ``policies.mlp.GaussianPolicy``
+    with ``dim`` mean parameters); an episodic one takes none.
+    """
     cls = get_class(name)
     allowed = hyperparameters(cls)
     for key in params:
         if key not in allowed:
             raise ValueError(unknown_name_message(f"parameter for {name}:", key, list(allowed)))
-    return cls(dim, x0, seed, **params)
+    if kind(name) == EPISODIC:
+        if policy is not None:
+            raise ValueError(f"policy: {name} is episodic (it optimizes a parameter vector) and takes no policy")
+        return cls(dim, x0, seed, **params)
+    if policy is None:
+        raise ValueError(f"policy: {name} learns from trajectories, so it needs a stochastic policy: "
+                         f"make({name!r}, dim, policy=policies.mlp.GaussianMLP(...)), or run it as a job on an "
+                         f"objective that gives trajectories (gymnasium, helicopter-hover)")
+    n_mean = getattr(policy, "n_mean_params", None)
+    if isinstance(dim, bool) or not isinstance(dim, int) or dim != n_mean:
+        raise ValueError(f"dim must be the policy's number of mean parameters ({n_mean}), got {dim!r}")
+    return cls(policy, x0, seed, **params)
 
 
 _PARAM_LINE = re.compile(r"^\s{4}(\w+):\s*(.*)$")
@@ -93,7 +128,11 @@ def _jsonable(value: Any) -> Any:
 
 
 def describe() -> list[dict[str, Any]]:
-    """Each algorithm with its summary and hyperparameters (default and description)."""
+    """Each algorithm with its summary, kind and hyperparameters (default and description).
+
+    A trajectory optimizer's list ends with its ``policy_parameters``: what a
+    job spec sets to choose the policy the job builds for it.
+    """
     out = []
     for name in names():
         cls = get_class(name)
@@ -106,5 +145,8 @@ def describe() -> list[dict[str, Any]]:
             }
             for pname, p in hyperparameters(cls).items()
         ]
-        out.append({"name": name, "summary": cls.summary, "parameters": params, "non_finite_returns": NON_FINITE_POLICY})
+        params += [{"name": pname, "default": _jsonable(default), "description": text}
+                   for pname, (default, text) in getattr(cls, "policy_parameters", {}).items()]
+        out.append({"name": name, "summary": cls.summary, "kind": kind(name), "parameters": params,
+                    "non_finite_returns": NON_FINITE_POLICY})
     return out

@@ -158,8 +158,17 @@ class TRPO:
     """
 
     name: ClassVar[str] = "trpo"
+    kind: ClassVar[str] = "trajectory"
     summary: ClassVar[str] = ("Trust Region Policy Optimization with GAE: natural-gradient steps of a Gaussian "
                               "policy within a KL trust region (learns from trajectories).")
+    # What a job spec sets besides the hyperparameters: how the job builds the policy (name -> default, text).
+    policy_parameters: ClassVar[dict[str, tuple[Any, str]]] = {
+        "hidden_sizes": ((64, 64), "tanh hidden layer widths of the GaussianMLP policy mean on gymnasium "
+                                   "objectives ([] for a linear mean); not for helicopter-hover, whose mean is "
+                                   "the hover controller with its gains"),
+        "init_log_std": (None, "initial log standard deviation of the Gaussian action noise (default: 0 for "
+                               "gymnasium, log 0.1 for helicopter-hover)"),
+    }
 
     def __init__(self, policy: GaussianPolicy, x0: Any = None, seed: int = 0, *,
                  batch_timesteps: int = 5000, rollout_chunks: int = 1, max_kl: float = 0.01,
@@ -267,6 +276,10 @@ class TRPO:
     def done(self) -> bool:
         """Always False: TRPO has no stopping rule of its own; the job budget ends it."""
         return False
+
+    def stop_reasons(self) -> dict[str, Any]:
+        """Always empty (see :attr:`done`)."""
+        return {}
 
     @property
     def stats(self) -> dict[str, Any]:

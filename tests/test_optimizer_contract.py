@@ -1,4 +1,9 @@
-"""Every registered optimizer honours the same contract (parametrized over the registry)."""
+"""Every registered optimizer honours the same contract (parametrized over the registry).
+
+The ask/tell contract on parameter vectors is for the episodic optimizers;
+the trajectory kind (trpo) is built with a policy, and its own contract
+(resume, trust region, validation) is in tests/test_trpo.py.
+"""
 
 import json
 
@@ -6,9 +11,10 @@ import numpy as np
 import pytest
 
 import optimizers
+from policies.mlp import GaussianMLP
 from simulators.benchmarks import BenchmarkFunction
 
-ALGORITHMS = optimizers.names()
+ALGORITHMS = optimizers.episodic_names()
 DIM = 5
 
 
@@ -117,12 +123,39 @@ def test_bounds_are_respected(name):
 
 def test_describe_documents_every_parameter():
     described = optimizers.describe()
-    assert [d["name"] for d in described] == ALGORITHMS
+    assert [d["name"] for d in described] == optimizers.names()
     json.dumps(described)
     for entry in described:
         assert entry["summary"], entry["name"]
+        assert entry["kind"] == optimizers.kind(entry["name"])
         for p in entry["parameters"]:
             assert p["description"], f"{entry['name']}.{p['name']} has no description"
+
+
+def test_kinds_split_the_registry():
+    assert "trpo" in optimizers.names() and "trpo" not in ALGORITHMS
+    assert optimizers.kind("trpo") == "trajectory"
+    assert {optimizers.kind(n) for n in ALGORITHMS} == {"episodic"}
+    trpo = next(d for d in optimizers.describe() if d["name"] == "trpo")
+    params = {p["name"]: p["default"] for p in trpo["parameters"]}
+    assert params["max_kl"] == 0.01 and params["batch_timesteps"] == 5000
+    assert params["hidden_sizes"] == [64, 64] and "init_log_std" in params  # the job's policy
+
+
+def test_trajectory_optimizer_needs_a_policy():
+    with pytest.raises(ValueError, match="policy.*trajectories"):
+        optimizers.make("trpo", DIM)
+    policy = GaussianMLP(3, 1, ())
+    opt = optimizers.make("trpo", policy.n_mean_params, seed=0, policy=policy, max_kl=0.02)
+    assert opt.max_kl == 0.02 and opt.mean.shape == (policy.n_mean_params,)
+    with pytest.raises(ValueError, match="dim"):
+        optimizers.make("trpo", policy.n_mean_params + 1, policy=policy)
+    with pytest.raises(ValueError, match="no_such_param"):
+        optimizers.make("trpo", policy.n_mean_params, policy=policy, no_such_param=1)
+    with pytest.raises(ValueError, match="max_kl"):
+        optimizers.make("trpo", policy.n_mean_params, policy=policy, max_kl=-1.0)
+    with pytest.raises(ValueError, match="policy"):
+        optimizers.make("cmaes", DIM, policy=policy)
 
 
 def test_unknown_algorithm_suggests_a_name():
