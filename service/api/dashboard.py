@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import mimetypes
 from pathlib import Path
-from typing import Any
 
 from fastapi import APIRouter, Query
 from fastapi.responses import FileResponse
@@ -101,7 +100,7 @@ def compare_page() -> FileResponse:
 
 
 @router.get("/static/{path:path}", include_in_schema=False)
-def static_file(path: str) -> Any:
+def static_file(path: str) -> FileResponse:
     """A bundled asset; nothing outside ``service/static`` is ever served."""
     target = (STATIC_DIR / path).resolve()
     if not target.is_relative_to(STATIC_DIR) or not target.is_file():

@@ -116,5 +116,5 @@ const PS = (() => {
   }
 
   return {api, explain, esc, num, duration, when, elapsed, finished, badge, progressBar, header, poll,
-          jobIdFromPath, token};
+          jobIdFromPath};
 })();

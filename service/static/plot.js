@@ -192,5 +192,5 @@ const PSPlot = (() => {
     overlay.addEventListener("mouseleave", () => { cursor.setAttribute("visibility", "hidden"); tip.classList.add("hidden"); });
   }
 
-  return {lines, ticks, PALETTE};
+  return {lines};
 })();
