@@ -78,7 +78,7 @@ def main() -> None:
               f"crashes {default['crashes']}/{len(HELD_OUT_SEEDS)}")
         print(f"{'iter':>4} {'evals':>6} {'best train':>11} {'mean train':>11} "
               f"{'held-out':>9} {'rms pos m':>9} {'crashes':>7} {'time s':>7}")
-        while evaluations < args.evaluations and not opt.done:
+        while evaluations + args.popsize <= args.evaluations and not opt.done:
             Z = opt.ask()
             jobs = [(objective, x0 + scale * z, TRAIN_SEEDS) for z in Z]
             returns = np.array([np.mean(vals) for vals, _ in pool.map(evaluate_on, jobs)])
@@ -86,7 +86,7 @@ def main() -> None:
             evaluations += len(Z)
             iteration += 1
             line = (f"{iteration:4d} {evaluations:6d} {returns.max():11.2f} {returns.mean():11.2f}")
-            if iteration % args.validate_every == 0 or evaluations >= args.evaluations:
+            if iteration % args.validate_every == 0 or evaluations + args.popsize > args.evaluations:
                 held = summary(pool, objective, x0 + scale * opt.mean)
                 line += f" {held['return']:9.2f} {held['rms_position_m']:9.3f} {held['crashes']:7d}"
             else:

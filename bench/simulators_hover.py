@@ -2,7 +2,9 @@
 
 All loops run the same ``ah1s`` model at the same dt from the same trimmed
 hover, in the same turbulence, one after the other on each scenario seed (so a
-busy machine slows them alike). The bare loop only calls ``fdm.run()``.
+busy machine slows them alike), timed in CPU seconds of this process
+(``time.process_time``) so that other processes on a shared machine weigh less.
+The bare loop only calls ``fdm.run()``.
 Printed: steps/s of each and the ratios to the bare loop (target >= 0.6), for
 ``HoverEnv.step`` (the Gymnasium path: arrays and info dicts every step) and
 ``HoverEnv.rollout`` (the objective's tight loop), stepping only and including
@@ -24,34 +26,34 @@ def bare_seconds(env: HoverEnv, seed: int) -> float:
     """Seconds of ``max_steps`` bare ``fdm.run()`` calls on the instance ``reset`` prepared."""
     env.reset(seed=seed)
     run = env.fdm.run
-    start = time.perf_counter()
+    start = time.process_time()
     for _ in range(env.max_steps):
         run()
-    return time.perf_counter() - start
+    return time.process_time() - start
 
 
 def step_seconds(env: HoverEnv, controller: LinearHoverController, seed: int):
     """(steps, seconds stepping, seconds including reset) of ``env.step(controller(obs))``."""
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     obs, _ = env.reset(seed=seed)
-    t1 = time.perf_counter()
+    t1 = time.process_time()
     steps = 0
     while True:
         obs, _, terminated, truncated, _ = env.step(controller(obs))
         steps += 1
         if terminated or truncated:
             break
-    t2 = time.perf_counter()
+    t2 = time.process_time()
     return steps, t2 - t1, t2 - t0
 
 
 def rollout_seconds(env: HoverEnv, controller: LinearHoverController, seed: int):
     """(steps, seconds stepping, seconds including reset) of ``env.rollout``."""
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     env.reset(seed=seed)
-    t1 = time.perf_counter()
+    t1 = time.process_time()
     steps = env.rollout(controller.act_values, seed)[1]
-    t2 = time.perf_counter()
+    t2 = time.process_time()
     return steps, (t2 - t1) - (t1 - t0), t2 - t1     # rollout resets itself: subtract one reset
 
 
