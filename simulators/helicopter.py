@@ -33,6 +33,7 @@ NOISE_STD = np.repeat([0.1, 0.05, 0.01, 0.005], 3)
 INITIAL_STD = (0.1, 0.1, 0.01)
 
 OBS_DIM = 15
+_INFO_KEYS = tuple("cost_" + name for name in REWARD_TERMS)
 
 
 def wind_ned(speed_mps: float, from_deg: float) -> tuple[float, float, float]:
@@ -241,11 +242,12 @@ class HoverEnv(gymnasium.Env):
         if self.fdm is None:
             raise RuntimeError("call reset() before step()")
         a0, a1, a2, a3 = action.tolist() if isinstance(action, np.ndarray) else action
-        values, cost, reason = self._episode.tick(a0, a1, a2, a3)
-        steps = self._episode.steps()
+        episode = self._episode
+        values, cost, reason = episode.tick(a0, a1, a2, a3)
+        steps = episode.steps()
         terminated = bool(reason)
         truncated = not terminated and steps >= self.max_steps
-        info = {"cost_" + name: t for name, t in zip(REWARD_TERMS, self._episode.last_terms())}
+        info = dict(zip(_INFO_KEYS, episode.last_terms()))
         reward = -cost
         if terminated:
             reward -= self._crash_penalty(steps)
