@@ -178,7 +178,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     _check_backend(args.backend)
     from service import server
 
-    return _run_service(lambda: server.serve(args.host, args.port, args.workers, args.backend))
+    return _run_service(lambda: server.serve(args.host, args.port, args.workers, args.backend,
+                                             run_jobs=not args.no_runner))
 
 
 def cmd_worker(args: argparse.Namespace) -> int:
@@ -314,6 +315,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=positive_int, default=None,
                    help="evaluation worker processes (default: CPU count)")
     p.add_argument("--backend", choices=BACKENDS, default="local", help="worker pool (default %(default)s)")
+    p.add_argument("--no-runner", action="store_true",
+                   help="serve the API only; 'polsearch worker' processes on the same database run the jobs")
 
     p = add("worker", cmd_worker, "start a job runner with a worker pool, without the API")
     p.add_argument("--workers", type=positive_int, default=None,

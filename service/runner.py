@@ -24,6 +24,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import signal
 import socket
 import tempfile
 import threading
@@ -48,6 +49,8 @@ from service.spec import JobSpec, SpecError, build, build_objective, build_optim
 from simulators.objective import mean_value
 
 log = logging.getLogger("polsearch.runner")
+# How long, beyond one heartbeat interval, a stopping runner waits for its last heartbeat to end.
+_SIGN_OFF_WAIT_S = 5.0
 
 
 def new_runner_id() -> str:
@@ -116,28 +119,70 @@ class _Heartbeat(threading.Thread):
                 log.exception("heartbeat of job %s failed", self.job_id)
 
 
+class _RunnerBeat(threading.Thread):
+    """Calls ``beat`` every ``interval`` seconds until halted: the runner's sign of life in ``runners``."""
+
+    def __init__(self, beat: Callable[[], None], interval: float) -> None:
+        super().__init__(daemon=True, name="runner-heartbeat")
+        self.beat, self.interval = beat, interval
+        self.halt = threading.Event()
+
+    def run(self) -> None:
+        while not self.halt.wait(self.interval):
+            self.beat()
+
+
 class JobRunner:
-    """Runs jobs from the database on a worker pool, one at a time."""
+    """Runs jobs from the database on a worker pool, one at a time.
+
+    ``backend`` names the pool's kind for ``GET /v1/workers``.
+    """
 
     def __init__(self, *, settings: Settings, engine: Engine, pool: Any, registry: ObjectiveRegistry,
-                 on_iteration: Callable[[dict[str, Any]], None] | None = None) -> None:
+                 on_iteration: Callable[[dict[str, Any]], None] | None = None, backend: str = "local") -> None:
         self.settings, self.pool, self.registry = settings, pool, registry
         self.sessions = session_factory(engine)
         self.runner_id = new_runner_id()
         self.on_iteration = on_iteration
+        self.backend = backend
         self.stop = threading.Event()
 
     # -- the outer loop ----------------------------------------------------------------
     def run_forever(self) -> None:
-        """Claim and run jobs until :attr:`stop` is set."""
-        while not self.stop.is_set():
-            try:
-                ran = self.run_next()
-            except Exception:  # the database went away for a moment; never die of it
-                log.exception("runner loop error")
-                ran = False
-            if not ran:
-                self.stop.wait(self.settings.poll_s)
+        """Claim and run jobs until :attr:`stop` is set, registered in ``runners`` with a heartbeat."""
+        self._beat()
+        beat = _RunnerBeat(self._beat, self.settings.heartbeat_s)
+        beat.start()
+        try:
+            while not self.stop.is_set():
+                try:
+                    ran = self.run_next()
+                except Exception:  # the database went away for a moment; never die of it
+                    log.exception("runner loop error")
+                    ran = False
+                if not ran:
+                    self.stop.wait(self.settings.poll_s)
+        finally:
+            beat.halt.set()
+            beat.join(self.settings.heartbeat_s + _SIGN_OFF_WAIT_S)  # its last beat must not undo the sign-off
+            self._sign_off()
+
+    def _beat(self) -> None:
+        """Upsert this runner's row (host, pid, backend, pool size, heartbeat); a database hiccup only logs."""
+        try:
+            with self.sessions() as session:
+                store.beat_runner(session, runner_id=self.runner_id, host=socket.gethostname(), pid=os.getpid(),
+                                  backend=self.backend, workers=self.pool.size)
+        except Exception:
+            log.exception("heartbeat of runner %s failed", self.runner_id)
+
+    def _sign_off(self) -> None:
+        """Mark this runner stopped (a graceful exit); a database that is away only logs."""
+        try:
+            with self.sessions() as session:
+                store.stop_runner(session, runner_id=self.runner_id)
+        except Exception:
+            log.exception("runner %s could not sign off", self.runner_id)
 
     def run_next(self) -> bool:
         """Claim one job and run it to its end (or until stopped); False when none was waiting."""
@@ -154,6 +199,10 @@ class JobRunner:
             self._run_job(job.id, heartbeat)
         except OperationalError:  # the database is away: keep the job; its lease runs out and it resumes
             log.exception("database error while running job %s", job.id)
+            raise
+        except KeyboardInterrupt:  # Ctrl-C or SIGTERM of `polsearch worker`: the job goes back to the queue now
+            with self.sessions() as session:
+                store.release_job(session, job_id=job.id, runner_id=self.runner_id)
             raise
         except Exception as exc:  # a bug or a broken objective must fail the job, not the runner
             log.exception("job %s failed", job.id)
@@ -408,6 +457,11 @@ def registry_for(settings: Settings) -> ObjectiveRegistry:
     return ObjectiveRegistry(settings.plugin_entries())
 
 
+def _interrupt(signum: int, _frame: Any) -> None:
+    """A signal handler that stops the main thread as Ctrl-C does."""
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def work(workers: int | None, backend: str = "local", *, settings: Settings | None = None) -> None:
     """Run a job runner with its own pool until interrupted (``polsearch worker``); blocking."""
     configure_logging()
@@ -415,7 +469,9 @@ def work(workers: int | None, backend: str = "local", *, settings: Settings | No
     engine = prepare(settings)
     registry = registry_for(settings)
     pool = make_pool(backend, workers if workers is not None else settings.workers, settings.eval_timeout_s)
-    runner = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry)
+    runner = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry, backend=backend)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _interrupt)  # `kill`, systemd, docker stop: shut down as Ctrl-C does
     try:
         runner.run_forever()
     except KeyboardInterrupt:

@@ -7,7 +7,7 @@ from typing import Any, Generic, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from service.models import EvaluationModel, IterationModel, JobModel
+from service.models import EvaluationModel, IterationModel, JobModel, RunnerModel
 from service.spec import ObjectiveSpec
 
 T = TypeVar("T")
@@ -74,6 +74,8 @@ class JobPublic(BaseModel):
     error: str | None
     stop_reason: dict[str, Any] | None
     cancel_requested: bool
+    # The runner ("host:pid:token", see GET /v1/workers) that holds the job while it runs.
+    runner: str | None = None
 
 
 def best_public(job: JobModel) -> Best | None:
@@ -94,7 +96,7 @@ def job_public(job: JobModel) -> JobPublic:
                                           timesteps=job.timesteps, elapsed_s=job.elapsed_s,
                                           failed=job.failed_evaluations, budget=budget)),
         budget=budget, best=best_public(job), error=job.error, stop_reason=job.stop_reason,
-        cancel_requested=job.cancel_requested)
+        cancel_requested=job.cancel_requested, runner=job.runner_id)
 
 
 class IterationPublic(BaseModel):
@@ -175,3 +177,23 @@ class Health(BaseModel):
     status: str
     database: str
     schema_revision: str | None
+
+
+class WorkerPublic(BaseModel):
+    """A live job runner (``polsearch worker`` or the runner of ``polsearch serve``)."""
+
+    id: str
+    host: str
+    pid: int
+    backend: str
+    workers: int | None
+    jobs: list[int]
+    started_at: dt.datetime
+    last_heartbeat: dt.datetime
+
+
+def worker_public(runner: RunnerModel, jobs: list[int]) -> WorkerPublic:
+    """The public view of a runner row and the ids of the jobs it holds."""
+    return WorkerPublic(id=runner.id, host=runner.host, pid=runner.pid, backend=runner.backend,
+                        workers=runner.workers, jobs=jobs, started_at=_utc(runner.started_at),
+                        last_heartbeat=_utc(runner.last_heartbeat))

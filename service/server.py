@@ -18,31 +18,36 @@ _RUNNER_STOP_WAIT_S = 5.0
 
 
 def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, workers: int | None = None, backend: str = "local",
-          *, settings: Settings | None = None) -> None:
+          *, settings: Settings | None = None, run_jobs: bool = True) -> None:
     """Serve the API on ``host:port`` and run jobs on a pool of ``workers`` processes; blocking.
 
     On shutdown (Ctrl-C, SIGTERM) the runner stops after its current
     iteration, or gives the job back to the queue; it resumes from its
-    checkpoint at the next start.
+    checkpoint at the next start. ``run_jobs=False`` serves the API only
+    (the jobs are run by ``polsearch worker`` processes on the same database).
     """
     configure_logging()
     settings = settings or get_settings()
     engine = prepare(settings)
     registry = registry_for(settings)
-    pool = make_pool(backend, workers if workers is not None else settings.workers, settings.eval_timeout_s)
-    runner = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry)
+    runner = pool = thread = None
+    if run_jobs:
+        pool = make_pool(backend, workers if workers is not None else settings.workers, settings.eval_timeout_s)
+        runner = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry, backend=backend)
+        thread = threading.Thread(target=runner.run_forever, name="job-runner", daemon=True)
     # POST /v1/evaluate runs in a pool of its own: an objective that crashes or hangs
     # must not take the API down, and it need not wait for the runner's batch.
     evaluate_pool = make_pool(backend, 1, settings.eval_timeout_s)
-    thread = threading.Thread(target=runner.run_forever, name="job-runner", daemon=True)
-    thread.start()
+    if thread is not None:
+        thread.start()
     try:
         app = create_app(settings=settings, engine=engine, registry=registry, evaluate_pool=evaluate_pool)
         uvicorn.run(app, host=host, port=port, log_level="info")
     finally:
-        runner.stop.set()
-        thread.join(_RUNNER_STOP_WAIT_S)
-        pool.close()  # a batch still running fails; the runner then gives its job back
-        thread.join(_RUNNER_STOP_WAIT_S)
+        if thread is not None:
+            runner.stop.set()
+            thread.join(_RUNNER_STOP_WAIT_S)
+            pool.close()  # a batch still running fails; the runner then gives its job back
+            thread.join(_RUNNER_STOP_WAIT_S)
         evaluate_pool.close()
         engine.dispose()

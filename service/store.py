@@ -14,7 +14,8 @@ from typing import Any, Sequence
 from sqlalchemy import delete, func, insert, or_, select, update
 from sqlalchemy.orm import Session
 
-from service.models import (FINISHED_STATES, CheckpointModel, EvaluationModel, IterationModel, JobModel, utcnow)
+from service.models import (FINISHED_STATES, CheckpointModel, EvaluationModel, IterationModel, JobModel,
+                            RunnerModel, utcnow)
 
 
 class NotFound(LookupError):
@@ -141,24 +142,38 @@ def latest_checkpoint(session: Session, *, job_id: int) -> CheckpointModel | Non
 
 
 # -- the runner's lease --------------------------------------------------------------------
+def db_now(session: Session) -> dt.datetime:
+    """The database's current time as naive UTC: the one clock of every lease and heartbeat.
+
+    Runners on several machines share a PostgreSQL server, so leases are
+    timed by its clock (``now()``, the transaction's start), never by each
+    runner's own. SQLite lives on one machine, whose clock it is anyway.
+    """
+    if session.get_bind().dialect.name == "postgresql":
+        return session.scalar(select(func.timezone("UTC", func.now())))
+    return utcnow()
+
+
 def claim_job(session: Session, *, runner_id: str, lease_s: float,
               dead_runners: Sequence[str] = ()) -> JobModel | None:
     """Take the oldest queued job, or a running one whose lease expired or whose runner is dead.
 
-    The candidate is read with ``FOR UPDATE SKIP LOCKED`` (PostgreSQL; SQLite
-    serializes writers anyway) and taken with a compare-and-set update, so
-    two runners never both win the same job.
+    The candidate is read with ``FOR UPDATE SKIP LOCKED`` (PostgreSQL) and
+    taken with a compare-and-set update that repeats every condition, so two
+    runners never both win the same job, also on SQLite (which has no row
+    locks but runs one writing statement at a time).
     """
-    now = utcnow()
+    now = db_now(session)
     takeover = or_(JobModel.lease_expires_at < now, JobModel.runner_id.in_(list(dead_runners)))
+    claimable = or_(JobModel.state == "queued", (JobModel.state == "running") & takeover)
     candidate = session.scalars(
-        select(JobModel).where(or_(JobModel.state == "queued", (JobModel.state == "running") & takeover))
+        select(JobModel).where(claimable)
         .order_by(JobModel.id).limit(1).with_for_update(skip_locked=True)).first()
     if candidate is None:
         session.rollback()
         return None
     taken = session.execute(
-        update(JobModel).where(JobModel.id == candidate.id, JobModel.state == candidate.state,
+        update(JobModel).where(JobModel.id == candidate.id, JobModel.state == candidate.state, claimable,
                                (JobModel.runner_id == candidate.runner_id) if candidate.runner_id is not None
                                else JobModel.runner_id.is_(None))
         .values(state="running", runner_id=runner_id, lease_expires_at=now + dt.timedelta(seconds=lease_s),
@@ -180,16 +195,24 @@ def renew_lease(session: Session, *, job_id: int, runner_id: str, lease_s: float
     """Extend this runner's lease on the job; False when the runner no longer holds it."""
     result = session.execute(
         update(JobModel).where(JobModel.id == job_id, JobModel.runner_id == runner_id, JobModel.state == "running")
-        .values(lease_expires_at=utcnow() + dt.timedelta(seconds=lease_s))
+        .values(lease_expires_at=db_now(session) + dt.timedelta(seconds=lease_s))
         .execution_options(synchronize_session=False))
     session.commit()
     return result.rowcount == 1
 
 
 def _owned_job(session: Session, *, job_id: int, runner_id: str) -> JobModel | None:
-    """The job if this runner still holds it (locked for update on PostgreSQL), else None."""
-    return session.scalars(select(JobModel).where(JobModel.id == job_id, JobModel.runner_id == runner_id,
-                                                  JobModel.state == "running").with_for_update()).first()
+    """The job if this runner still holds it, else None; it stays locked until the caller's commit.
+
+    The check is a conditional UPDATE, not a SELECT: it takes the write lock
+    at once (the row on PostgreSQL, the whole database on SQLite, whose
+    driver would run a SELECT outside any transaction), so no other runner
+    can take the job over between the check and the caller's writes.
+    """
+    held = session.execute(update(JobModel).where(JobModel.id == job_id, JobModel.runner_id == runner_id,
+                                                  JobModel.state == "running")
+                           .values(runner_id=runner_id).execution_options(synchronize_session=False))
+    return session.get(JobModel, job_id, populate_existing=True) if held.rowcount == 1 else None
 
 
 def record_iteration(session: Session, *, job_id: int, runner_id: str, iteration: dict[str, Any],
@@ -217,7 +240,7 @@ def record_iteration(session: Session, *, job_id: int, runner_id: str, iteration
         session.execute(delete(CheckpointModel).where(CheckpointModel.id.in_(stale)))
     for key, value in jsonable(job_updates).items():
         setattr(job, key, value)
-    job.lease_expires_at = utcnow() + dt.timedelta(seconds=lease_s)
+    job.lease_expires_at = db_now(session) + dt.timedelta(seconds=lease_s)
     session.commit()
     return True
 
@@ -251,3 +274,45 @@ def cancel_requested(session: Session, *, job_id: int) -> bool:
     flag = session.scalar(select(JobModel.cancel_requested).where(JobModel.id == job_id))
     session.rollback()
     return True if flag is None else bool(flag)
+
+
+# -- runners -----------------------------------------------------------------------------------
+# Rows of runners silent for longer are deleted when a runner starts.
+RUNNER_RETENTION = dt.timedelta(days=7)
+
+
+def beat_runner(session: Session, *, runner_id: str, host: str, pid: int, backend: str,
+                workers: int | None) -> None:
+    """Insert this runner's row (at its start) or renew its heartbeat (upsert; only it writes its row)."""
+    now = db_now(session)
+    row = session.get(RunnerModel, runner_id)
+    if row is None:  # a start: forget runners that have not been heard of for long
+        session.execute(delete(RunnerModel).where(RunnerModel.last_heartbeat < now - RUNNER_RETENTION))
+        session.add(RunnerModel(id=runner_id, host=host, pid=pid, backend=backend, workers=workers,
+                                started_at=now, last_heartbeat=now))
+    else:
+        row.backend, row.workers, row.last_heartbeat, row.stopped_at = backend, workers, now, None
+    session.commit()
+
+
+def stop_runner(session: Session, *, runner_id: str) -> None:
+    """Mark the runner as stopped (its graceful exit); it leaves the live list at once."""
+    session.execute(update(RunnerModel).where(RunnerModel.id == runner_id).values(stopped_at=db_now(session)))
+    session.commit()
+
+
+def live_runners(session: Session, *, lease_s: float) -> list[tuple[RunnerModel, list[int]]]:
+    """Runners not stopped whose last heartbeat is younger than ``lease_s``, oldest first, with their running jobs."""
+    since = db_now(session) - dt.timedelta(seconds=lease_s)
+    runners = session.scalars(select(RunnerModel).where(RunnerModel.stopped_at.is_(None),
+                                                        RunnerModel.last_heartbeat >= since)
+                              .order_by(RunnerModel.started_at, RunnerModel.id)).all()
+    held: dict[str, list[int]] = {r.id: [] for r in runners}
+    if held:
+        for job_id, runner_id in session.execute(
+                select(JobModel.id, JobModel.runner_id).where(JobModel.state == "running",
+                                                              JobModel.runner_id.in_(list(held)))
+                .order_by(JobModel.id)):
+            held[runner_id].append(job_id)
+    session.rollback()
+    return [(r, held[r.id]) for r in runners]

@@ -4,6 +4,7 @@ from fastapi import APIRouter
 
 from service.api import algorithms, evaluate, health, jobs, objectives
 from service.api import dashboard, replay
+from service.api import workers
 
 router = APIRouter()
 router.include_router(health.router)
@@ -13,5 +14,6 @@ router.include_router(jobs.router)
 router.include_router(evaluate.router)
 router.include_router(replay.router)
 router.include_router(dashboard.router)
+router.include_router(workers.router)
 
 __all__ = ["router"]
