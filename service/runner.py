@@ -39,6 +39,7 @@ from sqlalchemy import Engine
 from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
+import optimizers
 from service import store
 from service.config import Settings, get_settings
 from service.db import prepare, session_factory, upgrade
@@ -46,6 +47,7 @@ from service.evaluation import EvaluationTask, evaluate_task, scenario_summary, 
 from service.objectives import ObjectiveRegistry
 from service.schemas import job_public, progress_dict
 from service.spec import JobSpec, SpecError, build, build_objective, build_optimizer
+from service.trajectory_runner import TrajectoryIteration
 from simulators.objective import mean_value
 
 log = logging.getLogger("polsearch.runner")
@@ -239,6 +241,8 @@ class JobRunner:
             objective.load_state_dict(checkpoint.objective_state or {})
             progress.next_index, progress.last_incumbent = checkpoint.iteration + 1, last_row.incumbent
         scenarios = _Scenarios(spec)
+        iterate = (self._iterate if optimizers.kind(spec.algorithm.name) == optimizers.EPISODIC
+                   else TrajectoryIteration(self))
 
         while True:
             if self.stop.is_set() or heartbeat.lost:
@@ -253,7 +257,7 @@ class JobRunner:
                 state = "cancelled" if cancelled else "failed" if error else "succeeded"
                 self._finish(job_id, state, error=error, stop_reason=None if cancelled or error else reason)
                 return
-            if not self._iterate(job_id, spec, optimizer, objective, progress, scenarios):
+            if not iterate(job_id, spec, optimizer, objective, progress, scenarios):
                 return
 
     def _iterate(self, job_id: int, spec: JobSpec, optimizer: Any, objective: Any, progress: _Progress,

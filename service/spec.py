@@ -180,6 +180,9 @@ def build(spec: JobSpec, registry: ObjectiveRegistry, settings: Settings) -> Bui
         raise SpecError(("algorithm", "params", "popsize"), f"must be at most {settings.max_population}")
 
     objective = build_objective(spec.objective, registry)
+    if optimizers.kind(spec.algorithm.name) == optimizers.TRAJECTORY:  # told rollouts: no population
+        optimizer = build_optimizer(spec, objective)
+        return BuiltJob(objective, optimizer, optimizer.dim, 1)
     dimension = int(objective.dimension)
     if dimension > settings.max_dimension:
         raise SpecError(("objective", "params"), f"the objective has dimension {dimension}; "
@@ -208,6 +211,10 @@ def build_optimizer(spec: JobSpec, objective: Objective) -> Optimizer:
     except (ImportError, AttributeError) as exc:
         raise SpecError(("algorithm", "name"), f"algorithm {spec.algorithm.name!r} is registered but cannot be "
                                                f"loaded: {type(exc).__name__}: {exc}") from None
+    if optimizers.kind(spec.algorithm.name) == optimizers.TRAJECTORY:
+        from service.trajectory_runner import build_trajectory_optimizer  # it imports this module
+
+        return build_trajectory_optimizer(spec, objective)
     if "bounds" not in params and objective.bounds is not None and "bounds" in optimizers.hyperparameters(cls):
         lower, upper = objective.bounds
         params["bounds"] = [np.asarray(lower, dtype=float).tolist(), np.asarray(upper, dtype=float).tolist()]
