@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from fastapi import FastAPI, Request
+from fastapi import Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from sqlalchemy import Engine
@@ -20,6 +20,7 @@ from service.api import router
 from service.config import Settings
 from service.db import session_factory
 from service.objectives import ObjectiveRegistry
+from service.security import BodySizeLimit, require_token
 from service.spec import SpecError
 from service.store import Conflict, NotFound
 
@@ -63,7 +64,9 @@ def create_app(*, settings: Settings, engine: Engine, registry: ObjectiveRegistr
     ``evaluate_pool`` runs ``POST /v1/evaluate``; without one it runs in the API process.
     """
     app = FastAPI(title="polsearch", version="0.1.0",
-                  description="Derivative-free optimization and policy search as a service.")
+                  description="Derivative-free optimization and policy search as a service.",
+                  dependencies=[Depends(require_token)])  # the API token, for every route (service.security)
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_request_bytes)
     app.state.settings = settings
     app.state.engine = engine
     app.state.sessions = session_factory(engine)

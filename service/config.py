@@ -10,7 +10,7 @@ import functools
 import os
 from pathlib import Path
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 DEFAULT_DATABASE_URL = "sqlite:///./polsearch.db"
@@ -45,6 +45,13 @@ class Settings(BaseSettings):
     plugins: str = Field(
         "", description="extra objectives, comma-separated 'name=module:factory' entries (operator only)")
     api_token: str | None = Field(None, description="when set, mutating requests need 'Authorization: Bearer <token>'")
+    protect_reads: bool = Field(
+        False, description="reads (GET) need the token too, except /healthz and the dashboard's pages; needs api_token")
+    max_request_bytes: int = Field(4 * 1024 * 1024, ge=1024, description="largest accepted request body (413 above)")
+    max_active_jobs: int = Field(
+        1000, ge=1, description="queued plus running jobs at most; a submission beyond it gets 429")
+    trial_lease_s: float = Field(
+        300.0, gt=0, description="how long an asked trial of an external job stays leased before it is handed out again")
 
     @field_validator("database_url")
     @classmethod
@@ -55,6 +62,12 @@ class Settings(BaseSettings):
             if url.startswith(prefix):
                 return "postgresql+psycopg://" + url[len(prefix):]
         return url
+
+    @model_validator(mode="after")
+    def _reads_need_a_token(self) -> Settings:
+        if self.protect_reads and not self.api_token:
+            raise ValueError("POLSEARCH_PROTECT_READS needs POLSEARCH_API_TOKEN (the token reads must carry)")
+        return self
 
     @property
     def is_sqlite(self) -> bool:

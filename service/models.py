@@ -23,6 +23,7 @@ from typing import Any
 from sqlalchemy import (JSON, BigInteger, Boolean, DateTime, Float, ForeignKey, Index, Integer, String, Text,
                         UniqueConstraint)
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+from sqlalchemy.sql.expression import false
 
 NAME_LENGTH = 200
 STATE_LENGTH = 16
@@ -80,6 +81,8 @@ class JobModel(Base):
     # whose runner process on this host is gone, is taken over by another runner.
     runner_id: Mapped[str | None] = mapped_column(String(RUNNER_ID_LENGTH), nullable=True)
     lease_expires_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True)
+    # True for the "external" objective: the API's ask/tell drives the job, no runner ever claims it.
+    external: Mapped[bool] = mapped_column(Boolean, default=False, server_default=false())
 
 
 class IterationModel(Base):
@@ -170,3 +173,43 @@ class RunnerModel(Base):
     # Indexed: the workers endpoint filters live runners by it.
     last_heartbeat: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow, index=True)
     stopped_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True)
+
+
+TRIAL_STATES = ("pending", "leased", "done", "failed")
+
+
+class TrialModel(Base):
+    """One candidate of an external job's population on one scenario, handed out by ask, reported by tell.
+
+    The id is the public ``trial_id``. Rows of past populations are kept, so a
+    late tell is answered "already told" (409) rather than "unknown" (404).
+    ``(job_id, iteration, index, scenario)`` is unique: a population is
+    written once, even when two asks race to create it.
+    """
+
+    __tablename__ = "trials"
+    __table_args__ = (
+        UniqueConstraint("job_id", "iteration", "index", "scenario", name="uq_trials_job_iteration_index_scenario"),
+        # ask looks up the open trials of the current population.
+        Index("ix_trials_job_iteration_state", "job_id", "iteration", "state"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    job_id: Mapped[int] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"))
+    iteration: Mapped[int] = mapped_column(Integer)
+    # The candidate's index in its population, and the position of its scenario seed.
+    index: Mapped[int] = mapped_column(Integer)
+    scenario: Mapped[int] = mapped_column(Integer, default=0)
+    seed: Mapped[int | None] = mapped_column(BigInteger, nullable=True)
+    params: Mapped[list[float]] = mapped_column(JSON)
+    state: Mapped[str] = mapped_column(String(STATUS_LENGTH), default="pending")
+    leases: Mapped[int] = mapped_column(Integer, default=0)
+    leased_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True)
+    lease_expires_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True)
+    # As told (the objective's own direction); null until told, and for a failure.
+    value: Mapped[float | None] = mapped_column(Float, nullable=True)
+    steps: Mapped[int] = mapped_column(BigInteger, default=0)
+    metrics: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    told_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True)
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)

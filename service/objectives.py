@@ -9,8 +9,14 @@ request can only name an entry, never make the server import a module.
 
 A factory is called as ``factory(**fixed, **params)`` and returns an
 :class:`~simulators.objective.Objective`, or any object with ``dimension``,
-optional ``x0``/``bounds`` and ``evaluate(theta, seed) -> float``, which is
-wrapped in :class:`PluginObjective`.
+optional ``x0``/``bounds``/``direction`` and ``evaluate(theta, seed) -> float``
+(or a dict with ``value`` and metrics), which is wrapped in :class:`PluginObjective`.
+
+Direction: the service maximizes. An objective whose ``direction`` is
+``"minimize"`` is wrapped in :class:`Maximized`, which returns ``-f``; every
+stored value (evaluations, learning curve, best, the budget's ``target``) is
+therefore in the service's higher-is-better convention, and each evaluation's
+metrics keep ``objective_value``, the value in the objective's own direction.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ from typing import Any, Callable
 import numpy as np
 
 from optimizers import unknown_name_message
-from simulators.objective import Objective
+from simulators.objective import Objective, ScenarioResult, to_result
 
 ENTRY_POINT_GROUP = "polsearch.objectives"
 
@@ -38,7 +44,9 @@ BUILTIN: dict[str, tuple[str, dict[str, Any]]] = {
     "ellipsoid": (_BENCHMARK, {"function": "ellipsoid"}),
     "rosenbrock": (_BENCHMARK, {"function": "rosenbrock"}),
     "rastrigin": (_BENCHMARK, {"function": "rastrigin"}),
+    "external": ("service.external_objective:ExternalObjective", {}),
 }
+DIRECTIONS = ("maximize", "minimize")
 
 _PARAM_LINE = re.compile(r"^(\w+):\s*(.*)$")
 
@@ -59,6 +67,7 @@ class PluginObjective(Objective):
         self.name = name
         self.dimension = inner.dimension
         self.bounds = getattr(inner, "bounds", None)
+        self.direction = getattr(inner, "direction", None) or "maximize"
 
     @property
     def x0(self) -> np.ndarray:
@@ -67,6 +76,43 @@ class PluginObjective(Objective):
 
     def evaluate(self, theta: np.ndarray, seed: int) -> Any:
         return self.inner.evaluate(theta, seed)
+
+
+class Maximized(Objective):
+    """A minimizing objective turned into the service's maximization: returns ``-f``.
+
+    The result's metrics keep ``objective_value`` (``f`` itself); the adaptive-state
+    hooks and ``x0``/``bounds`` are the inner objective's.
+    """
+
+    direction = "maximize"
+
+    def __init__(self, inner: Objective) -> None:
+        self.inner = inner
+        self.name = getattr(inner, "name", "")
+        self.dimension = inner.dimension
+        self.bounds = inner.bounds
+
+    @property
+    def x0(self) -> np.ndarray:
+        return self.inner.x0
+
+    def evaluate(self, theta: np.ndarray, seed: int) -> ScenarioResult:
+        result = to_result(self.inner.evaluate(theta, seed))
+        return ScenarioResult(-result.value, result.steps, {**result.metrics, "objective_value": result.value},
+                              result.extra)
+
+    def update(self, results: Any) -> None:
+        self.inner.update(results)
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.inner.state_dict()
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.inner.load_state_dict(state)
+
+    def metadata(self) -> dict[str, Any]:
+        return self.inner.metadata()
 
 
 @dataclass
@@ -113,7 +159,10 @@ class ObjectiveEntry:
         dimension = getattr(objective, "dimension", None)
         if isinstance(dimension, bool) or not isinstance(dimension, (int, np.integer)) or dimension < 1:
             raise ValueError(f"objective {self.name} has no valid dimension (got {dimension!r})")
-        return objective
+        direction = getattr(objective, "direction", "maximize")
+        if direction not in DIRECTIONS:
+            raise ValueError(f"objective {self.name} has direction {direction!r}; allowed: {', '.join(DIRECTIONS)}")
+        return Maximized(objective) if direction == "minimize" else objective
 
     def describe(self) -> dict[str, Any]:
         """Name, origin, summary and parameters (default, description, required); ``error`` if it cannot load."""
@@ -204,4 +253,9 @@ class ObjectiveRegistry:
     def describe(self) -> list[dict[str, Any]]:
         """:meth:`ObjectiveEntry.describe` of every entry."""
         return [entry.describe() for entry in self.entries.values()]
+
+    def load_errors(self) -> dict[str, str]:
+        """``{name: error}`` of the plugins that cannot be loaded (imports each plugin once)."""
+        described = (entry.describe() for entry in self.entries.values() if entry.source != "builtin")
+        return {d["name"]: d["error"] for d in described if not d["available"]}
 

@@ -152,10 +152,7 @@ def build_objective(spec: ObjectiveSpec, registry: ObjectiveRegistry) -> Objecti
         raise SpecError(_param_loc(("objective", "params"), spec.params, str(exc)), str(exc)) from None
     except Exception as exc:  # a plugin's factory may raise anything; the request still gets a 4xx
         raise SpecError(("objective", "params"), f"{type(exc).__name__}: {exc}") from None
-    if getattr(objective, "direction", "maximize") != "maximize":
-        raise SpecError(("objective", "name"), f"objective {spec.name!r} minimizes; the service maximizes returns, "
-                                               "so the objective must return -f instead")
-    return objective
+    return objective  # a minimizing one comes wrapped in objectives.Maximized (returns -f)
 
 
 def build(spec: JobSpec, registry: ObjectiveRegistry, settings: Settings) -> BuiltJob:

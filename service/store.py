@@ -18,6 +18,10 @@ from service.models import (FINISHED_STATES, CheckpointModel, EvaluationModel, I
                             RunnerModel, utcnow)
 
 
+# Jobs of this objective are driven by the API's ask/tell (service.external), never by a runner.
+EXTERNAL_OBJECTIVE = "external"
+
+
 class NotFound(LookupError):
     """No row with the given id."""
 
@@ -51,9 +55,11 @@ def jsonable(value: Any) -> Any:
 
 # -- jobs ------------------------------------------------------------------------------
 def create_job(session: Session, *, name: str, spec: dict[str, Any]) -> JobModel:
-    """Insert a queued job."""
-    job = JobModel(name=name, state="queued", spec=spec, iterations=0, evaluations=0, failed_evaluations=0,
-                   timesteps=0, elapsed_s=0.0, cancel_requested=False, created_at=utcnow())
+    """Insert a queued job; a job of the ``external`` objective starts running (ask/tell drives it)."""
+    external = spec.get("objective", {}).get("name") == EXTERNAL_OBJECTIVE
+    job = JobModel(name=name, state="running" if external else "queued", spec=spec, iterations=0, evaluations=0,
+                   failed_evaluations=0, timesteps=0, elapsed_s=0.0, cancel_requested=False, created_at=utcnow(),
+                   external=external)
     session.add(job)
     session.commit()
     return job
@@ -84,7 +90,7 @@ def cancel_job(session: Session, *, job_id: int) -> JobModel:
     job = get_job(session, job_id=job_id)
     if job.state in FINISHED_STATES:
         raise Conflict(f"job {job_id} is already {job.state}")
-    if job.state == "queued":
+    if job.state == "queued" or job.external:  # an external job has no runner to stop it
         job.state, job.finished_at = "cancelled", utcnow()
     job.cancel_requested = True
     session.commit()
@@ -165,7 +171,7 @@ def claim_job(session: Session, *, runner_id: str, lease_s: float,
     """
     now = db_now(session)
     takeover = or_(JobModel.lease_expires_at < now, JobModel.runner_id.in_(list(dead_runners)))
-    claimable = or_(JobModel.state == "queued", (JobModel.state == "running") & takeover)
+    claimable = or_(JobModel.state == "queued", (JobModel.state == "running") & takeover) & ~JobModel.external
     candidate = session.scalars(
         select(JobModel).where(claimable)
         .order_by(JobModel.id).limit(1).with_for_update(skip_locked=True)).first()

@@ -1,0 +1,120 @@
+"""``POST /v1/jobs/{id}/ask`` and ``/tell``: the external objective's candidates, evaluated by the client.
+
+A job of the ``external`` objective is driven by these two calls (see
+:mod:`service.external`): ask leases trials of the optimizer's current
+population, tell reports their values; the optimizer advances when the
+population is complete. Both need the API token when one is set.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from fastapi import APIRouter
+
+from service import external
+from service.api.deps import JobIdDep, RegistryDep, SessionDep, SettingsDep, WriteAccess
+from service.spec import SpecError
+
+router = APIRouter(prefix="/v1/jobs", tags=["ask/tell"])
+
+MAX_LEASE_S = 7 * 24 * 3600.0
+MAX_ERROR_LENGTH = 10_000
+
+
+class _Body(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class AskRequest(_Body):
+    """How many trials to lease, and for how long (default: the service's ``POLSEARCH_TRIAL_LEASE_S``)."""
+
+    n: int = Field(1, ge=1, strict=True, description="trials wanted at most")
+    lease_s: float | None = Field(None, gt=0, le=MAX_LEASE_S, description="lease length in seconds")
+
+
+class TrialPublic(BaseModel):
+    """One candidate to evaluate: tell its value by ``trial_id`` before ``lease_expires_at``."""
+
+    trial_id: int
+    iteration: int
+    index: int
+    params: list[float]
+    seed: int | None
+    lease_expires_at: dt.datetime
+
+
+class AskResponse(BaseModel):
+    """Leased trials (empty while the population waits for results leased to others)."""
+
+    trials: list[TrialPublic]
+    iteration: int
+    outstanding: int = Field(description="trials of the population leased to others and not told yet")
+
+
+class TellResult(_Body):
+    """A trial's value (in the objective's own direction), or the error that kept it from having one."""
+
+    trial_id: int = Field(strict=True)
+    value: float | None = None
+    error: str | None = Field(None, min_length=1, max_length=MAX_ERROR_LENGTH)
+    steps: int = Field(0, ge=0, strict=True, description="simulator steps it took (counts toward max_timesteps)")
+    metrics: dict[str, Any] = Field(default_factory=dict, description="JSON extras stored with the evaluation")
+
+    @model_validator(mode="after")
+    def _value_or_error(self) -> TellResult:
+        if (self.value is None) == (self.error is None):
+            raise ValueError("give exactly one of value or error")
+        return self
+
+
+class TellRequest(_Body):
+    """Results of leased trials."""
+
+    results: list[TellResult] = Field(min_length=1)
+
+
+class TellResponse(BaseModel):
+    """What was recorded: all results (or none: then the answer is 404/409/422)."""
+
+    accepted: int
+    late: list[int] = Field(description="trials told after their lease ran out (still counted: nobody else told them)")
+    iteration: int
+    iteration_completed: bool
+    state: str
+
+
+def _utc(value: dt.datetime) -> dt.datetime:
+    return value.replace(tzinfo=dt.timezone.utc)
+
+
+@router.post("/{job_id}/ask", response_model=AskResponse, dependencies=WriteAccess)
+def ask(job_id: JobIdDep, body: AskRequest, session: SessionDep, settings: SettingsDep,
+        registry: RegistryDep) -> AskResponse:
+    """Lease up to ``n`` trials of the current population; 409 when the job has ended or is not external."""
+    if body.n > settings.max_population:
+        raise SpecError(("n",), f"must be at most {settings.max_population} (POLSEARCH_MAX_POPULATION)")
+    leased = external.ask(session, job_id=job_id, n=body.n, lease_s=body.lease_s or settings.trial_lease_s,
+                          registry=registry)
+    trials = [TrialPublic(trial_id=t.id, iteration=t.iteration, index=t.index, params=t.params, seed=t.seed,
+                          lease_expires_at=_utc(t.lease_expires_at)) for t in leased["trials"]]
+    return AskResponse(trials=trials, iteration=leased["iteration"], outstanding=leased["outstanding"])
+
+
+@router.post("/{job_id}/tell", response_model=TellResponse, dependencies=WriteAccess)
+def tell(job_id: JobIdDep, body: TellRequest, session: SessionDep, settings: SettingsDep,
+         registry: RegistryDep) -> TellResponse:
+    """Report trial results; 404: unknown trial; 409: told before, never asked, or the job has ended."""
+    if len(body.results) > settings.max_population * settings.max_scenarios:
+        raise SpecError(("results",), "holds more results than a population has trials")
+    seen: set[int] = set()
+    for i, result in enumerate(body.results):
+        if result.trial_id in seen:
+            raise SpecError(("results", i, "trial_id"), f"trial {result.trial_id} appears twice in one tell")
+        seen.add(result.trial_id)
+    reports = [external.Report(r.trial_id, r.value, r.error, r.steps, r.metrics) for r in body.results]
+    return TellResponse(**external.tell(session, job_id=job_id, reports=reports, registry=registry,
+                                        settings=settings))

@@ -1,0 +1,338 @@
+"""The ask/tell state machine of external jobs (objective ``external``), driven by the REST API.
+
+A trial is one candidate of the optimizer's current population on one
+scenario (one trial per candidate when the objective's ``pegasus`` is off)::
+
+    pending --ask--> leased --tell--> done | failed
+                       |  ^
+                       +--+  lease expired: the next ask hands it out again
+
+The first ask of an iteration rebuilds the optimizer from the job's last
+checkpoint, asks it for the population and stores it as trials. The tell
+that reports the last open trial completes the iteration in the same
+transaction: the optimizer (rebuilt, asked again: the same deterministic
+population) is told the candidates' values, and the iteration row, the
+evaluation rows, the checkpoint and the job's counters are written exactly
+as the runner writes them, so learning curves and resumption work the same.
+
+Concurrency: every ask and tell starts with :func:`lock_job`, a no-op UPDATE
+of the job row; it holds the row lock on PostgreSQL and the write lock on
+SQLite until commit, so the transitions of one job are serialized across
+threads, processes and API servers, and each trial is counted at most once.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import math
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+from sqlalchemy import and_, delete, func, insert, or_, select, update
+from sqlalchemy.orm import Session
+
+from service import store
+from service.config import Settings
+from service.evaluation import scenario_summary, training_seeds
+from service.external_objective import ExternalObjective
+from service.models import (FINISHED_STATES, CheckpointModel, EvaluationModel, IterationModel, JobModel, TrialModel,
+                            utcnow)
+from service.objectives import Maximized, ObjectiveRegistry
+from service.spec import JobSpec, build_objective, build_optimizer
+from simulators.objective import ScenarioResult
+
+OPEN_STATES = ("pending", "leased")
+TOLD_STATES = ("done", "failed")
+# Two populations must be the same numbers up to float noise (they are: same state, same rng draws).
+_SAME_POPULATION_ATOL = 1e-9
+
+
+@dataclass(frozen=True)
+class Report:
+    """One told result: a value (in the objective's own direction) or an error."""
+
+    trial_id: int
+    value: float | None = None
+    error: str | None = None
+    steps: int = 0
+    metrics: dict[str, Any] | None = None
+
+
+@dataclass
+class _Built:
+    """An external job's spec, objective and optimizer as of its last completed iteration."""
+
+    spec: JobSpec
+    objective: Any
+    optimizer: Any
+    sign: float  # -1 when the objective minimizes: told values are negated for the optimizer
+
+    @property
+    def pegasus(self) -> bool:
+        inner = self.objective.inner if isinstance(self.objective, Maximized) else self.objective
+        return bool(getattr(inner, "pegasus", False))
+
+    def seeds(self, index: int) -> list[int | None]:
+        """The scenario seeds of iteration ``index`` (``[None]`` without PEGASUS)."""
+        if not self.pegasus:
+            return [None]
+        pegasus = self.spec.pegasus
+        return list(training_seeds(self.spec.seed, pegasus.scenarios, index if pegasus.resample else None))
+
+
+def is_external(objective: Any) -> bool:
+    """Whether a built objective is the external one (possibly wrapped because it minimizes)."""
+    inner = objective.inner if isinstance(objective, Maximized) else objective
+    return isinstance(inner, ExternalObjective)
+
+
+def lock_job(session: Session, *, job_id: int) -> JobModel:
+    """Take the job's write lock (first statement of the transaction) and return the external job.
+
+    :class:`store.NotFound` without such a job, :class:`store.Conflict` when its
+    objective is not ``external``.
+    """
+    locked = session.execute(update(JobModel).where(JobModel.id == job_id).values(id=JobModel.id)
+                             .execution_options(synchronize_session=False))
+    if locked.rowcount != 1:
+        session.rollback()
+        raise store.NotFound(f"job {job_id} not found")
+    job = session.get(JobModel, job_id, populate_existing=True)
+    if not job.external:
+        session.rollback()
+        raise store.Conflict(f"job {job_id} optimizes {job.spec['objective']['name']!r}, which the service "
+                             "evaluates itself; ask/tell is for jobs of the 'external' objective")
+    return job
+
+
+def _refuse_finished(session: Session, job: JobModel) -> None:
+    """Conflict when the job has ended (a cancel request ends an external job at once)."""
+    if job.state not in FINISHED_STATES and job.cancel_requested:
+        _finish(job, "cancelled")
+        session.commit()
+    if job.state in FINISHED_STATES:
+        message = f"job {job.id} is {job.state}: it takes no more trials"
+        session.rollback()
+        raise store.Conflict(message)
+
+
+def ask(session: Session, *, job_id: int, n: int, lease_s: float, registry: ObjectiveRegistry) -> dict[str, Any]:
+    """Lease up to ``n`` open trials of the current population (creating it if needed); commits.
+
+    Returns ``{trials: [TrialModel], iteration, outstanding}``: ``outstanding``
+    counts the population's trials that are leased to others and not told yet.
+    """
+    job = lock_job(session, job_id=job_id)
+    _refuse_finished(session, job)
+    now = utcnow()
+    index = job.iterations
+    if not session.scalar(select(func.count()).select_from(TrialModel)
+                          .where(TrialModel.job_id == job_id, TrialModel.iteration == index)):
+        _create_population(session, job, _build(session, job, registry), index, now)
+    open_trials = session.scalars(
+        select(TrialModel).where(TrialModel.job_id == job_id, TrialModel.iteration == index,
+                                 or_(TrialModel.state == "pending",
+                                     and_(TrialModel.state == "leased", TrialModel.lease_expires_at < now)))
+        .order_by(TrialModel.index, TrialModel.scenario).limit(n)).all()
+    expires = now + dt.timedelta(seconds=lease_s)
+    for trial in open_trials:
+        trial.state, trial.leases, trial.leased_at, trial.lease_expires_at = "leased", trial.leases + 1, now, expires
+    session.flush()
+    outstanding = session.scalar(select(func.count()).select_from(TrialModel).where(
+        TrialModel.job_id == job_id, TrialModel.iteration == index, TrialModel.state.in_(OPEN_STATES))) or 0
+    session.commit()
+    return {"trials": list(open_trials), "iteration": index, "outstanding": int(outstanding) - len(open_trials)}
+
+
+def tell(session: Session, *, job_id: int, reports: Sequence[Report], registry: ObjectiveRegistry,
+         settings: Settings) -> dict[str, Any]:
+    """Record told values; complete the iteration when its last trial is in; commits, all or nothing.
+
+    404 (:class:`store.NotFound`) names trial ids the job does not have; 409
+    (:class:`store.Conflict`) names trials told before (a duplicate, or a late
+    tell after the trial was handed out again and told by someone else) and
+    trials never handed out; nothing is recorded then. A trial told after its
+    lease ran out, but before anyone else told it, is accepted and listed in
+    ``late``.
+    """
+    job = lock_job(session, job_id=job_id)
+    ids = [r.trial_id for r in reports]
+    trials = {t.id: t for t in session.scalars(select(TrialModel).where(TrialModel.job_id == job_id,
+                                                                        TrialModel.id.in_(ids)))}
+    missing = [i for i in ids if i not in trials]
+    if missing:
+        session.rollback()
+        raise store.NotFound(f"trial(s) {missing} of job {job_id} not found")
+    told = [i for i in ids if trials[i].state in TOLD_STATES]
+    if told:
+        session.rollback()
+        raise store.Conflict(f"trial(s) {told} of job {job_id} were already told; each trial counts once "
+                             "(a lease that ran out may have been handed out and told again)")
+    unleased = [i for i in ids if trials[i].state != "leased"]
+    if unleased:
+        session.rollback()
+        raise store.Conflict(f"trial(s) {unleased} of job {job_id} were not handed out by ask yet")
+    _refuse_finished(session, job)
+    now = utcnow()
+    late = []
+    for report in reports:
+        trial = trials[report.trial_id]
+        if trial.lease_expires_at is not None and trial.lease_expires_at < now:
+            late.append(trial.id)
+        if report.error is not None:
+            trial.state, trial.error = "failed", report.error
+        else:
+            trial.state, trial.value = "done", float(report.value)
+            trial.steps, trial.metrics = int(report.steps), store.jsonable(report.metrics or {})
+        trial.told_at = now
+    session.flush()
+    index = job.iterations
+    open_left = session.scalar(select(func.count()).select_from(TrialModel).where(
+        TrialModel.job_id == job_id, TrialModel.iteration == index, TrialModel.state.in_(OPEN_STATES))) or 0
+    completed = open_left == 0
+    if completed:
+        _complete_population(session, job, _build(session, job, registry), index, settings, now)
+    session.commit()
+    return {"accepted": len(reports), "late": late, "iteration": index, "iteration_completed": completed,
+            "state": job.state}
+
+
+# -- populations ------------------------------------------------------------------------------
+def _build(session: Session, job: JobModel, registry: ObjectiveRegistry) -> _Built:
+    """Spec, objective and optimizer of ``job``, the optimizer restored from the last checkpoint."""
+    spec = JobSpec.model_validate(job.spec)
+    objective = build_objective(spec.objective, registry)
+    optimizer = build_optimizer(spec, objective)
+    checkpoint = store.latest_checkpoint(session, job_id=job.id)
+    if checkpoint is not None:
+        if checkpoint.iteration != job.iterations - 1:
+            raise RuntimeError(f"job {job.id}: the last checkpoint is of iteration {checkpoint.iteration}, "
+                               f"the job has {job.iterations} iterations")
+        optimizer.load_state_dict(checkpoint.optimizer_state)
+        objective.load_state_dict(checkpoint.objective_state or {})
+    return _Built(spec, objective, optimizer, -1.0 if isinstance(objective, Maximized) else 1.0)
+
+
+def _create_population(session: Session, job: JobModel, built: _Built, index: int, now: dt.datetime) -> None:
+    """Insert the trials of iteration ``index``: every candidate on every scenario seed."""
+    X = built.optimizer.ask()
+    seeds = built.seeds(index)
+    session.execute(insert(TrialModel), [
+        {"job_id": job.id, "iteration": index, "index": i, "scenario": k, "seed": seed,
+         "params": [float(v) for v in x], "state": "pending", "leases": 0, "steps": 0, "metrics": {},
+         "created_at": now}
+        for i, x in enumerate(X) for k, seed in enumerate(seeds)])
+    if job.started_at is None:
+        job.started_at = now
+
+
+def _complete_population(session: Session, job: JobModel, built: _Built, index: int, settings: Settings,
+                         now: dt.datetime) -> None:
+    """Tell the optimizer the population's values and write iteration, evaluations, checkpoint, counters."""
+    trials = session.scalars(select(TrialModel).where(TrialModel.job_id == job.id, TrialModel.iteration == index)
+                             .order_by(TrialModel.index, TrialModel.scenario)).all()
+    X = built.optimizer.ask()
+    stored = np.array([t.params for t in trials if t.scenario == 0], dtype=float)
+    if stored.shape != X.shape or not np.allclose(stored, X, rtol=0, atol=_SAME_POPULATION_ATOL):
+        raise RuntimeError(f"job {job.id}: the optimizer restored from its checkpoint proposes another population "
+                           f"than the trials of iteration {index}")
+    rows = [_evaluation_row(i, x, [t for t in trials if t.index == i], built.sign) for i, x in enumerate(X)]
+    values = np.array([math.nan if r["value"] is None else r["value"] for r in rows], dtype=float)
+    built.optimizer.tell(X, values)
+
+    wall_s = max(0.0, (now - min(t.created_at for t in trials)).total_seconds())
+    finite = values[np.isfinite(values)]
+    failed = sum(r["status"] == "failed" for r in rows)
+    stats: dict[str, Any] = {"popsize": len(rows), "failed": failed, "trials": len(trials),
+                             "reissued": sum(max(0, t.leases - 1) for t in trials)}
+    stats.update(dict(getattr(built.optimizer, "stats", None) or {}))
+    job.iterations, job.evaluations = index + 1, job.evaluations + len(rows)
+    job.failed_evaluations += failed
+    job.timesteps += sum(int(r["steps"]) for r in rows if r["status"] == "ok")
+    job.elapsed_s += wall_s
+    params, value = built.optimizer.best
+    if params is not None and math.isfinite(value) and (job.best_value is None or value > job.best_value):
+        job.best_params, job.best_value, job.best_iteration = [float(v) for v in params], float(value), index
+        job.best_metadata = store.jsonable(built.objective.metadata())
+    session.add(IterationModel(job_id=job.id, index=index, evaluations=job.evaluations, timesteps=job.timesteps,
+                               best=float(finite.max()) if finite.size else None,
+                               mean=float(finite.mean()) if finite.size else None,
+                               std=float(finite.std()) if finite.size else None, incumbent=None, validation=None,
+                               wall_s=wall_s, stats=store.jsonable(stats), created_at=now))
+    session.execute(insert(EvaluationModel), [{"job_id": job.id, "iteration": index, **store.jsonable(r)}
+                                              for r in rows])
+    session.add(CheckpointModel(job_id=job.id, iteration=index, optimizer_state=store.jsonable(
+        built.optimizer.state_dict()), objective_state=store.jsonable(built.objective.state_dict()), created_at=now))
+    session.flush()
+    stale = session.scalars(select(CheckpointModel.id).where(CheckpointModel.job_id == job.id)
+                            .order_by(CheckpointModel.iteration.desc()).offset(settings.keep_checkpoints)).all()
+    if stale:
+        session.execute(delete(CheckpointModel).where(CheckpointModel.id.in_(stale)))
+    error = _failure_error(job, settings, next((r["error"] for r in reversed(rows) if r["error"]), None))
+    reason = None if error else _stop_reason(built, job, settings)
+    if error:
+        _finish(job, "failed", error=error)
+    elif reason:
+        _finish(job, "succeeded", stop_reason=reason)
+
+
+def _evaluation_row(index: int, x: np.ndarray, trials: list[TrialModel], sign: float) -> dict[str, Any]:
+    """The evaluation row of one candidate from its told trials (failed if any trial failed)."""
+    row: dict[str, Any] = {"index": index, "params": [float(v) for v in x], "value": None, "returns": [],
+                           "steps": 0, "metrics": {}, "status": "failed", "error": None,
+                           "wall_s": sum(_trial_wall_s(t) for t in trials)}
+    failed = [t for t in trials if t.state == "failed"]
+    if failed:
+        row["error"] = "; ".join(f"trial {t.id}" + (f" (seed {t.seed})" if t.seed is not None else "") +
+                                 f": {t.error}" for t in failed)
+        return row
+    results = []
+    for t in trials:
+        metrics = dict(t.metrics or {})
+        if sign < 0:
+            metrics["objective_value"] = t.value
+        results.append(ScenarioResult(sign * float(t.value), int(t.steps), metrics))
+    summary = scenario_summary(results)
+    row.update(value=float(np.mean([r.value for r in results])), returns=summary["returns"],
+               steps=summary["steps"], metrics=summary["metrics"], status="ok")
+    return row
+
+
+def _trial_wall_s(trial: TrialModel) -> float:
+    if trial.leased_at is None or trial.told_at is None:
+        return 0.0
+    return max(0.0, (trial.told_at - trial.leased_at).total_seconds())
+
+
+def _stop_reason(built: _Built, job: JobModel, settings: Settings) -> dict[str, Any] | None:
+    """Which budget limit the job reached (``target``: against the best told value), else None."""
+    budget, reached = built.spec.budget, {}
+    for key, done in (("max_evaluations", job.evaluations), ("max_iterations", job.iterations),
+                      ("max_timesteps", job.timesteps), ("max_seconds", job.elapsed_s)):
+        limit = getattr(budget, key)
+        if limit is not None and done >= limit:
+            reached[key] = limit
+    if budget.target is not None and job.best_value is not None and job.best_value >= budget.target:
+        reached["target"] = budget.target
+    if job.evaluations >= settings.max_evaluations:
+        reached["stored_evaluations_cap"] = settings.max_evaluations
+    if not reached:
+        reached.update({f"optimizer:{k}": v for k, v in built.optimizer.stop_reasons().items()})
+    return store.jsonable(reached) or None
+
+
+def _failure_error(job: JobModel, settings: Settings, last_error: str | None) -> str | None:
+    """The job's error once too large a share of its candidates failed (the runner's rule)."""
+    if job.evaluations < settings.min_evaluations_before_failing:
+        return None
+    share = job.failed_evaluations / job.evaluations
+    if share <= settings.max_failed_fraction:
+        return None
+    return (f"{job.failed_evaluations} of {job.evaluations} candidates failed ({share:.0%}, more than the allowed "
+            f"{settings.max_failed_fraction:.0%}, POLSEARCH_MAX_FAILED_FRACTION); last error: {last_error}")
+
+
+def _finish(job: JobModel, state: str, *, error: str | None = None,
+            stop_reason: dict[str, Any] | None = None) -> None:
+    job.state, job.error, job.stop_reason, job.finished_at = state, error, stop_reason, utcnow()
