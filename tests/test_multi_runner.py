@@ -1,0 +1,251 @@
+"""Many runners, one database: ``polsearch worker`` processes sharing a queue, leases, takeover, /v1/workers.
+
+Every runner here is a real ``polsearch worker`` subprocess (one pool process
+each) and the API a real ``polsearch serve --no-runner``. A lost machine is
+played by a worker whose host name is changed in its own process: the other
+runners cannot see its process, so only the expiry of its lease frees its job,
+as for a runner on another machine.
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+from service import store
+from service.db import make_engine, session_factory, upgrade
+from service.spec import JobSpec
+from tests.conftest import LiveServer, ServiceProcess, free_port, make_database
+from tests.service_helpers import all_pages, curve_without_timing, wait_for
+
+LEASE_S = 3.0
+RUNNER_ENV = {"POLSEARCH_LEASE_S": str(LEASE_S), "POLSEARCH_HEARTBEAT_S": "1"}
+ITERATIONS = 10
+POPSIZE = 6
+SPEC = {
+    "name": "multi-runner",
+    "algorithm": {"name": "cmaes", "params": {"popsize": POPSIZE, "sigma0": 0.8}},
+    "objective": {"name": "slow-sphere", "params": {"dimension": 5, "delay_s": 0.02}},
+    "pegasus": {"scenarios": 2, "validation": 2, "resample": True},
+    "budget": {"max_iterations": ITERATIONS},
+    "seed": 23,
+}
+OTHER_HOST = "machine-a"
+
+
+class ApiServer(LiveServer):
+    """``polsearch serve --no-runner``: the API only; the workers run the jobs."""
+
+    def __init__(self, database_url: str, tmp: Path) -> None:
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        code = ("from service.cli import main; "
+                f"raise SystemExit(main(['serve', '--no-runner', '--port', '{self.port}']))")
+        ServiceProcess.__init__(self, code, database_url, tmp / f"api-{self.port}.log", RUNNER_ENV)
+        self._wait_ready()
+
+
+def start_cli_worker(database_url: str, tmp: Path, name: str, host: str | None = None) -> ServiceProcess:
+    """``polsearch worker --workers 1``; with ``host``, it believes it runs on that machine."""
+    fake_host = f"import socket; socket.gethostname = lambda: {host!r}; " if host else ""
+    code = f"{fake_host}from service.cli import main; raise SystemExit(main(['worker', '--workers', '1']))"
+    return ServiceProcess(code, database_url, tmp / f"worker-{name}.log", RUNNER_ENV)
+
+
+def live_workers(client: httpx.Client) -> dict[int, dict]:
+    """``GET /v1/workers`` by process id."""
+    return {w["pid"]: w for w in client.get("/v1/workers").raise_for_status().json()["items"]}
+
+
+def wait_until(condition, what: str, timeout_s: float = 60.0, *logs: ServiceProcess):
+    """Poll ``condition()`` until it returns something truthy; fail with ``what`` and the logs on timeout."""
+    deadline = time.monotonic() + timeout_s
+    while not (value := condition()):
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what} not within {timeout_s} s\n" + "\n".join(p.log() for p in logs))
+        time.sleep(0.05)
+    return value
+
+
+def evaluation_rows(client: httpx.Client, job_id: int) -> list[dict]:
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in all_pages(client, f"/v1/jobs/{job_id}/evaluations")]
+
+
+def stop_all(*processes: ServiceProcess) -> None:
+    for process in processes:
+        process.stop()
+
+
+def test_two_workers_run_each_queued_job_once_and_are_listed(tmp_path):
+    with make_database("postgresql", tmp_path) as url:
+        upgrade(url)
+        api = ApiServer(url, tmp_path)
+        workers = [start_cli_worker(url, tmp_path, name) for name in ("one", "two")]
+        try:
+            with httpx.Client(base_url=api.url, timeout=30) as client:
+                pids = {w.process.pid for w in workers}
+                listed = wait_until(lambda: (lw := live_workers(client)) and set(lw) == pids and lw,
+                                    "both workers listed", 60, api, *workers)
+                for worker in listed.values():
+                    assert worker["backend"] == "local" and worker["workers"] == 1 and worker["jobs"] == []
+                    assert worker["id"].split(":")[1] == str(worker["pid"])
+
+                spec = {**SPEC, "budget": {"max_iterations": 4}}
+                ids = [client.post("/v1/jobs", json={**spec, "seed": s}).raise_for_status().json()["id"]
+                       for s in range(4)]
+                holders: dict[int, set[str]] = {job_id: set() for job_id in ids}
+                while True:  # while they run: who holds which job, as the job and the workers list show it
+                    jobs = {j: client.get(f"/v1/jobs/{j}").json() for j in ids}
+                    for job_id, job in jobs.items():
+                        if job["state"] == "running" and job["runner"]:
+                            holders[job_id].add(job["runner"])
+                    for worker in live_workers(client).values():
+                        for job_id in worker["jobs"]:
+                            holders[job_id].add(worker["id"])
+                    if all(j["state"] in ("succeeded", "failed", "cancelled") for j in jobs.values()):
+                        break
+                    time.sleep(0.05)
+
+                assert [j["state"] for j in jobs.values()] == ["succeeded"] * 4
+                assert all(j["runner"] is None for j in jobs.values())  # a finished job is held by no one
+                worker_ids = {w["id"] for w in listed.values()}
+                for job_id in ids:
+                    assert len(holders[job_id]) == 1 and holders[job_id] <= worker_ids, holders
+                    rows = evaluation_rows(client, job_id)
+                    assert sorted((r["iteration"], r["index"]) for r in rows) == [
+                        (i, j) for i in range(4) for j in range(POPSIZE)]
+                    assert [r["index"] for r in all_pages(client, f"/v1/jobs/{job_id}/iterations")] == list(range(4))
+                assert {next(iter(h)) for h in holders.values()} == worker_ids, "both workers should have run jobs"
+            for job_id in ids:  # each job claimed exactly once over both workers
+                assert sum(f"took job {job_id}\n" in w.log() for w in workers) == 1
+
+            stop_all(*workers)  # a graceful exit leaves the list at once
+            with httpx.Client(base_url=api.url, timeout=30) as client:
+                assert live_workers(client) == {}
+        finally:
+            stop_all(*workers, api)
+        assert all(w.process.returncode == 0 for w in workers)
+
+
+def test_kill_minus_nine_of_a_worker_the_other_takes_over_after_the_lease(tmp_path):
+    kill_after = random.Random().randint(1, ITERATIONS - 4)
+    print(f"killing the holder after iteration {kill_after}")
+    with make_database("postgresql", tmp_path) as url:
+        upgrade(url)
+        engine = make_engine(url)
+        sessions = session_factory(engine)
+        api = ApiServer(url, tmp_path)
+        lost = start_cli_worker(url, tmp_path, "lost", host=OTHER_HOST)
+        survivor = None
+        try:
+            with httpx.Client(base_url=api.url, timeout=30) as client:
+                wait_until(lambda: lost.process.pid in live_workers(client), "the first worker listed", 60, api, lost)
+                job_id = client.post("/v1/jobs", json=SPEC).raise_for_status().json()["id"]
+                job = wait_for(client, job_id, until=lambda j: j["state"] == "running")
+                lost_id = job["runner"]
+                assert lost_id.startswith(f"{OTHER_HOST}:{lost.process.pid}:")
+                survivor = start_cli_worker(url, tmp_path, "survivor")
+                listed = wait_until(lambda: (lw := live_workers(client)) and len(lw) == 2 and lw,
+                                    "both workers listed", 60, api, lost, survivor)
+                assert listed[lost.process.pid]["host"] == OTHER_HOST and listed[lost.process.pid]["jobs"] == [job_id]
+                assert listed[survivor.process.pid]["jobs"] == []
+                before = listed[survivor.process.pid]["last_heartbeat"]
+                wait_until(lambda: live_workers(client)[survivor.process.pid]["last_heartbeat"] != before,
+                           "a second heartbeat of the survivor", 10)
+
+                wait_for(client, job_id, until=lambda j: j["progress"]["iterations"] >= kill_after)
+                lost.kill()
+                killed_at = time.monotonic()
+                with sessions() as session:
+                    held = store.get_job(session, job_id=job_id)
+                    lease_left = (held.lease_expires_at - store.db_now(session)).total_seconds()
+                    assert held.runner_id == lost_id and held.iterations < ITERATIONS, "killed too late"
+                assert 0 < lease_left <= LEASE_S
+
+                taken = wait_for(client, job_id, timeout_s=LEASE_S + 10, until=lambda j: j["runner"] != lost_id)
+                waited = time.monotonic() - killed_at
+                print(f"lease left at the kill {lease_left:.2f} s, taken over after {waited:.2f} s")
+                assert waited >= lease_left - 0.2, "the lease of the killed runner was not respected"
+                assert waited <= lease_left + 3.0
+                survivor_id = live_workers(client)[survivor.process.pid]["id"]
+                assert taken["runner"] in (survivor_id, None)  # None: it already finished
+
+                wait_until(lambda: lost.process.pid not in live_workers(client), "the dead worker dropped",
+                           LEASE_S + 5)
+                resumed = wait_for(client, job_id, timeout_s=120)
+                assert resumed["state"] == "succeeded", resumed["error"]
+                assert f"took job {job_id}\n" in survivor.log()
+
+                reference = wait_for(client, client.post("/v1/jobs", json=SPEC).raise_for_status().json()["id"],
+                                     timeout_s=120)
+                assert reference["state"] == "succeeded", reference["error"]
+                assert resumed["best"] == reference["best"]
+                assert resumed["progress"]["evaluations"] == ITERATIONS * POPSIZE
+                assert curve_without_timing(all_pages(client, f"/v1/jobs/{job_id}/iterations")) == \
+                    curve_without_timing(all_pages(client, f"/v1/jobs/{reference['id']}/iterations"))
+                assert evaluation_rows(client, job_id) == evaluation_rows(client, reference["id"])
+        finally:
+            stop_all(*(p for p in (survivor, lost, api) if p is not None))
+            engine.dispose()
+
+
+def test_a_runner_whose_lease_was_taken_over_cannot_write(tmp_path):
+    """A runner that was cut off (paused, partitioned) and comes back finds its job gone and writes nothing."""
+    with make_database("postgresql", tmp_path) as url:
+        upgrade(url)
+        engine = make_engine(url)
+        sessions = session_factory(engine)
+        try:
+            with sessions() as session:
+                job_id = store.create_job(session, name="fenced", spec={}).id
+                assert store.claim_job(session, runner_id="a:1:x", lease_s=0.2).id == job_id
+                assert store.claim_job(session, runner_id="b:2:y", lease_s=60) is None  # a's lease holds
+            time.sleep(0.3)
+            with sessions() as session:
+                assert store.claim_job(session, runner_id="b:2:y", lease_s=60).id == job_id
+                assert not store.renew_lease(session, job_id=job_id, runner_id="a:1:x", lease_s=60)
+                assert not store.record_iteration(
+                    session, job_id=job_id, runner_id="a:1:x", iteration={"index": 0, "evaluations": 0,
+                                                                          "timesteps": 0, "wall_s": 0.0, "stats": {}},
+                    evaluations=[], optimizer_state={}, objective_state={}, job_updates={"iterations": 1},
+                    keep_checkpoints=2, lease_s=60)
+                assert not store.finish_job(session, job_id=job_id, runner_id="a:1:x", state="succeeded")
+                job = store.get_job(session, job_id=job_id)
+                assert (job.state, job.runner_id, job.iterations) == ("running", "b:2:y", 0)
+        finally:
+            engine.dispose()
+
+
+def test_two_workers_on_one_sqlite_file_run_each_job_once(tmp_path):
+    url = f"sqlite:///{tmp_path / 'shared.db'}"
+    upgrade(url)
+    engine = make_engine(url)
+    sessions = session_factory(engine)
+    spec = JobSpec.model_validate({**SPEC, "budget": {"max_iterations": 3}})
+    with sessions() as session:
+        ids = [store.create_job(session, name=f"sqlite-{s}", spec={**spec.model_dump(mode="json"), "seed": s}).id
+               for s in range(6)]
+    workers = [start_cli_worker(url, tmp_path, name) for name in ("one", "two")]
+    try:
+        def finished():
+            with sessions() as session:
+                return all(store.get_job(session, job_id=j).state == "succeeded" for j in ids)
+        wait_until(finished, "all jobs succeeded", 120, *workers)
+        with sessions() as session:
+            for job_id in ids:
+                rows = store.list_evaluations(session, job_id=job_id, limit=1000)[0]
+                assert sorted((r.iteration, r.index) for r in rows) == [(i, j) for i in range(3) for j in range(POPSIZE)]
+                assert [r.index for r in store.list_iterations(session, job_id=job_id)[0]] == [0, 1, 2]
+    finally:
+        stop_all(*workers)
+        engine.dispose()
+    logs = [w.log() for w in workers]
+    for job_id in ids:
+        assert sum(f"took job {job_id}\n" in log for log in logs) == 1
+    assert all(f"took job" in log for log in logs), "both workers should have run jobs"
+    for log in logs:  # no lock error, no lost claim, no failed write in either worker
+        assert "Traceback" not in log and "locked" not in log, log
