@@ -38,12 +38,12 @@ def all_pages(client: httpx.Client, path: str, page: int = 1000, **params: Any) 
 
 
 def dump_database(url: str) -> dict[str, list[tuple]]:
-    """Every row of every polsearch table, in primary-key order."""
+    """Every row of every polsearch table but ``runners`` (whose heartbeats change by the second), in key order."""
     engine = make_engine(url)
     try:
         with engine.connect() as conn:
             return {name: [tuple(r) for r in conn.execute(select(table).order_by(*table.primary_key.columns))]
-                    for name, table in Base.metadata.tables.items()}
+                    for name, table in Base.metadata.tables.items() if name != "runners"}
     finally:
         engine.dispose()
 
