@@ -253,6 +253,38 @@ def cmd_cancel(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_ask(args: argparse.Namespace) -> int:
+    """Lease trials of an external job and print them as JSON (empty list: wait for outstanding results)."""
+    with Client(args.url) as client:
+        print_json(client.ask(args.id, args.n, lease_s=args.lease_s))
+    return 0
+
+
+def cmd_tell(args: argparse.Namespace) -> int:
+    """Report one trial's value (or, with --error, its failure)."""
+    if (args.value is None) == (args.error is None):
+        raise CLIError("give either VALUE or --error MSG")
+    result: dict[str, Any] = {"trial_id": args.trial}
+    if args.error is not None:
+        result["error"] = args.error
+    else:
+        result["value"] = args.value
+    with Client(args.url) as client:
+        print_json(client.tell(args.id, [result]))
+    return 0
+
+
+def finite_float(text: str) -> float:
+    """argparse type: a finite number."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if value != value or value in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r} (use --error for a failure)")
+    return value
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """Run one job in this process (no server, no database) with a progress bar."""
     spec = load_spec(args.job)
@@ -300,7 +332,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"polsearch {_version()}")
     parser.add_argument("--url", default=os.environ.get("POLSEARCH_URL", DEFAULT_URL),
-                        help="server address for submit/jobs/show/best/cancel "
+                        help="server address for submit/jobs/show/best/cancel/ask/tell "
                              "(default: $POLSEARCH_URL or %(default)s)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -340,6 +372,19 @@ def build_parser() -> argparse.ArgumentParser:
                                   ("best", cmd_best, "print the best parameters of a job as JSON"),
                                   ("cancel", cmd_cancel, "cancel a job")):
         add(name, func, help_text).add_argument("id", metavar="ID", help="job id")
+
+    p = add("ask", cmd_ask, "lease trials of an external job (objective 'external') and print them as JSON")
+    p.add_argument("id", metavar="ID", help="job id")
+    p.add_argument("-n", type=positive_int, default=1, help="trials wanted at most (default %(default)s)")
+    p.add_argument("--lease-s", type=positive_float, default=None,
+                   help="lease length in seconds (default: the server's POLSEARCH_TRIAL_LEASE_S)")
+
+    p = add("tell", cmd_tell, "report the value of a trial of an external job")
+    p.add_argument("id", metavar="ID", help="job id")
+    p.add_argument("trial", metavar="TRIAL", type=positive_int, help="trial id (from ask)")
+    p.add_argument("value", metavar="VALUE", type=finite_float, nargs="?", default=None,
+                   help="the trial's value, in the objective's own direction")
+    p.add_argument("--error", metavar="MSG", default=None, help="report the trial as failed with this message")
 
     p = add("run", cmd_run, "run one job in this process, without a server")
     p.add_argument("job", metavar="JOB.json", help="job spec file")

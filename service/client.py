@@ -17,6 +17,7 @@ that cannot be reached raises :class:`ServerUnreachable`.
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from typing import Any, Callable, Sequence
@@ -219,3 +220,149 @@ class Client:
             if deadline is not None and time.monotonic() >= deadline:
                 raise TimeoutError(f"job {job_id} still {job['state']} after {timeout_s}s")
             time.sleep(poll_s)
+
+    # -- external objectives (ask/tell) -------------------------------------------------------
+
+    def ask(self, job_id: JobId, n: int = 1, *, lease_s: float | None = None) -> dict[str, Any]:
+        """``POST /v1/jobs/{id}/ask``: lease up to ``n`` trials ``{trials: [{trial_id, params, seed, ...}], ...}``.
+
+        The list is empty while the population waits for trials leased to
+        others; a job that has ended answers 409 (:class:`ClientError`).
+        """
+        return self._request("POST", f"/v1/jobs/{job_id}/ask", json={"n": int(n), "lease_s": lease_s})
+
+    def tell(self, job_id: JobId, results: Sequence[dict[str, Any]]) -> dict[str, Any]:
+        """``POST /v1/jobs/{id}/tell``: report ``[{trial_id, value} | {trial_id, error}]`` (all or none recorded)."""
+        return self._request("POST", f"/v1/jobs/{job_id}/tell", json={"results": list(results)})
+
+    def optimize(self, fn: Callable[..., Any], dimension: int, *, algorithm: str = "cmaes",
+                 params: dict[str, Any] | None = None, budget: dict[str, Any] | int | None = None,
+                 name: str | None = None, bounds: Sequence[Any] | None = None, x0: Sequence[float] | None = None,
+                 direction: str = "maximize", scenarios: int | None = None, seed: int = 0, batch: int = 8,
+                 lease_s: float | None = None, poll_s: float = 0.2) -> dict[str, Any]:
+        """Optimize the local function ``fn`` with the service keeping the optimizer's state; returns the final job.
+
+        Submits a job of the ``external`` objective and runs the ask/tell loop:
+        ``fn(params)`` (a numpy array) returns a float, or a dict with
+        ``value`` and optionally ``metrics`` and ``steps``; with ``scenarios``
+        it is called as ``fn(params, seed)`` once per PEGASUS scenario seed. An
+        exception in ``fn`` is told as that trial's error.
+
+        With ``name``, an unfinished external job of that name is resumed
+        instead of submitting a new one, so a script that died carries on
+        where the service's state is: after the last completed population, its
+        lost trials handed out again when their lease (``lease_s``) runs out.
+
+        Parameters
+        ----------
+        fn: the black box, ``fn(params) -> float | dict`` (``fn(params, seed)`` with scenarios).
+        dimension: number of parameters.
+        algorithm: optimizer name (see ``GET /v1/algorithms``).
+        params: the optimizer's hyperparameters, e.g. ``{"popsize": 8, "sigma0": 0.3}``.
+        budget: the job's budget dict, or an int for ``{"max_evaluations": budget}`` (required).
+        name: job name; an unfinished external job of this name is resumed.
+        bounds: ``[lower, upper]`` (numbers or lists of ``dimension`` numbers).
+        x0: starting point.
+        direction: "maximize" or "minimize" the values ``fn`` returns.
+        scenarios: PEGASUS training scenarios per candidate (None: one call per candidate, without seed).
+        seed: the job's seed (optimizer and scenario draws).
+        batch: trials asked for per round trip.
+        lease_s: how long a trial is leased (default: the server's ``POLSEARCH_TRIAL_LEASE_S``).
+        poll_s: pause before asking again while other clients hold the population's open trials.
+        """
+        job_id = self._external_job(dimension, algorithm=algorithm, params=params, budget=budget, name=name,
+                                    bounds=bounds, x0=x0, direction=direction, scenarios=scenarios, seed=seed)
+        while True:
+            try:
+                trials = self.ask(job_id, batch, lease_s=lease_s)["trials"]
+            except ClientError as exc:
+                if exc.status_code == 409:  # the job has ended (budget reached, cancelled, failed)
+                    break
+                raise
+            if not trials:
+                time.sleep(poll_s)
+                continue
+            self._tell_all(job_id, [_run_trial(fn, trial, scenarios is not None) for trial in trials])
+        return self.job(job_id)
+
+    def _external_job(self, dimension: int, *, algorithm: str, params: dict[str, Any] | None,
+                      budget: dict[str, Any] | int | None, name: str | None, bounds: Sequence[Any] | None,
+                      x0: Sequence[float] | None, direction: str, scenarios: int | None, seed: int) -> int:
+        """The id of the unfinished external job named ``name``, or of a newly submitted one."""
+        if budget is None:
+            raise ValueError("budget is required, e.g. budget=200 or budget={'max_iterations': 20}")
+        if name is not None:
+            for job in self.jobs("running", limit=1000)["items"]:
+                objective = job["spec"]["objective"]
+                if job["name"] == name and objective["name"] == "external":
+                    if objective["params"].get("dimension") != dimension:
+                        raise ValueError(f"job {job['id']} named {name!r} has dimension "
+                                         f"{objective['params'].get('dimension')}, not {dimension}")
+                    return job["id"]
+        objective_params: dict[str, Any] = {"dimension": int(dimension), "direction": direction,
+                                            "pegasus": scenarios is not None}
+        if bounds is not None:
+            objective_params["bounds"] = [_floats(b) for b in bounds]
+        if x0 is not None:
+            objective_params["x0"] = _floats(x0)
+        spec: dict[str, Any] = {
+            "algorithm": {"name": algorithm, "params": dict(params or {})},
+            "objective": {"name": "external", "params": objective_params},
+            "budget": {"max_evaluations": int(budget)} if isinstance(budget, int) else dict(budget),
+            "seed": int(seed),
+        }
+        if name is not None:
+            spec["name"] = name
+        if scenarios is not None:
+            spec["pegasus"] = {"scenarios": int(scenarios)}
+        return self.submit(spec)["id"]
+
+    def _tell_all(self, job_id: JobId, results: list[dict[str, Any]]) -> None:
+        """Tell ``results`` at once; if that is refused (some told by another client), one by one, skipping those."""
+        try:
+            self.tell(job_id, results)
+            return
+        except ClientError as exc:
+            if exc.status_code != 409:
+                raise
+        for result in results if len(results) > 1 else []:  # 409 for one alone: told by someone else, or job ended
+            try:
+                self.tell(job_id, [result])
+            except ClientError as single:
+                if single.status_code != 409:
+                    raise
+
+
+def _floats(value: Any) -> Any:
+    """A number or a sequence of numbers as JSON floats."""
+    if isinstance(value, (int, float)):
+        return float(value)
+    return [float(v) for v in value]
+
+
+def _run_trial(fn: Callable[..., Any], trial: dict[str, Any], seeded: bool) -> dict[str, Any]:
+    """Evaluate one trial with ``fn``: its tell result (value, or the error ``fn`` raised)."""
+    import numpy as np  # here, not at the top: the CLI imports this module and should start fast
+
+    x = np.asarray(trial["params"], dtype=float)
+    try:
+        raw = fn(x, trial["seed"]) if seeded else fn(x)
+    except Exception as exc:  # the user's black box failed on this candidate: tell it, go on
+        return {"trial_id": trial["trial_id"], "error": f"{type(exc).__name__}: {exc}"[:10_000] or "error"}
+    result: dict[str, Any] = {"trial_id": trial["trial_id"]}
+    if isinstance(raw, dict):
+        value = raw.get("value")
+        if "metrics" in raw:
+            result["metrics"] = raw["metrics"]
+        if "steps" in raw:
+            result["steps"] = int(raw["steps"])
+    else:
+        value = raw
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        return {"trial_id": trial["trial_id"], "error": f"fn returned {type(value).__name__}, not a number"}
+    if not math.isfinite(value):
+        return {"trial_id": trial["trial_id"], "error": f"fn returned a non-finite value ({value})"}
+    result["value"] = value
+    return result

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import datetime as dt
 import math
+import threading
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -67,6 +68,7 @@ class _Built:
     objective: Any
     optimizer: Any
     sign: float  # -1 when the objective minimizes: told values are negated for the optimizer
+    population: np.ndarray | None = None  # what the optimizer's last ask returned, until it is told
 
     @property
     def pegasus(self) -> bool:
@@ -129,7 +131,10 @@ def ask(session: Session, *, job_id: int, n: int, lease_s: float, registry: Obje
     index = job.iterations
     if not session.scalar(select(func.count()).select_from(TrialModel)
                           .where(TrialModel.job_id == job_id, TrialModel.iteration == index)):
-        _create_population(session, job, _build(session, job, registry), index, now)
+        built = _cache.take(job, index, asked=False) or _build(session, job, registry)
+        population = _create_population(session, job, built, index, now)
+    else:
+        population = None
     open_trials = session.scalars(
         select(TrialModel).where(TrialModel.job_id == job_id, TrialModel.iteration == index,
                                  or_(TrialModel.state == "pending",
@@ -142,6 +147,8 @@ def ask(session: Session, *, job_id: int, n: int, lease_s: float, registry: Obje
     outstanding = session.scalar(select(func.count()).select_from(TrialModel).where(
         TrialModel.job_id == job_id, TrialModel.iteration == index, TrialModel.state.in_(OPEN_STATES))) or 0
     session.commit()
+    if population is not None:
+        _cache.put(job, index, asked=True, built=population)
     return {"trials": list(open_trials), "iteration": index, "outstanding": int(outstanding) - len(open_trials)}
 
 
@@ -192,13 +199,58 @@ def tell(session: Session, *, job_id: int, reports: Sequence[Report], registry: 
         TrialModel.job_id == job_id, TrialModel.iteration == index, TrialModel.state.in_(OPEN_STATES))) or 0
     completed = open_left == 0
     if completed:
-        _complete_population(session, job, _build(session, job, registry), index, settings, now)
+        built = _cache.take(job, index, asked=True) or _build(session, job, registry)
+        _complete_population(session, job, built, index, settings, now)
     session.commit()
+    if completed:
+        _cache.put(job, index + 1, asked=False, built=built)
     return {"accepted": len(reports), "late": late, "iteration": index, "iteration_completed": completed,
             "state": job.state}
 
 
 # -- populations ------------------------------------------------------------------------------
+class _OptimizerCache:
+    """The optimizer of each recently driven job, kept in memory between asks and tells of this process.
+
+    Only a speed-up: an entry is used only when it is at the job's current
+    iteration and phase (``asked``: its population is out), otherwise the
+    optimizer is rebuilt from the checkpoint; it is updated after the commit
+    that made its state true, and taken out while in use, so no two requests
+    share an optimizer. Another process driving the same job moves the job's
+    iteration on, which makes this process's entry stale and unused.
+    """
+
+    def __init__(self, size: int = 64) -> None:
+        self.size = size
+        self._entries: dict[tuple, tuple[int, bool, _Built]] = {}
+        self._lock = threading.Lock()
+
+    @staticmethod
+    def _key(job: JobModel) -> tuple:
+        return job.id, job.created_at
+
+    def take(self, job: JobModel, index: int, *, asked: bool) -> _Built | None:
+        """The job's optimizer at iteration ``index`` in phase ``asked``, removed from the cache; else None."""
+        with self._lock:
+            entry = self._entries.pop(self._key(job), None)
+        if entry is None or entry[0] != index or entry[1] != asked:
+            return None
+        return entry[2]
+
+    def put(self, job: JobModel, index: int, *, asked: bool, built: _Built) -> None:
+        """Remember the job's optimizer as it is after iteration ``index``'s ask (or before it)."""
+        if not asked:
+            built.population = None
+        with self._lock:
+            self._entries.pop(self._key(job), None)
+            self._entries[self._key(job)] = (index, asked, built)
+            while len(self._entries) > self.size:
+                self._entries.pop(next(iter(self._entries)))
+
+
+_cache = _OptimizerCache()
+
+
 def _build(session: Session, job: JobModel, registry: ObjectiveRegistry) -> _Built:
     """Spec, objective and optimizer of ``job``, the optimizer restored from the last checkpoint."""
     spec = JobSpec.model_validate(job.spec)
@@ -214,9 +266,9 @@ def _build(session: Session, job: JobModel, registry: ObjectiveRegistry) -> _Bui
     return _Built(spec, objective, optimizer, -1.0 if isinstance(objective, Maximized) else 1.0)
 
 
-def _create_population(session: Session, job: JobModel, built: _Built, index: int, now: dt.datetime) -> None:
-    """Insert the trials of iteration ``index``: every candidate on every scenario seed."""
-    X = built.optimizer.ask()
+def _create_population(session: Session, job: JobModel, built: _Built, index: int, now: dt.datetime) -> _Built:
+    """Insert the trials of iteration ``index``: every candidate on every scenario seed; ``built``, asked."""
+    X = built.population = built.optimizer.ask()
     seeds = built.seeds(index)
     session.execute(insert(TrialModel), [
         {"job_id": job.id, "iteration": index, "index": i, "scenario": k, "seed": seed,
@@ -225,6 +277,7 @@ def _create_population(session: Session, job: JobModel, built: _Built, index: in
         for i, x in enumerate(X) for k, seed in enumerate(seeds)])
     if job.started_at is None:
         job.started_at = now
+    return built
 
 
 def _complete_population(session: Session, job: JobModel, built: _Built, index: int, settings: Settings,
@@ -232,7 +285,7 @@ def _complete_population(session: Session, job: JobModel, built: _Built, index: 
     """Tell the optimizer the population's values and write iteration, evaluations, checkpoint, counters."""
     trials = session.scalars(select(TrialModel).where(TrialModel.job_id == job.id, TrialModel.iteration == index)
                              .order_by(TrialModel.index, TrialModel.scenario)).all()
-    X = built.optimizer.ask()
+    X = built.population if built.population is not None else built.optimizer.ask()
     stored = np.array([t.params for t in trials if t.scenario == 0], dtype=float)
     if stored.shape != X.shape or not np.allclose(stored, X, rtol=0, atol=_SAME_POPULATION_ATOL):
         raise RuntimeError(f"job {job.id}: the optimizer restored from its checkpoint proposes another population "

@@ -457,8 +457,11 @@ def configure_logging() -> None:
 
 
 def registry_for(settings: Settings) -> ObjectiveRegistry:
-    """The objective registry of a service with these settings."""
-    return ObjectiveRegistry(settings.plugin_entries())
+    """The objective registry of a service with these settings; plugins that cannot load are logged."""
+    registry = ObjectiveRegistry(settings.plugin_entries())
+    for name, error in registry.load_errors().items():
+        log.error("objective plugin %r cannot be loaded and stays unavailable: %s", name, error)
+    return registry
 
 
 def _interrupt(signum: int, _frame: Any) -> None:

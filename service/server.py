@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import threading
 
 import uvicorn
@@ -10,6 +11,9 @@ from service.app import create_app
 from service.config import Settings, get_settings
 from service.db import prepare
 from service.runner import JobRunner, configure_logging, make_pool, registry_for
+from service.security import exposure_warning
+
+log = logging.getLogger("polsearch.server")
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8000
@@ -28,6 +32,9 @@ def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, workers: int | Non
     """
     configure_logging()
     settings = settings or get_settings()
+    warning = exposure_warning(host, settings)
+    if warning:
+        log.warning(warning)
     engine = prepare(settings)
     registry = registry_for(settings)
     runner = pool = thread = None
