@@ -15,9 +15,11 @@ from pathlib import Path
 
 import httpx
 import pytest
+from sqlalchemy import text
+from sqlalchemy.exc import OperationalError
 
 from service import store
-from service.db import make_engine, session_factory, upgrade
+from service.db import SQLITE_BUSY_TIMEOUT_MS, make_engine, session_factory, upgrade
 from service.spec import JobSpec
 from tests.conftest import LiveServer, ServiceProcess, free_port, make_database
 from tests.service_helpers import all_pages, curve_without_timing, wait_for
@@ -218,6 +220,30 @@ def test_a_runner_whose_lease_was_taken_over_cannot_write(tmp_path):
                 assert (job.state, job.runner_id, job.iterations) == ("running", "b:2:y", 0)
         finally:
             engine.dispose()
+
+
+def test_on_sqlite_the_ownership_check_holds_the_write_lock_until_the_commit(tmp_path):
+    """Between a runner's check that it still holds its job and its commit, no other runner can take the job."""
+    url = f"sqlite:///{tmp_path / 'locks.db'}"
+    upgrade(url)
+    engine = make_engine(url)
+    sessions = session_factory(engine)
+    try:
+        with sessions() as session:
+            job_id = store.create_job(session, name="locked", spec={}).id
+            store.claim_job(session, runner_id="a:1:x", lease_s=0.01)
+        time.sleep(0.05)  # a's lease has run out, but a is in the middle of writing an iteration
+        with sessions() as holder, sessions() as other:
+            assert store._owned_job(holder, job_id=job_id, runner_id="a:1:x") is not None  # as record_iteration does
+            other.execute(text("PRAGMA busy_timeout=200"))
+            with pytest.raises(OperationalError, match="locked"):
+                store.claim_job(other, runner_id="b:2:y", lease_s=60)
+            other.rollback()
+            holder.commit()
+            other.execute(text(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}"))
+            assert store.claim_job(other, runner_id="b:2:y", lease_s=60).id == job_id  # after a's commit
+    finally:
+        engine.dispose()
 
 
 def test_two_workers_on_one_sqlite_file_run_each_job_once(tmp_path):
