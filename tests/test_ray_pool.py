@@ -68,6 +68,15 @@ def _gone(pid: int, within_s: float = 10.0) -> bool:
     return False
 
 
+def _settle(pool: RayPool) -> None:
+    """Run short batches until every actor has answered (a replacement's pid is known after its first ping)."""
+    for _ in range(50):
+        if None not in pool.pids:
+            return
+        pool.map(pool_tasks.sleep_then_return, [0.1] * pool.size)
+    raise AssertionError(f"actors did not settle: {pool.pids}")
+
+
 def _hover_tasks() -> list[EvaluationTask]:
     from simulators.hover_objective import HelicopterHover
 
@@ -146,6 +155,7 @@ def test_dying_tasks_fail_and_the_batch_goes_on(pool):
 
 def test_actor_killed_from_outside_mid_task(pool):
     """``ray.kill`` of an actor running a task: that task fails, the other finishes, the actor is replaced."""
+    _settle(pool)
     victim, victim_pid = pool.actors[0], pool.pids[0]
     killer = threading.Timer(0.5, ray.kill, args=(victim,))
     killer.start()
@@ -162,6 +172,7 @@ def test_actor_killed_from_outside_mid_task(pool):
 
 def test_actor_killed_while_idle_costs_no_task(pool):
     """A SIGKILL between batches (the OOM killer, say) is found by the ping before the batch."""
+    _settle(pool)
     victim_pid = pool.pids[1]
     os.kill(victim_pid, signal.SIGKILL)
     assert _gone(victim_pid)
