@@ -151,6 +151,12 @@ def _check_backend(backend: str) -> None:
             raise CLIError("the ray backend needs Ray: install the 'ray' extra (pip install 'polsearch[ray]')") from None
 
 
+def _check_ray_address(args: argparse.Namespace) -> None:
+    """Refuse ``--ray-address`` without ``--backend ray``."""
+    if args.ray_address and args.backend != "ray":
+        raise CLIError("--ray-address needs --backend ray")
+
+
 def _run_service(call: Callable[[], Any]) -> int:
     """Run a blocking service entry point (or a database command); configuration errors become one line."""
     from sqlalchemy.exc import OperationalError
@@ -178,20 +184,18 @@ def cmd_serve(args: argparse.Namespace) -> int:
     _check_backend(args.backend)
     from service import server
 
+    _check_ray_address(args)
     return _run_service(lambda: server.serve(args.host, args.port, args.workers, args.backend,
-                                             run_jobs=not args.no_runner))
+                                             run_jobs=not args.no_runner, ray_address=args.ray_address))
 
 
 def cmd_worker(args: argparse.Namespace) -> int:
     """A job runner with its pool (no API), until interrupted."""
     _check_backend(args.backend)
-    if args.ray_address:
-        if args.backend != "ray":
-            raise CLIError("--ray-address needs --backend ray")
-        os.environ["RAY_ADDRESS"] = args.ray_address  # read by ray.init()
+    _check_ray_address(args)
     from service import runner
 
-    return _run_service(lambda: runner.work(args.workers, args.backend))
+    return _run_service(lambda: runner.work(args.workers, args.backend, ray_address=args.ray_address))
 
 
 def cmd_submit(args: argparse.Namespace) -> int:
@@ -347,6 +351,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=positive_int, default=None,
                    help="evaluation worker processes (default: CPU count)")
     p.add_argument("--backend", choices=BACKENDS, default="local", help="worker pool (default %(default)s)")
+    p.add_argument("--ray-address", default=None, help="Ray cluster address for --backend ray (e.g. auto)")
     p.add_argument("--no-runner", action="store_true",
                    help="serve the API only; 'polsearch worker' processes on the same database run the jobs")
 

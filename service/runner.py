@@ -45,6 +45,7 @@ from service.config import Settings, get_settings
 from service.db import prepare, session_factory, upgrade
 from service.evaluation import EvaluationTask, evaluate_task, scenario_summary, training_seeds, validation_seeds
 from service.objectives import ObjectiveRegistry
+from service.pools import make_pool
 from service.schemas import job_public, progress_dict
 from service.spec import JobSpec, SpecError, build, build_objective, build_optimizer
 from service.trajectory_runner import TrajectoryIteration
@@ -82,20 +83,6 @@ def dead_local_runners(runner_ids: list[str]) -> list[str]:
         if len(parts) == 3 and parts[0] == host and parts[1].isdigit() and not _process_alive(int(parts[1])):
             dead.append(rid)
     return dead
-
-
-def make_pool(backend: str, workers: int | None, timeout_s: float | None) -> Any:
-    """The worker pool of ``backend`` (``local``: processes on this machine)."""
-    if backend == "local":
-        from service.pool import LocalPool
-        return LocalPool(workers, timeout_s=timeout_s)
-    if backend == "ray":
-        try:
-            from service.ray_pool import RayPool  # type: ignore[import-not-found]
-        except ImportError:
-            raise ValueError("backend 'ray' is not available in this installation (service.ray_pool is missing)") from None
-        return RayPool(workers, timeout_s=timeout_s)
-    raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
 
 
 class _Heartbeat(threading.Thread):
@@ -469,13 +456,18 @@ def _interrupt(signum: int, _frame: Any) -> None:
     raise KeyboardInterrupt(f"signal {signum}")
 
 
-def work(workers: int | None, backend: str = "local", *, settings: Settings | None = None) -> None:
-    """Run a job runner with its own pool until interrupted (``polsearch worker``); blocking."""
+def work(workers: int | None, backend: str = "local", *, settings: Settings | None = None,
+         ray_address: str | None = None) -> None:
+    """Run a job runner with its own pool until interrupted (``polsearch worker``); blocking.
+
+    ``ray_address``: the Ray cluster of the ``ray`` backend (None: ``$RAY_ADDRESS`` or a local Ray).
+    """
     configure_logging()
     settings = settings or get_settings()
     engine = prepare(settings)
     registry = registry_for(settings)
-    pool = make_pool(backend, workers if workers is not None else settings.workers, settings.eval_timeout_s)
+    pool = make_pool(backend, workers if workers is not None else settings.workers,
+                     timeout_s=settings.eval_timeout_s, ray_address=ray_address)
     runner = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry, backend=backend)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _interrupt)  # `kill`, systemd, docker stop: shut down as Ctrl-C does
@@ -507,7 +499,8 @@ def run_inline(spec: dict[str, Any], *, workers: int | None = None,
         sessions = session_factory(engine)
         with sessions() as session:
             job = store.create_job(session, name=parsed.display_name, spec=parsed.model_dump())
-        pool = make_pool("local", workers if workers is not None else settings.workers, settings.eval_timeout_s)
+        pool = make_pool("local", workers if workers is not None else settings.workers,
+                         timeout_s=settings.eval_timeout_s)
         try:
             runner = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry,
                                on_iteration=on_iteration)

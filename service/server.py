@@ -10,7 +10,8 @@ import uvicorn
 from service.app import create_app
 from service.config import Settings, get_settings
 from service.db import prepare
-from service.runner import JobRunner, configure_logging, make_pool, registry_for
+from service.pools import make_pool
+from service.runner import JobRunner, configure_logging, registry_for
 from service.security import exposure_warning
 
 log = logging.getLogger("polsearch.server")
@@ -22,13 +23,14 @@ _RUNNER_STOP_WAIT_S = 5.0
 
 
 def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, workers: int | None = None, backend: str = "local",
-          *, settings: Settings | None = None, run_jobs: bool = True) -> None:
+          *, settings: Settings | None = None, run_jobs: bool = True, ray_address: str | None = None) -> None:
     """Serve the API on ``host:port`` and run jobs on a pool of ``workers`` processes; blocking.
 
     On shutdown (Ctrl-C, SIGTERM) the runner stops after its current
     iteration, or gives the job back to the queue; it resumes from its
     checkpoint at the next start. ``run_jobs=False`` serves the API only
     (the jobs are run by ``polsearch worker`` processes on the same database).
+    ``ray_address``: the Ray cluster of the ``ray`` backend (None: ``$RAY_ADDRESS`` or a local Ray).
     """
     configure_logging()
     settings = settings or get_settings()
@@ -39,12 +41,13 @@ def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, workers: int | Non
     registry = registry_for(settings)
     runner = pool = thread = None
     if run_jobs:
-        pool = make_pool(backend, workers if workers is not None else settings.workers, settings.eval_timeout_s)
+        pool = make_pool(backend, workers if workers is not None else settings.workers,
+                         timeout_s=settings.eval_timeout_s, ray_address=ray_address)
         runner = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry, backend=backend)
         thread = threading.Thread(target=runner.run_forever, name="job-runner", daemon=True)
     # POST /v1/evaluate runs in a pool of its own: an objective that crashes or hangs
     # must not take the API down, and it need not wait for the runner's batch.
-    evaluate_pool = make_pool(backend, 1, settings.eval_timeout_s)
+    evaluate_pool = make_pool(backend, 1, timeout_s=settings.eval_timeout_s, ray_address=ray_address)
     if thread is not None:
         thread.start()
     try:
