@@ -345,11 +345,11 @@ def _run_trial(fn: Callable[..., Any], trial: dict[str, Any], seeded: bool) -> d
     import numpy as np  # here, not at the top: the CLI imports this module and should start fast
 
     x = np.asarray(trial["params"], dtype=float)
+    result: dict[str, Any] = {"trial_id": trial["trial_id"], "lease": trial.get("lease")}
     try:
         raw = fn(x, trial["seed"]) if seeded else fn(x)
     except Exception as exc:  # the user's black box failed on this candidate: tell it, go on
-        return {"trial_id": trial["trial_id"], "error": f"{type(exc).__name__}: {exc}"[:10_000] or "error"}
-    result: dict[str, Any] = {"trial_id": trial["trial_id"]}
+        return {**result, "error": f"{type(exc).__name__}: {exc}"[:10_000]}
     if isinstance(raw, dict):
         value = raw.get("value")
         if "metrics" in raw:
@@ -361,8 +361,8 @@ def _run_trial(fn: Callable[..., Any], trial: dict[str, Any], seeded: bool) -> d
     try:
         value = float(value)
     except (TypeError, ValueError):
-        return {"trial_id": trial["trial_id"], "error": f"fn returned {type(value).__name__}, not a number"}
+        return {**result, "error": f"fn returned {type(value).__name__}, not a number"}
     if not math.isfinite(value):
-        return {"trial_id": trial["trial_id"], "error": f"fn returned a non-finite value ({value})"}
+        return {**result, "error": f"fn returned a non-finite value ({value})"}
     result["value"] = value
     return result

@@ -58,6 +58,7 @@ class Report:
     error: str | None = None
     steps: int = 0
     metrics: dict[str, Any] | None = None
+    lease: int | None = None  # which handout of the trial this answers (1: the first ask), if the client says
 
 
 @dataclass
@@ -160,8 +161,9 @@ def tell(session: Session, *, job_id: int, reports: Sequence[Report], registry: 
     (:class:`store.Conflict`) names trials told before (a duplicate, or a late
     tell after the trial was handed out again and told by someone else) and
     trials never handed out; nothing is recorded then. A trial told after its
-    lease ran out, but before anyone else told it, is accepted and listed in
-    ``late``.
+    lease ran out, or under an earlier lease than its latest handout, but
+    before anyone else told it, is accepted (the value of a candidate does not
+    depend on who evaluated it) and listed in ``late``.
     """
     job = lock_job(session, job_id=job_id)
     ids = [r.trial_id for r in reports]
@@ -185,7 +187,8 @@ def tell(session: Session, *, job_id: int, reports: Sequence[Report], registry: 
     late = []
     for report in reports:
         trial = trials[report.trial_id]
-        if trial.lease_expires_at is not None and trial.lease_expires_at < now:
+        expired = trial.lease_expires_at is not None and trial.lease_expires_at < now
+        if expired or (report.lease is not None and report.lease != trial.leases):
             late.append(trial.id)
         if report.error is not None:
             trial.state, trial.error = "failed", report.error

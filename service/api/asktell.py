@@ -44,6 +44,7 @@ class TrialPublic(BaseModel):
     index: int
     params: list[float]
     seed: int | None
+    lease: int = Field(description="which handout of this trial this is (1: first; more: an expired lease re-issued)")
     lease_expires_at: dt.datetime
 
 
@@ -63,6 +64,7 @@ class TellResult(_Body):
     error: str | None = Field(None, min_length=1, max_length=MAX_ERROR_LENGTH)
     steps: int = Field(0, ge=0, strict=True, description="simulator steps it took (counts toward max_timesteps)")
     metrics: dict[str, Any] = Field(default_factory=dict, description="JSON extras stored with the evaluation")
+    lease: int | None = Field(None, ge=1, strict=True, description="the lease number ask gave (flags late tells)")
 
     @model_validator(mode="after")
     def _value_or_error(self) -> TellResult:
@@ -100,7 +102,7 @@ def ask(job_id: JobIdDep, body: AskRequest, session: SessionDep, settings: Setti
     leased = external.ask(session, job_id=job_id, n=body.n, lease_s=body.lease_s or settings.trial_lease_s,
                           registry=registry)
     trials = [TrialPublic(trial_id=t.id, iteration=t.iteration, index=t.index, params=t.params, seed=t.seed,
-                          lease_expires_at=_utc(t.lease_expires_at)) for t in leased["trials"]]
+                          lease=t.leases, lease_expires_at=_utc(t.lease_expires_at)) for t in leased["trials"]]
     return AskResponse(trials=trials, iteration=leased["iteration"], outstanding=leased["outstanding"])
 
 
@@ -115,6 +117,6 @@ def tell(job_id: JobIdDep, body: TellRequest, session: SessionDep, settings: Set
         if result.trial_id in seen:
             raise SpecError(("results", i, "trial_id"), f"trial {result.trial_id} appears twice in one tell")
         seen.add(result.trial_id)
-    reports = [external.Report(r.trial_id, r.value, r.error, r.steps, r.metrics) for r in body.results]
+    reports = [external.Report(r.trial_id, r.value, r.error, r.steps, r.metrics, r.lease) for r in body.results]
     return TellResponse(**external.tell(session, job_id=job_id, reports=reports, registry=registry,
                                         settings=settings))
