@@ -178,7 +178,12 @@ def test_kill_minus_nine_mid_trpo_job_resumes_to_the_uninterrupted_result(tmp_pa
                 reference = wait_for(client, client.post("/v1/jobs", json=RESUME_JOB).raise_for_status().json()["id"])
                 assert resumed["state"] == reference["state"] == "succeeded", (resumed["error"], reference["error"])
                 assert resumed["best"] == reference["best"]
-                assert resumed["best"]["metadata"]["obs_mean"] is not None
+                best = resumed["best"]
+                assert best["metadata"]["obs_mean"] is not None  # served with the normalization it acts with
+                act = mean_policy_from_metadata(best["metadata"], best["params"])
+                seeds = training_seeds(RESUME_JOB["seed"], 2, best["iteration"])  # resampled training set
+                assert np.mean([replay(act, get_env("InvertedPendulum-v5"), s, 200) for s in seeds]) == \
+                    pytest.approx(best["value"], rel=1e-9)
                 assert resumed["progress"]["timesteps"] == reference["progress"]["timesteps"] == 1500 * RESUME_ITERATIONS
                 curve = curve_without_timing(all_pages(client, f"/v1/jobs/{job_id}/iterations"))
                 assert len(curve) == RESUME_ITERATIONS
