@@ -88,7 +88,7 @@ def main() -> None:
     parser.add_argument("--dim", type=int, default=10)
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--budget", type=int, default=20000, help="evaluation cap per run")
-    parser.add_argument("--algorithms", default=",".join(optimizers.names()))
+    parser.add_argument("--algorithms", default=",".join(optimizers.episodic_names()))
     args = parser.parse_args()
 
     names = importable([n for n in args.algorithms.split(",") if n])
