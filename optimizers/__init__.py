@@ -35,7 +35,8 @@ _REGISTRY: dict[str, str] = {
 EPISODIC = "episodic"
 TRAJECTORY = "trajectory"
 
-__all__ = ["Optimizer", "make", "describe", "names", "episodic_names", "kind", "get_class", "NON_FINITE_POLICY"]
+__all__ = ["Optimizer", "make", "describe", "names", "episodic_names", "kind", "get_class", "NON_FINITE_POLICY",
+           "EPISODIC", "TRAJECTORY"]
 
 
 def names() -> list[str]:

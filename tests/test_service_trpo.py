@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from service.evaluation import training_seeds
+from simulators.benchmarks import BenchmarkFunction
 from simulators.hover_objective import HelicopterHover
 from simulators.locomotion import get_env
-from simulators.trajectory_sources import mean_policy_from_metadata
+from simulators.trajectory_sources import mean_policy_from_metadata, trajectory_source
 from tests.conftest import make_database, start_server
 from tests.service_helpers import all_pages, curve_without_timing, wait_for
 
@@ -51,6 +52,15 @@ def replay(act, env, seed: int, steps: int) -> float:
         if terminated or truncated:
             break
     return total
+
+
+def test_only_gymnasium_and_hover_objectives_give_trajectories():
+    with pytest.raises(ValueError, match="cannot give trajectories"):
+        trajectory_source(BenchmarkFunction("sphere", 3))
+    hover = trajectory_source(HelicopterHover(duration_s=0.5))
+    assert hover.policy().n_mean_params == 12 and np.array_equal(hover.x0, HelicopterHover().x0)
+    with pytest.raises(ValueError, match="policy.kind"):
+        mean_policy_from_metadata({"env_id": "Hopper-v5"}, [0.0])
 
 
 def test_trpo_job_on_inverted_pendulum_stores_and_serves_its_iterations(client):
