@@ -34,6 +34,8 @@ _REGISTRY: dict[str, str] = {
 
 EPISODIC = "episodic"
 TRAJECTORY = "trajectory"
+TRAJECTORY_NON_FINITE = ("a trajectory with a non-finite observation, action or reward is refused (ValueError "
+                         "from tell), so a job's iteration with one fails the job with that error")
 
 __all__ = ["Optimizer", "make", "describe", "names", "episodic_names", "kind", "get_class", "NON_FINITE_POLICY",
            "EPISODIC", "TRAJECTORY"]
@@ -149,5 +151,5 @@ def describe() -> list[dict[str, Any]]:
         params += [{"name": pname, "default": _jsonable(default), "description": text}
                    for pname, (default, text) in getattr(cls, "policy_parameters", {}).items()]
         out.append({"name": name, "summary": cls.summary, "kind": kind(name), "parameters": params,
-                    "non_finite_returns": NON_FINITE_POLICY})
+                    "non_finite_returns": NON_FINITE_POLICY if kind(name) == EPISODIC else TRAJECTORY_NON_FINITE})
     return out
