@@ -1,0 +1,150 @@
+"""Ask/tell round trips per second: polsearch's REST API against the same loop in process and against Optuna.
+
+One run, side by side, 12-D CMA-ES on a sphere, one client, SQLite:
+
+- ``rest n=1``: a live ``polsearch serve`` (API only), one ``POST ask`` (one
+  trial) and one ``POST tell`` per evaluation: a round trip is the pair;
+- ``rest n=popsize``: the same with a whole population per ask and per tell;
+- ``in process``: the same optimizer's ask/tell loop, no HTTP, no database;
+- ``optuna``: ``study.ask()`` / ``study.tell()`` with ``CmaEsSampler`` and its
+  RDB storage on SQLite (only when ``optuna`` and ``cmaes`` can be imported:
+  install them in the bench environment, not in polsearch's).
+
+Usage: ``python bench/asktell.py [--evaluations 300]``. Prints the rates and
+their ratios; asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import optimizers  # noqa: E402
+from service.client import Client  # noqa: E402
+
+DIMENSION = 12
+
+
+def sphere(x: np.ndarray) -> float:
+    """The black box (minimized): cheap, so that the loop's own cost is what is measured."""
+    return float(np.sum((np.asarray(x) - 0.5) ** 2))
+
+
+def start_server(tmp: Path) -> tuple[subprocess.Popen, str]:
+    """``polsearch serve`` without a runner on a free port and a fresh SQLite file; ready when /healthz answers."""
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("POLSEARCH_")}
+    env.update(POLSEARCH_DATABASE_URL=f"sqlite:///{tmp / 'bench.db'}", PYTHONPATH=str(ROOT))
+    log = open(tmp / "serve.log", "wb")
+    process = subprocess.Popen([sys.executable, "-c", "from service.server import serve; "
+                                f"serve('127.0.0.1', {port}, 1, run_jobs=False)"], env=env, stdout=log,
+                               stderr=subprocess.STDOUT, cwd=ROOT)
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(f"{url}/healthz", timeout=1).status_code == 200:
+                return process, url
+        except httpx.HTTPError:
+            time.sleep(0.1)
+    process.kill()
+    raise RuntimeError(f"the server did not start:\n{(tmp / 'serve.log').read_text()}")
+
+
+def rest(url: str, evaluations: int, n: int) -> tuple[float, float]:
+    """(round trips per second, evaluations per second) of the REST loop asking ``n`` trials at a time."""
+    spec = {"algorithm": {"name": "cmaes", "params": {"sigma0": 0.3}},
+            "objective": {"name": "external", "params": {"dimension": DIMENSION, "direction": "minimize"}},
+            "budget": {"max_evaluations": evaluations}, "seed": 0}
+    with Client(url) as client:
+        job_id = client.submit(spec)["id"]
+        trips = told = 0
+        started = time.perf_counter()
+        while told < evaluations:
+            trials = client.ask(job_id, n)["trials"]
+            results = [{"trial_id": t["trial_id"], "value": sphere(t["params"])} for t in trials]
+            client.tell(job_id, results)
+            trips, told = trips + 1, told + len(results)
+        elapsed = time.perf_counter() - started
+    return trips / elapsed, told / elapsed
+
+
+def in_process(evaluations: int) -> float:
+    """Evaluations per second of the same CMA-ES loop in this process (no HTTP, no database)."""
+    optimizer = optimizers.make("cmaes", DIMENSION, np.zeros(DIMENSION), 0, sigma0=0.3)
+    told = 0
+    started = time.perf_counter()
+    while told < evaluations:
+        X = optimizer.ask()
+        optimizer.tell(X, np.array([-sphere(x) for x in X]))
+        told += len(X)
+    return told / (time.perf_counter() - started)
+
+
+def optuna_rate(tmp: Path, evaluations: int) -> float | None:
+    """Trials per second of Optuna's ask/tell with CmaEsSampler on SQLite RDB storage (None if not installed)."""
+    try:
+        import optuna
+        import cmaes  # noqa: F401  (CmaEsSampler needs it)
+    except ImportError:
+        return None
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(storage=f"sqlite:///{tmp / 'optuna.db'}", direction="minimize",
+                                sampler=optuna.samplers.CmaEsSampler(seed=0))
+    space = {f"x{i}": optuna.distributions.FloatDistribution(-5.0, 5.0) for i in range(DIMENSION)}
+    started = time.perf_counter()
+    for _ in range(evaluations):
+        trial = study.ask(space)
+        study.tell(trial, sphere([trial.params[f"x{i}"] for i in range(DIMENSION)]))
+    return evaluations / (time.perf_counter() - started)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--evaluations", type=int, default=300, help="evaluations per mode (default %(default)s)")
+    args = parser.parse_args()
+    popsize = len(optimizers.make("cmaes", DIMENSION, np.zeros(DIMENSION), 0).ask())
+    with tempfile.TemporaryDirectory(prefix="polsearch-bench-") as tmp_name:
+        tmp = Path(tmp_name)
+        server, url = start_server(tmp)
+        try:
+            trips_1, evals_1 = rest(url, args.evaluations, 1)
+            trips_pop, evals_pop = rest(url, args.evaluations, popsize)
+        finally:
+            server.terminate()
+            server.wait(30)
+        local = in_process(args.evaluations * 20)
+        optuna = optuna_rate(tmp, args.evaluations)
+
+    print(f"12-D CMA-ES (popsize {popsize}), one client, SQLite, {args.evaluations} evaluations per mode")
+    print(f"  rest n=1         {trips_1:10.1f} round trips/s  {evals_1:10.1f} evaluations/s")
+    print(f"  rest n={popsize:<2d}        {trips_pop:10.1f} round trips/s  {evals_pop:10.1f} evaluations/s")
+    print(f"  in process       {'':>10s}                {local:10.1f} evaluations/s")
+    if optuna is None:
+        print("  optuna           not installed in this environment (pip install optuna cmaes)")
+    else:
+        print(f"  optuna (RDB)     {optuna:10.1f} round trips/s  {optuna:10.1f} evaluations/s")
+    print("ratios")
+    print(f"  rest n=1 / in process (evaluations/s):     {evals_1 / local:.4f}")
+    print(f"  rest n={popsize} / in process (evaluations/s):    {evals_pop / local:.4f}")
+    if optuna is not None:
+        print(f"  rest n=1 / optuna (round trips/s):         {trips_1 / optuna:.2f}")
+        print(f"  rest n={popsize} / optuna (evaluations/s):        {evals_pop / optuna:.2f}")
+
+
+if __name__ == "__main__":
+    main()
