@@ -496,6 +496,9 @@ def run_inline(spec: dict[str, Any], *, workers: int | None = None,
         registry = registry_for(settings)
         parsed = JobSpec.model_validate(spec)
         build(parsed, registry, settings)
+        if parsed.objective.name == store.EXTERNAL_OBJECTIVE:
+            raise SpecError(("objective", "name"), "the external objective is evaluated by a client over ask/tell: "
+                                                   "submit the job to a server (polsearch serve) instead")
         sessions = session_factory(engine)
         with sessions() as session:
             job = store.create_job(session, name=parsed.display_name, spec=parsed.model_dump())
