@@ -27,13 +27,20 @@ except ImportError:
         pytest.fail("ray is not installed but CI is set: install the 'ray' extra", pytrace=False)
     pytest.skip("ray is not installed (pip install polsearch[ray])", allow_module_level=True)
 
+from service import store
+from service.config import Settings
+from service.db import prepare, session_factory
 from service.evaluation import EvaluationTask, evaluate_task
 from service.pool import LocalPool
 from service.pools import make_pool
 from service.ray_pool import RAY_MISSING, RayPool
+from service.runner import JobRunner, registry_for
+from service.schemas import evaluation_public, iteration_public, job_public
+from service.spec import JobSpec, build
 from simulators.benchmarks import BenchmarkFunction
 from simulators.rollout import evaluate
 from tests import pool_tasks
+from tests.conftest import TEST_PLUGINS
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMEOUT_S = 3.0
@@ -102,6 +109,70 @@ def test_same_values_as_local_pool(pool):
     assert {o.pid for o in got_hover} <= set(pool.pids)
     steps = [r.steps for o in got_hover for r in o.value]
     assert steps == [240] * 6 and len({r.value for o in got_hover for r in o.value}) == 6
+
+
+HOVER_JOB = {"algorithm": {"name": "cmaes", "params": {"popsize": 6, "sigma0": 0.1}},
+             "objective": {"name": "helicopter-hover", "params": {"duration_s": 2, "turbulence": "moderate"}},
+             "pegasus": {"scenarios": 2, "validation": 1}, "budget": {"max_iterations": 3}, "seed": 5}
+SLOW_JOB = {"algorithm": {"name": "cmaes", "params": {"popsize": 5}},
+            "objective": {"name": "slow-sphere", "params": {"dimension": 3, "delay_s": 0.4}},
+            "pegasus": {"scenarios": 1, "validation": 1}, "budget": {"max_iterations": 3}, "seed": 1}
+
+
+@pytest.fixture
+def service(tmp_path):
+    """Settings, engine and objective registry of a runner on a fresh SQLite database."""
+    settings = Settings(database_url=f"sqlite:///{tmp_path / 'runner.db'}", plugins=TEST_PLUGINS)
+    engine = prepare(settings)
+    yield settings, engine, registry_for(settings)
+    engine.dispose()
+
+
+def _run_job(service, spec: dict, pool, on_iteration=None) -> dict:
+    """Submit ``spec``, run it to the end on ``pool``; the job, its curve and evaluations without wall times."""
+    settings, engine, registry = service
+    parsed = JobSpec.model_validate(spec)
+    build(parsed, registry, settings)
+    sessions = session_factory(engine)
+    with sessions() as session:
+        job_id = store.create_job(session, name=parsed.display_name, spec=parsed.model_dump(mode="json")).id
+    assert JobRunner(settings=settings, engine=engine, pool=pool, registry=registry,
+                     on_iteration=on_iteration).run_next()
+    with sessions() as session:
+        job = job_public(store.get_job(session, job_id=job_id)).model_dump()
+        curve = [iteration_public(r).model_dump(exclude={"wall_s"})
+                 for r in store.list_iterations(session, job_id=job_id)[0]]
+        rows = [evaluation_public(r).model_dump(exclude={"wall_s"})
+                for r in store.list_evaluations(session, job_id=job_id, limit=10**6)[0]]
+    return {"state": job["state"], "best": job["best"], "curve": curve, "evaluations": rows}
+
+
+def test_hover_job_on_ray_equals_the_local_pool_result(pool, service):
+    with LocalPool(2) as local:
+        expected = _run_job(service, HOVER_JOB, local)
+    got = _run_job(service, HOVER_JOB, pool)
+    assert expected["state"] == "succeeded" and len(expected["curve"]) == 3
+    assert got == expected
+
+
+def test_job_survives_an_actor_killed_mid_iteration(pool, service):
+    _settle(pool)
+    victim_pid = pool.pids[0]
+    killers = []
+
+    def kill_during_the_next_iteration(progress):
+        if progress["iteration"]["index"] == 0:  # iteration 1 starts now: 3 rounds of 0.4 s on 2 actors
+            killers.append(threading.Timer(0.6, ray.kill, args=(pool.actors[0],)))
+            killers[0].start()
+
+    result = _run_job(service, SLOW_JOB, pool, kill_during_the_next_iteration)
+    killers[0].join()
+    assert result["state"] == "succeeded" and len(result["curve"]) == 3
+    errors = [row["error"] for row in result["evaluations"] if row["status"] == "failed"]
+    errors += [it["stats"]["incumbent_error"] for it in result["curve"] if "incumbent_error" in it["stats"]]
+    assert len(errors) == 1 and errors[0].startswith("worker process died (Ray "), errors
+    assert all(row["status"] != "failed" for row in result["evaluations"] if row["iteration"] != 1)
+    assert victim_pid not in pool.pids
 
 
 def test_order_and_work_stealing(pool):
