@@ -120,19 +120,15 @@ class _Executor:
 
 
 class _Slot:
-    """One actor handle and what it is doing: checking (a ping is out), idle, or running a task."""
+    """One actor handle and what it is doing: answering a ping, idle, or running a task."""
 
-    def __init__(self, handle: Any, *, fresh: bool) -> None:
+    def __init__(self, handle: Any) -> None:
         self.handle = handle
         self.pid: int | None = None
-        self.fresh = fresh  # a new actor whose first ping is out: failures count as start failures
+        self.fresh = True  # until the first ping answers: failures until then count as start failures
         self.ref: Any = handle.ping.remote()  # the ping or the task in flight, None when idle
         self.task: int | None = None  # index into the current batch while a task is out
         self.since = time.perf_counter()  # when the ping or the task was sent
-
-    @property
-    def checking(self) -> bool:
-        return self.ref is not None and self.task is None
 
     def check(self) -> None:
         """Send a ping: an idle actor that died since the last batch is found before it gets a task."""
@@ -192,15 +188,17 @@ class RayPool(WorkerPool):
         if runtime_env is not None and not isinstance(runtime_env, dict):
             raise ValueError(f"runtime_env must be a dict or None, got {type(runtime_env).__name__}")
         ray = self._ray = _import_ray()
-        self._owns_ray = self._init_ray(workers, address, runtime_env)
         self._map_lock = threading.Lock()
         self._slots_lock = threading.Lock()  # guards _slots and _closed
         self._closed = False
         self._start_failures = 0
-        self._actor_class = ray.remote(_Executor).options(
-            num_cpus=self._cpus_per_worker, max_restarts=0, max_task_retries=0,
-            runtime_env=None if self._owns_ray else runtime_env)
+        self._slots: list[_Slot] = []
+        self._owns_ray = False
         try:
+            self._owns_ray = self._init_ray(workers, address, runtime_env)
+            self._actor_class = ray.remote(_Executor).options(
+                num_cpus=self._cpus_per_worker, max_restarts=0, max_task_retries=0,
+                runtime_env=None if self._owns_ray else runtime_env)
             count = workers if workers is not None else self._default_workers()
             self._slots = [self._new_slot() for _ in range(count)]
             self._await_ready()
@@ -285,7 +283,7 @@ class RayPool(WorkerPool):
         return count
 
     def _new_slot(self) -> _Slot:
-        return _Slot(self._actor_class.remote(), fresh=True)
+        return _Slot(self._actor_class.remote())
 
     def _dispatch(self, fn: Callable[[Any], Any], items: list[Any], queue: deque[int],
                   outcomes: list[TaskOutcome | None]) -> None:
@@ -302,10 +300,14 @@ class RayPool(WorkerPool):
 
     def _collect(self, outcomes: list[TaskOutcome | None]) -> None:
         """Wait for the next answer or deadline and act on it."""
-        waiting = {slot.ref: slot for slot in self._slots if slot.ref is not None}
+        waiting = {slot.ref: index for index, slot in enumerate(self._slots) if slot.ref is not None}
         if not waiting:
             return
-        ready, _ = self._ray.wait(list(waiting), num_returns=1, timeout=self._wait_s(waiting.values()))
+        refs = list(waiting)
+        timeout = self._wait_s(self._slots[index] for index in waiting.values())
+        ready, _ = self._ray.wait(refs, num_returns=1, timeout=timeout)
+        if ready and len(refs) > 1:  # take every answer that is in, not one per wait
+            ready, _ = self._ray.wait(refs, num_returns=len(refs), timeout=0)
         if self._closed:
             raise _PoolClosed
         for ref in ready:
@@ -321,10 +323,10 @@ class RayPool(WorkerPool):
                 self._count_start_failure(f"worker did not start within {self._start_timeout_s:g} s")
             self._replace(index)
 
-    def _answer(self, slot: _Slot, outcomes: list[TaskOutcome | None]) -> None:
-        """The ping or task of ``slot`` has an answer (or the actor is dead)."""
+    def _answer(self, index: int, outcomes: list[TaskOutcome | None]) -> None:
+        """The ping or task of slot ``index`` has an answer (or the actor is dead)."""
         ray = self._ray
-        index = self._slots.index(slot)
+        slot = self._slots[index]
         try:
             answer = ray.get(slot.ref)
         except ray.exceptions.RayError as exc:
@@ -370,7 +372,7 @@ class RayPool(WorkerPool):
 
     def _kill_all(self) -> None:
         with self._slots_lock:
-            for slot in getattr(self, "_slots", []):
+            for slot in self._slots:
                 self._kill(slot.handle)
 
     def _limit(self, slot: _Slot) -> float | None:
@@ -394,7 +396,7 @@ class RayPool(WorkerPool):
         """Wait until every fresh actor has answered its first ping."""
         deadline = time.perf_counter() + self._start_timeout_s
         while any(slot.fresh for slot in self._slots):
-            pending = {slot.ref: slot for slot in self._slots if slot.fresh}
+            pending = {slot.ref: index for index, slot in enumerate(self._slots) if slot.fresh}
             remaining = deadline - time.perf_counter()
             if remaining <= 0:
                 raise RuntimeError(

@@ -3,8 +3,10 @@
 One module-scoped pool of two actors, made through ``make_pool``, in a
 local Ray instance of three CPUs (Ray start-up is most of this module's run
 time): the third CPU holds the small pools of the tests that need one more.
-A pool that starts Ray itself (and stops it) runs in a subprocess. Skipped when Ray is not installed, except under ``CI``, where
-a missing Ray fails.
+A pool that starts Ray itself (and stops it) runs in a subprocess (slow).
+Also at the job level: a hover job on Ray equals the local-pool result, and
+a job survives an actor killed mid-iteration. Skipped when Ray is not
+installed, except under ``CI``, where a missing Ray fails.
 """
 
 from __future__ import annotations
