@@ -130,12 +130,13 @@ def ask(session: Session, *, job_id: int, n: int, lease_s: float, registry: Obje
     _refuse_finished(session, job)
     now = utcnow()
     index = job.iterations
-    if not session.scalar(select(func.count()).select_from(TrialModel)
-                          .where(TrialModel.job_id == job_id, TrialModel.iteration == index)):
+    # No open trial at the job's current iteration means no population yet: the tell
+    # of its last trial completes it and moves the job on in the same transaction.
+    population, open_count = None, _open_count(session, job_id, index)
+    if open_count == 0:
         built = _cache.take(job, index, asked=False) or _build(session, job, registry)
         population = _create_population(session, job, built, index, now)
-    else:
-        population = None
+        open_count = len(population.population) * len(population.seeds(index))
     open_trials = session.scalars(
         select(TrialModel).where(TrialModel.job_id == job_id, TrialModel.iteration == index,
                                  or_(TrialModel.state == "pending",
@@ -144,13 +145,16 @@ def ask(session: Session, *, job_id: int, n: int, lease_s: float, registry: Obje
     expires = now + dt.timedelta(seconds=lease_s)
     for trial in open_trials:
         trial.state, trial.leases, trial.leased_at, trial.lease_expires_at = "leased", trial.leases + 1, now, expires
-    session.flush()
-    outstanding = session.scalar(select(func.count()).select_from(TrialModel).where(
-        TrialModel.job_id == job_id, TrialModel.iteration == index, TrialModel.state.in_(OPEN_STATES))) or 0
     session.commit()
     if population is not None:
         _cache.put(job, index, asked=True, built=population)
-    return {"trials": list(open_trials), "iteration": index, "outstanding": int(outstanding) - len(open_trials)}
+    return {"trials": list(open_trials), "iteration": index, "outstanding": open_count - len(open_trials)}
+
+
+def _open_count(session: Session, job_id: int, index: int) -> int:
+    """Trials of iteration ``index`` not told yet (pending or leased)."""
+    return int(session.scalar(select(func.count()).select_from(TrialModel).where(
+        TrialModel.job_id == job_id, TrialModel.iteration == index, TrialModel.state.in_(OPEN_STATES))) or 0)
 
 
 def tell(session: Session, *, job_id: int, reports: Sequence[Report], registry: ObjectiveRegistry,
@@ -198,9 +202,7 @@ def tell(session: Session, *, job_id: int, reports: Sequence[Report], registry: 
         trial.told_at = now
     session.flush()
     index = job.iterations
-    open_left = session.scalar(select(func.count()).select_from(TrialModel).where(
-        TrialModel.job_id == job_id, TrialModel.iteration == index, TrialModel.state.in_(OPEN_STATES))) or 0
-    completed = open_left == 0
+    completed = _open_count(session, job_id, index) == 0
     if completed:
         built = _cache.take(job, index, asked=True) or _build(session, job, registry)
         _complete_population(session, job, built, index, settings, now)
