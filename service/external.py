@@ -242,6 +242,11 @@ class _OptimizerCache:
             return None
         return entry[2]
 
+    def clear(self) -> None:
+        """Forget every entry (the next ask or tell of each job rebuilds its optimizer from the checkpoint)."""
+        with self._lock:
+            self._entries.clear()
+
     def put(self, job: JobModel, index: int, *, asked: bool, built: _Built) -> None:
         """Remember the job's optimizer as it is after iteration ``index``'s ask (or before it)."""
         if not asked:

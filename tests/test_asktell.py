@@ -232,3 +232,48 @@ def test_a_killed_client_is_restarted_and_the_job_carries_on(live_server, http):
         with Client(live_server.url) as client:
             client.ask(job_id)
     assert info.value.status_code == 409
+
+
+ALGORITHMS = ["cem", "cmaes", "rwr", "pi2", "power", "fd", "ars"]
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_every_algorithm_resumes_from_its_checkpoint_between_asks(algorithm, tmp_path):
+    """A server that restarts between ask and tell rebuilds the optimizer: the population must be the same."""
+    from service import external, store
+    from service.config import Settings
+    from service.db import prepare, session_factory
+    from service.runner import registry_for
+    from service.spec import JobSpec
+
+    settings = Settings(database_url=f"sqlite:///{tmp_path / 'resume.db'}")
+    engine = prepare(settings)
+    sessions, registry = session_factory(engine), registry_for(settings)
+    spec = JobSpec.model_validate({"algorithm": {"name": algorithm}, "budget": {"max_iterations": 3}, "seed": 4,
+                                   "objective": {"name": "external", "params": {"dimension": 3}}})
+
+    def drive(forget: bool) -> list[tuple]:
+        with sessions() as session:
+            job_id = store.create_job(session, name=f"{algorithm}-{forget}", spec=spec.model_dump(mode="json")).id
+        while True:
+            if forget:
+                external._cache.clear()  # as if each request hit a freshly started server
+            with sessions() as session:
+                try:
+                    trials = external.ask(session, job_id=job_id, n=5, lease_s=60, registry=registry)["trials"]
+                except store.Conflict:
+                    break
+                reports = [external.Report(t.id, -bowl(np.array(t.params))) for t in trials]
+            if forget:
+                external._cache.clear()
+            with sessions() as session:
+                external.tell(session, job_id=job_id, reports=reports, registry=registry, settings=settings)
+        with sessions() as session:
+            rows, _ = store.list_evaluations(session, job_id=job_id, limit=1000)
+            return [(r.iteration, r.index, tuple(r.params), r.value) for r in rows]
+
+    try:
+        kept, rebuilt = drive(False), drive(True)
+        assert len(kept) >= 3 * 2 and kept == rebuilt
+    finally:
+        engine.dispose()
