@@ -21,7 +21,12 @@ import httpx
 import numpy as np
 import pytest
 
+from service import external, store
 from service.client import Client, ClientError
+from service.config import Settings
+from service.db import prepare, session_factory
+from service.runner import registry_for
+from service.spec import JobSpec
 from tests.conftest import ROOT
 from tests.service_helpers import all_pages, wait_for
 
@@ -240,12 +245,6 @@ ALGORITHMS = ["cem", "cmaes", "rwr", "pi2", "power", "fd", "ars"]
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_every_algorithm_resumes_from_its_checkpoint_between_asks(algorithm, tmp_path):
     """A server that restarts between ask and tell rebuilds the optimizer: the population must be the same."""
-    from service import external, store
-    from service.config import Settings
-    from service.db import prepare, session_factory
-    from service.runner import registry_for
-    from service.spec import JobSpec
-
     settings = Settings(database_url=f"sqlite:///{tmp_path / 'resume.db'}")
     engine = prepare(settings)
     sessions, registry = session_factory(engine), registry_for(settings)
