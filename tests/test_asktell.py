@@ -8,6 +8,7 @@ produce the same learning curve as one uninterrupted client.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -187,8 +188,36 @@ def test_cancel_ends_an_external_job_at_once_and_wrong_jobs_are_refused(http):
                                            "objective": {"name": "sphere", "params": {"dimension": 2}}}).json()
     refused = http.post(f"/v1/jobs/{internal['id']}/ask", json={"n": 1})
     assert refused.status_code == 409 and "external" in refused.json()["detail"]
+    assert http.delete(f"/v1/jobs/{job_id}").status_code == 204  # with its trials
+    gone = http.post(f"/v1/jobs/{job_id}/tell", json={"results": [{"trial_id": trial["trial_id"], "value": 1.0}]})
+    assert gone.status_code == 404
     bad = http.post("/v1/jobs", json=external_job("bad-bounds", bounds=[1.0, 0.0]))
     assert bad.status_code == 422 and bad.json()["detail"][0]["loc"][:3] == ["body", "objective", "params"]
+
+
+def polsearch(url: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "service.cli", "--url", url, *args], capture_output=True, text=True,
+                          timeout=60, env=dict(os.environ, PYTHONPATH=str(ROOT)), cwd=ROOT)
+
+
+def test_cli_asks_and_tells(live_server, http):
+    job_id = str(http.post("/v1/jobs", json=external_job("shell", popsize=3, iterations=1)).json()["id"])
+    asked = polsearch(live_server.url, "ask", job_id, "-n", "3")
+    assert asked.returncode == 0, asked.stderr
+    trials = json.loads(asked.stdout)["trials"]
+    assert len(trials) == 3 and len(trials[0]["params"]) == DIMENSION
+    first, second, third = (str(t["trial_id"]) for t in trials)
+    told = polsearch(live_server.url, "tell", job_id, first, "-2.5")
+    assert told.returncode == 0 and json.loads(told.stdout)["accepted"] == 1, told.stderr
+    failed = polsearch(live_server.url, "tell", job_id, second, "--error", "sensor dropout")
+    assert failed.returncode == 0, failed.stderr
+    again = polsearch(live_server.url, "tell", job_id, first, "1.0")
+    assert again.returncode == 2 and "409" in again.stderr and "already told" in again.stderr
+    assert polsearch(live_server.url, "tell", job_id, third, "0.5").returncode == 0
+    rows = http.get(f"/v1/jobs/{job_id}/evaluations").json()["items"]
+    assert [r["value"] for r in rows] == [2.5, None, -0.5]  # minimized: stored negated
+    assert rows[1]["error"].endswith("sensor dropout")
+    assert http.get(f"/v1/jobs/{job_id}").json()["state"] == "succeeded"
 
 
 CLIENT_SCRIPT = textwrap.dedent("""
