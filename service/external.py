@@ -128,7 +128,7 @@ def ask(session: Session, *, job_id: int, n: int, lease_s: float, registry: Obje
     """
     job = lock_job(session, job_id=job_id)
     _refuse_finished(session, job)
-    now = utcnow()
+    now = store.db_now(session)  # the one clock of every lease, as for the runners
     index = job.iterations
     # No open trial at the job's current iteration means no population yet: the tell
     # of its last trial completes it and moves the job on in the same transaction.
@@ -187,7 +187,7 @@ def tell(session: Session, *, job_id: int, reports: Sequence[Report], registry: 
         session.rollback()
         raise store.Conflict(f"trial(s) {unleased} of job {job_id} were not handed out by ask yet")
     _refuse_finished(session, job)
-    now = utcnow()
+    now = store.db_now(session)  # the one clock of every lease, as for the runners
     late = []
     for report in reports:
         trial = trials[report.trial_id]
