@@ -8,24 +8,27 @@ BACKENDS = ("local", "ray")
 
 
 def make_pool(backend: str, workers: int | None, *, timeout_s: float | None = None,
-              ray_address: str | None = None) -> WorkerPool:
+              ray_address: str | None = None, ray_runtime_env: dict | None = None) -> WorkerPool:
     """A started pool of ``backend`` with ``workers`` workers (None: one per CPU).
 
     timeout_s: per-task limit in seconds (None: no limit).
     ray_address: Ray cluster to connect to (``ray`` only; None: ``$RAY_ADDRESS``
         or a local Ray instance).
+    ray_runtime_env: Ray runtime environment of the workers (``ray`` only), e.g.
+        ``{"py_modules": ["/path/to/plugin"]}``; see ``docs/ray.md``.
 
-    Raises ValueError for an unknown backend, a ``ray_address`` without the
-    ray backend, or the ray backend without Ray installed.
+    Raises ValueError for an unknown backend, a Ray option without the ray
+    backend, or the ray backend without Ray installed.
     """
     if backend == "local":
-        if ray_address is not None:
-            raise ValueError(f"ray_address needs backend 'ray', got backend {backend!r}")
+        for name, value in (("ray_address", ray_address), ("ray_runtime_env", ray_runtime_env)):
+            if value is not None:
+                raise ValueError(f"{name} needs backend 'ray', got backend {backend!r}")
         return LocalPool(workers, timeout_s=timeout_s)
     if backend == "ray":
         from service.ray_pool import RayPool
         try:
-            return RayPool(workers, timeout_s=timeout_s, address=ray_address)
+            return RayPool(workers, timeout_s=timeout_s, address=ray_address, runtime_env=ray_runtime_env)
         except ImportError as exc:
             raise ValueError(f"backend 'ray': {exc}") from None
     raise ValueError(f"backend must be one of {', '.join(map(repr, BACKENDS))}, got {backend!r}")

@@ -322,6 +322,8 @@ def test_make_pool_backends():
         make_pool("dask", 1)
     with pytest.raises(ValueError, match="ray_address needs backend 'ray'"):
         make_pool("local", 1, ray_address="auto")
+    with pytest.raises(ValueError, match="ray_runtime_env needs backend 'ray'"):
+        make_pool("local", 1, ray_runtime_env={"env_vars": {}})
 
 
 @pytest.mark.parametrize("kwargs, field", [({"workers": 0}, "workers"), ({"timeout_s": -1.0}, "timeout_s"),
