@@ -141,6 +141,10 @@ class RayPool(WorkerPool):
     Same interface and outcomes as :class:`~service.pool.LocalPool` (see the
     module docstring for the cluster set-up). Before each batch every actor is
     pinged, so one that died while idle is replaced without costing a task.
+    A replacement that cannot be placed (the cluster lost the node's CPUs)
+    waits for a free CPU while the other actors go on; only when no actor at
+    all has started for ``start_timeout_s`` (three times over) does ``map``
+    raise RuntimeError.
 
     ``map`` is serialized: concurrent calls run one after the other.
     ``close()`` may be called from another thread during a ``map``: it kills
@@ -319,8 +323,12 @@ class RayPool(WorkerPool):
                 continue
             if slot.task is not None:
                 outcomes[slot.task] = _failed(f"timed out after {self._timeout_s:g} s", now - slot.since, slot.pid)
+            elif slot.fresh and any(not other.fresh for other in self._slots):
+                # Most likely waiting for a CPU the cluster lost: the others go on, it starts when one frees.
+                slot.since = now
+                continue
             elif slot.fresh:
-                self._count_start_failure(f"worker did not start within {self._start_timeout_s:g} s")
+                self._count_start_failure(f"no Ray worker started within {self._start_timeout_s:g} s")
             self._replace(index)
 
     def _answer(self, index: int, outcomes: list[TaskOutcome | None]) -> None:
