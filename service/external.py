@@ -124,7 +124,7 @@ def ask(session: Session, *, job_id: int, n: int, lease_s: float, registry: Obje
     """Lease up to ``n`` open trials of the current population (creating it if needed); commits.
 
     Returns ``{trials: [TrialModel], iteration, outstanding}``: ``outstanding``
-    counts the population's trials that are leased to others and not told yet.
+    counts the population's trials not told yet, besides those returned.
     """
     job = lock_job(session, job_id=job_id)
     _refuse_finished(session, job)

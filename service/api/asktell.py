@@ -53,7 +53,8 @@ class AskResponse(BaseModel):
 
     trials: list[TrialPublic]
     iteration: int
-    outstanding: int = Field(description="trials of the population leased to others and not told yet")
+    outstanding: int = Field(description="trials of the population not told yet, besides those returned: while "
+                                         "trials is empty and this is > 0, ask again later")
 
 
 class TellResult(_Body):
