@@ -39,8 +39,11 @@ def _is_open_read(path: str) -> bool:
             or path.startswith(OPEN_READ_PREFIXES + DASHBOARD_JOB_PAGES))
 
 
-def require_token(request: Request) -> None:
-    """App-wide dependency: mutating requests (and, if protected, reads) carry the bearer token."""
+async def require_token(request: Request) -> None:
+    """App-wide dependency: mutating requests (and, if protected, reads) carry the bearer token.
+
+    ``async`` because it only reads headers: FastAPI runs it in the event loop, not in a worker thread.
+    """
     settings: Settings = request.app.state.settings
     if request.method in SAFE_METHODS and (not settings.protect_reads or _is_open_read(request.url.path)):
         return
