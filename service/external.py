@@ -96,17 +96,18 @@ def lock_job(session: Session, *, job_id: int) -> JobModel:
     :class:`store.NotFound` without such a job, :class:`store.Conflict` when its
     objective is not ``external``.
     """
-    locked = session.execute(update(JobModel).where(JobModel.id == job_id).values(id=JobModel.id)
-                             .execution_options(synchronize_session=False))
+    # A no-op write of an unindexed column: the lock, without touching keys or indexes.
+    locked = session.execute(update(JobModel).where(JobModel.id == job_id, JobModel.external.is_(True))
+                             .values(external=JobModel.external).execution_options(synchronize_session=False))
     if locked.rowcount != 1:
+        job = session.get(JobModel, job_id)
+        objective = None if job is None else job.spec["objective"]["name"]
         session.rollback()
-        raise store.NotFound(f"job {job_id} not found")
-    job = session.get(JobModel, job_id, populate_existing=True)
-    if not job.external:
-        session.rollback()
-        raise store.Conflict(f"job {job_id} optimizes {job.spec['objective']['name']!r}, which the service "
-                             "evaluates itself; ask/tell is for jobs of the 'external' objective")
-    return job
+        if job is None:
+            raise store.NotFound(f"job {job_id} not found")
+        raise store.Conflict(f"job {job_id} optimizes {objective!r}, which the service evaluates itself; "
+                             "ask/tell is for jobs of the 'external' objective")
+    return session.get(JobModel, job_id, populate_existing=True)
 
 
 def _refuse_finished(session: Session, job: JobModel) -> None:
