@@ -36,3 +36,9 @@ def bowl(center: float = 1.5) -> Bowl:
     center: the minimizer, the same in every coordinate.
     """
     return Bowl(center, 3)
+
+
+class Sideways(Bowl):
+    """A plugin whose direction is neither maximize nor minimize: refused at submission."""
+
+    direction = "sideways"

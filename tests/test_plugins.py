@@ -21,7 +21,9 @@ import pytest
 from service.app import create_app
 from service.config import Settings
 from service.db import prepare
+from service.objectives import Maximized, ObjectiveRegistry
 from service.runner import registry_for
+from service.spec import JobSpec, SpecError, build
 from tests.conftest import ROOT, TEST_PLUGINS, start_server
 from tests.service_helpers import all_pages, wait_for
 
@@ -130,8 +132,20 @@ GYMNASIUM_IDS = [f"{CANARY}:Bowl", "gymnasium.envs.classic_control.cartpole:Cart
                  "NoSuchEnv-v0"]
 
 
+def test_a_plugin_with_an_unknown_direction_is_refused():
+    registry = ObjectiveRegistry({"sideways": f"{CANARY}:Sideways", "bowl": f"{CANARY}:bowl"}, entry_points=False)
+    spec = JobSpec.model_validate({"algorithm": {"name": "cem"}, "objective": {"name": "sideways"},
+                                   "budget": {"max_iterations": 1}})
+    with pytest.raises(SpecError, match="direction 'sideways'; allowed: maximize, minimize"):
+        build(spec, registry, Settings())
+    bowl = registry.build("bowl", {})
+    assert isinstance(bowl, Maximized) and bowl.direction == "maximize"
+    result = bowl.evaluate(np.full(3, 1.5), 0)
+    assert result.value == -result.metrics["objective_value"] and 0 <= result.metrics["objective_value"] < 0.01
+
+
 def test_requests_cannot_make_the_server_import_a_module(local_client):
-    assert CANARY not in sys.modules
+    sys.modules.pop(CANARY, None)  # another test may have imported it on purpose
     for name in MODULE_NAMES:
         job = {"algorithm": {"name": "cem"}, "objective": {"name": name}, "budget": {"max_iterations": 1}}
         answer = local_client.post("/v1/jobs", json=job)
