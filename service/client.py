@@ -9,6 +9,9 @@
         job = client.wait(job["id"], callback=lambda j: print(j["progress"]))
         print(client.best(job["id"])["params"])
 
+        # a black box of your own, the service keeping the optimizer's state (ask/tell):
+        job = client.optimize(my_function, 4, budget=200, name="my-run", direction="minimize")
+
 Every method returns the server's JSON as plain dicts and lists. A 4xx or
 5xx answer raises :class:`ClientError` with the status code and the
 server's message (which names the offending field for bad input); a server
