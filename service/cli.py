@@ -278,6 +278,18 @@ def cmd_tell(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_plot(args: argparse.Namespace) -> int:
+    """Save a job's learning curve, or with --replay its hover flight, as an image (needs matplotlib)."""
+    from service.plotting import PlotError, plot_job
+
+    try:
+        out = plot_job(args.url, args.id, args.output, replay_seed=args.replay)
+    except PlotError as exc:
+        raise CLIError(str(exc)) from None
+    info(f"wrote {out}")
+    return 0
+
+
 def finite_float(text: str) -> float:
     """argparse type: a finite number."""
     try:
@@ -336,7 +348,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"polsearch {_version()}")
     parser.add_argument("--url", default=os.environ.get("POLSEARCH_URL", DEFAULT_URL),
-                        help="server address for submit/jobs/show/best/cancel/ask/tell "
+                        help="server address for submit/jobs/show/best/cancel/ask/tell/plot "
                              "(default: $POLSEARCH_URL or %(default)s)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -390,6 +402,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("value", metavar="VALUE", type=finite_float, nargs="?", default=None,
                    help="the trial's value, in the objective's own direction")
     p.add_argument("--error", metavar="MSG", default=None, help="report the trial as failed with this message")
+
+    p = add("plot", cmd_plot, "save a job's learning curve (or, with --replay, its hover flight) as an image")
+    p.add_argument("id", metavar="ID", help="job id")
+    p.add_argument("-o", "--output", default="curve.png",
+                   help="image file; its extension picks the format: png, pdf, svg, ... (default %(default)s)")
+    p.add_argument("--replay", metavar="SEED", type=int, default=None,
+                   help="plot the best controller's flight on this scenario seed instead of the curve")
 
     p = add("run", cmd_run, "run one job in this process, without a server")
     p.add_argument("job", metavar="JOB.json", help="job spec file")

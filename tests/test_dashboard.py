@@ -407,3 +407,22 @@ def test_plot_job_reports_what_is_wrong(matplotlib_available, server, tmp_path, 
     with pytest.raises(ClientError) as conflict:
         plot_job(server.url, sphere, tmp_path / "flight.png", replay_seed=0)
     assert conflict.value.status_code == 409 and "helicopter" in conflict.value.message
+
+
+def test_cli_plot_writes_png_files_and_reports_errors_in_one_line(matplotlib_available, server, hover_job,
+                                                                  tmp_path, capsys):
+    from matplotlib.image import imread
+
+    from service.cli import main
+
+    curve, flight = tmp_path / "curve.png", tmp_path / "flight.png"
+    assert main(["--url", server.url, "plot", str(hover_job["id"]), "-o", str(curve)]) == 0
+    assert main(["--url", server.url, "plot", str(hover_job["id"]), "-o", str(flight), "--replay", "3"]) == 0
+    assert imread(curve).shape[:2] == (int(4.5 * 120), 12 * 120)
+    assert imread(flight).shape[:2] == (8 * 120, 12 * 120)
+    capsys.readouterr()
+    assert main(["--url", server.url, "plot", str(hover_job["id"]), "-o", str(tmp_path / "c.xyz")]) == 2
+    error = capsys.readouterr().err.strip()
+    assert error.startswith("polsearch: error: output") and "file type" in error and "\n" not in error
+    assert main(["--url", server.url, "plot", "999999", "-o", str(curve)]) == 2
+    assert "404" in capsys.readouterr().err
