@@ -11,7 +11,6 @@ from __future__ import annotations
 import io
 import json
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -21,8 +20,8 @@ import httpx
 import pytest
 
 from service.progress import ProgressBar
+from tests.conftest import ROOT, TEST_PLUGINS, free_port
 
-ROOT = Path(__file__).resolve().parents[1]
 _SCRIPT = Path(sys.executable).with_name("polsearch")  # the installed console script
 POLSEARCH = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-m", "service.cli"]
 TOKEN = "cli-test-token"
@@ -36,12 +35,6 @@ SPHERE_JOB = {
 }
 
 
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 def _env(**extra: str) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("POLSEARCH_")}
     env.update(extra)
@@ -53,12 +46,12 @@ def server(database_url: str, tmp_path_factory: pytest.TempPathFactory):
     """``polsearch db upgrade``, then ``polsearch serve`` on a free port with an API token; yields the URL."""
     tmp = tmp_path_factory.mktemp("cli-server")
     env = _env(POLSEARCH_DATABASE_URL=database_url, POLSEARCH_API_TOKEN=TOKEN, POLSEARCH_AUTO_MIGRATE="false",
-               POLSEARCH_POLL_S="0.1")
+               POLSEARCH_POLL_S="0.1", POLSEARCH_PLUGINS=TEST_PLUGINS, PYTHONPATH=str(ROOT))
     upgraded = subprocess.run([*POLSEARCH, "db", "upgrade"], cwd=tmp, env=env, capture_output=True, text=True,
                               timeout=60)
     assert upgraded.returncode == 0, upgraded.stderr
     assert "up to date" in upgraded.stderr
-    port = _free_port()
+    port = free_port()
     url = f"http://127.0.0.1:{port}"
     log = open(tmp / "serve.log", "wb")
     proc = subprocess.Popen([*POLSEARCH, "serve", "--port", str(port), "--workers", "2"],
@@ -129,7 +122,9 @@ def test_submit_wait_shows_progress_and_prints_best(server: str, tmp_path: Path)
 
 
 def test_submit_jobs_show_cancel(server: str, tmp_path: Path) -> None:
-    long_job = dict(SPHERE_JOB, name="cli-long", budget={"max_iterations": 100_000})
+    # 0.2 s per evaluation: the job is still running when it is cancelled, whatever the machine's speed
+    long_job = dict(SPHERE_JOB, name="cli-long", objective={"name": "slow-sphere", "params": {"delay_s": 0.2}},
+                    budget={"max_iterations": 100_000})
     submitted = polsearch("submit", _write(tmp_path, long_job), url=server)
     assert submitted.returncode == 0, submitted.stderr
     job_id = submitted.stdout.strip()
@@ -186,7 +181,7 @@ def test_mutating_request_without_token_says_how_to_fix(server: str, tmp_path: P
 
 
 def test_unreachable_server_message() -> None:
-    url = f"http://127.0.0.1:{_free_port()}"
+    url = f"http://127.0.0.1:{free_port()}"
     for args in (("jobs",), ("show", "1")):
         _assert_one_line_error(polsearch(*args, url=url), 1,
                                f"cannot reach polsearch at {url}", "polsearch serve")
