@@ -2,8 +2,10 @@
 
 The return of ``theta`` on scenario seed ``s`` is the (optionally shifted)
 reward sum of one episode from ``env.reset(seed=s)``, run on the bare
-environment of :mod:`simulators.locomotion` with the spec's time limit, so
-it equals the return through ``gymnasium.make(env_id)`` bit for bit.
+environment of :mod:`simulators.locomotion` with the spec's time limit (by
+:mod:`simulators.mujoco_episode`: its own step loop on Hopper, Walker2d,
+Swimmer and HalfCheetah v5, ``env.step`` elsewhere), so it equals the return
+through ``gymnasium.make(env_id)`` bit for bit.
 
 With ``normalize_obs`` the policy sees ``(obs - mean) / std`` (ARS V2): every
 rollout reports the statistics of the observations it fed the policy in
@@ -24,6 +26,7 @@ import numpy as np
 
 from policies.linear import LinearPolicy, RunningStats, parameter_count
 from simulators.locomotion import check_env_id, get_env, max_episode_steps
+from simulators.mujoco_episode import episode_runner
 from simulators.objective import Objective, ScenarioResult
 from simulators.rollout import StochasticPolicy, Trajectory, collect_trajectories
 
@@ -89,26 +92,13 @@ class GymnasiumObjective(Objective):
                                        stats=self.obs_stats if self.normalize_obs else None)
 
     def evaluate(self, theta: np.ndarray, seed: int) -> ScenarioResult:
-        policy = self.make_policy(theta)
-        env = get_env(self.env_id)
-        step = env.step
-        obs, _ = env.reset(seed=int(seed))
-        seen: list[np.ndarray] = []
-        total, steps, terminated = 0.0, 0, False
-        while steps < self.episode_steps:
-            seen.append(obs)
-            obs, reward, terminated, truncated, _ = step(policy(obs))
-            total += float(reward)
-            steps += 1
-            if terminated or truncated:
-                break
+        episode = episode_runner(self.env_id)(self.make_policy(theta), int(seed), self.episode_steps)
         extra = {}
-        if self.normalize_obs:
-            observations = np.asarray(seen)
-            if np.all(np.isfinite(observations)):
-                extra["obs_stats"] = RunningStats.of(observations).to_dict()
-        return ScenarioResult(value=total - self.reward_shift * steps, steps=steps,
-                              metrics={"episode_return": total, "terminated": bool(terminated)},
+        if self.normalize_obs and np.all(np.isfinite(episode.observations)):
+            extra["obs_stats"] = RunningStats.of(episode.observations).to_dict()
+        return ScenarioResult(value=episode.total - self.reward_shift * episode.steps,
+                              steps=episode.steps,
+                              metrics={"episode_return": episode.total, "terminated": episode.terminated},
                               extra=extra)
 
     def update(self, results: Sequence[ScenarioResult]) -> None:
