@@ -138,8 +138,84 @@ class SerialPool(WorkerPool):
         self._closed = True
 
 
+class DispatchingPool(WorkerPool):
+    """The batch loop shared by the pools that hand one task at a time to each of their slots.
+
+    ``map`` revives dead slots, then alternates ``_dispatch`` (queued tasks to
+    free slots) and ``_collect`` (answers, deaths, timeouts) until every task
+    has an outcome; ``close`` kills busy slots when a map runs in another
+    thread, then shuts the pool down. Subclasses set ``_map_lock``,
+    ``_slots_lock`` and ``_closed`` and implement the slot operations.
+    """
+
+    _map_lock: threading.Lock
+    _slots_lock: threading.Lock
+    _closed: bool
+
+    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[TaskOutcome]:
+        items = list(items)
+        with self._map_lock:
+            if self._closed:
+                raise RuntimeError("pool is closed")
+            outcomes: list[TaskOutcome | None] = [None] * len(items)
+            queue = deque(range(len(items)))
+            try:
+                self._revive()
+                while queue or self._busy():
+                    self._dispatch(fn, items, queue, outcomes)
+                    self._collect(outcomes)
+            except _PoolClosed:
+                pass
+            finally:
+                self._after_map()
+            return [o if o is not None else _failed("pool was closed") for o in outcomes]
+
+    def close(self) -> None:
+        with self._slots_lock:
+            if self._closed:
+                return
+            self._closed = True
+        if not self._map_lock.acquire(blocking=False):
+            # A map runs in another thread: its tasks fail as their slots die, then it returns.
+            self._kill_all()
+            self._map_lock.acquire()
+        try:
+            self._shut_down()
+        finally:
+            self._map_lock.release()
+
+    @abc.abstractmethod
+    def _revive(self) -> None:
+        """Replace the slots that died while idle, before a batch."""
+
+    @abc.abstractmethod
+    def _busy(self) -> bool:
+        """Whether a slot still runs a task of this batch."""
+
+    @abc.abstractmethod
+    def _dispatch(self, fn: Callable[[Any], Any], items: list[Any], queue: deque[int],
+                  outcomes: list[TaskOutcome | None]) -> None:
+        """Hand queued tasks to free slots (a task that cannot be sent gets its failed outcome)."""
+
+    @abc.abstractmethod
+    def _collect(self, outcomes: list[TaskOutcome | None]) -> None:
+        """Wait for the next answers, deaths or timeouts and record their outcomes."""
+
+    @abc.abstractmethod
+    def _after_map(self) -> None:
+        """Leave no task running after the batch (an interruption replaces busy slots)."""
+
+    @abc.abstractmethod
+    def _kill_all(self) -> None:
+        """Kill every slot at once (``close`` during a map in another thread)."""
+
+    @abc.abstractmethod
+    def _shut_down(self) -> None:
+        """End every slot and release what the pool holds; ``close`` calls it once."""
+
+
 class _PoolClosed(Exception):
-    """Raised inside LocalPool.map when close() was called from another thread."""
+    """Raised inside a DispatchingPool's map when close() was called from another thread."""
 
 
 class _Worker:
@@ -185,7 +261,7 @@ def _release_all(workers: list[_Worker]) -> None:
         worker.release()
 
 
-class LocalPool(WorkerPool):
+class LocalPool(DispatchingPool):
     """``workers`` processes on this machine, each running one task at a time.
 
     A task goes to whichever worker is free, so a slow task never holds up
@@ -252,42 +328,22 @@ class LocalPool(WorkerPool):
         """Process ids of the current workers, one per slot."""
         return [worker.pid for worker in self._workers]
 
-    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[TaskOutcome]:
-        items = list(items)
-        with self._map_lock:
-            if self._closed:
-                raise RuntimeError("pool is closed")
-            outcomes: list[TaskOutcome | None] = [None] * len(items)
-            queue = deque(range(len(items)))
-            try:
-                for slot, worker in enumerate(self._workers):
-                    if not worker.process.is_alive():
-                        self._restart(slot)
-                while queue or any(w.task is not None for w in self._workers):
-                    self._dispatch(fn, items, queue, outcomes)
-                    self._collect(outcomes)
-            except _PoolClosed:
-                pass
-            finally:
-                self._after_map()
-            return [o if o is not None else _failed("pool was closed") for o in outcomes]
+    def _revive(self) -> None:
+        for slot, worker in enumerate(self._workers):
+            if not worker.process.is_alive():
+                self._restart(slot)
 
-    def close(self) -> None:
+    def _busy(self) -> bool:
+        return any(w.task is not None for w in self._workers)
+
+    def _kill_all(self) -> None:
         with self._slots_lock:
-            if self._closed:
-                return
-            self._closed = True
-        if not self._map_lock.acquire(blocking=False):
-            # A map is running in another thread: it ends as soon as it sees its workers die.
-            with self._slots_lock:
-                for worker in self._workers:
-                    worker.kill()
-            self._map_lock.acquire()
-        try:
-            self._stop_gracefully()
-            self._finalizer()
-        finally:
-            self._map_lock.release()
+            for worker in self._workers:
+                worker.kill()
+
+    def _shut_down(self) -> None:
+        self._stop_gracefully()
+        self._finalizer()
 
     # -- internals ---------------------------------------------------------
 

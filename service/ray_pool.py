@@ -82,7 +82,7 @@ from collections import deque
 from typing import Any, Callable, Iterable
 
 from service import _pool_worker
-from service.pool import TaskOutcome, WorkerPool, _failed, _positive_seconds
+from service.pool import DispatchingPool, TaskOutcome, _failed, _PoolClosed, _positive_seconds
 
 __all__ = ["RayPool", "RAY_MISSING"]
 
@@ -135,7 +135,7 @@ class _Slot:
         self.ref, self.since = self.handle.ping.remote(), time.perf_counter()
 
 
-class RayPool(WorkerPool):
+class RayPool(DispatchingPool):
     """``workers`` Ray actors, each a long-lived process running one task at a time.
 
     Same interface and outcomes as :class:`~service.pool.LocalPool` (see the
@@ -224,42 +224,19 @@ class RayPool(WorkerPool):
         """Ray actor handles of the current actors, one per slot."""
         return [slot.handle for slot in self._slots]
 
-    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[TaskOutcome]:
-        items = list(items)
-        with self._map_lock:
-            if self._closed:
-                raise RuntimeError("pool is closed")
-            outcomes: list[TaskOutcome | None] = [None] * len(items)
-            queue = deque(range(len(items)))
-            try:
-                for slot in self._slots:
-                    if slot.ref is None:
-                        slot.check()
-                while queue or any(slot.task is not None for slot in self._slots):
-                    self._dispatch(fn, items, queue, outcomes)
-                    self._collect(outcomes)
-            except _PoolClosed:
-                pass
-            finally:
-                self._after_map()
-            return [o if o is not None else _failed("pool was closed") for o in outcomes]
+    def _revive(self) -> None:
+        for slot in self._slots:
+            if slot.ref is None:
+                slot.check()
 
-    def close(self) -> None:
-        with self._slots_lock:
-            if self._closed:
-                return
-            self._closed = True
-        if not self._map_lock.acquire(blocking=False):
-            # A map runs in another thread: its tasks fail as their actors die, then it returns.
-            self._kill_all()
-            self._map_lock.acquire()
-        try:
-            self._kill_all()
-            if self._owns_ray:
-                self._ray.shutdown()
-                self._owns_ray = False
-        finally:
-            self._map_lock.release()
+    def _busy(self) -> bool:
+        return any(slot.task is not None for slot in self._slots)
+
+    def _shut_down(self) -> None:
+        self._kill_all()
+        if self._owns_ray:
+            self._ray.shutdown()
+            self._owns_ray = False
 
     # -- internals ---------------------------------------------------------
 
@@ -414,10 +391,6 @@ class RayPool(WorkerPool):
             ready, _ = self._ray.wait(list(pending), num_returns=1, timeout=remaining)
             for ref in ready:
                 self._answer(pending[ref], [])
-
-
-class _PoolClosed(Exception):
-    """Raised inside RayPool.map when close() was called from another thread."""
 
 
 def _death_message(exc: Exception) -> str:
