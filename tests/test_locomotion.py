@@ -5,14 +5,17 @@ from __future__ import annotations
 import itertools
 import json
 import pickle
+from pathlib import Path
 
 import gymnasium
 import numpy as np
 import pytest
+from gymnasium.envs.mujoco.hopper_v5 import HopperEnv
 
 from policies.linear import LinearPolicy, RunningStats
 from simulators.gym_objective import GymnasiumObjective, policy_from_metadata
-from simulators.locomotion import check_env_id, get_env, max_episode_steps
+from simulators.locomotion import check_env_id, get_env, make_env, max_episode_steps
+from simulators.mujoco_episode import fast_stepper, generic_episode
 from simulators.rollout import collect_trajectories
 
 
@@ -24,14 +27,15 @@ def gymnasium_make_episode(env_id: str, policy: LinearPolicy, seed: int):
     """The reference: the plain gymnasium.make(env_id) path with its wrappers and TimeLimit."""
     env = gymnasium.make(env_id)
     obs, _ = env.reset(seed=seed)
-    total, steps = 0.0, 0
+    total, steps, seen = 0.0, 0, []
     while True:
+        seen.append(obs)
         obs, reward, terminated, truncated, _ = env.step(policy(obs))
         total += float(reward)
         steps += 1
         if terminated or truncated:
             env.close()
-            return total, steps, bool(terminated), bool(truncated)
+            return total, steps, bool(terminated), bool(truncated), np.asarray(seen)
 
 
 def trained_objective(env_id: str, **params) -> GymnasiumObjective:
@@ -41,21 +45,92 @@ def trained_objective(env_id: str, **params) -> GymnasiumObjective:
     return objective
 
 
-@pytest.mark.parametrize("env_id", ["Hopper-v5", "Swimmer-v5"])
+FAST_TASKS = ("Hopper-v5", "Walker2d-v5", "Swimmer-v5", "HalfCheetah-v5")
+FALLING_TASKS = ("Hopper-v5", "Walker2d-v5")
+
+
+@pytest.mark.parametrize("env_id", FAST_TASKS + ("Ant-v5",))
 def test_returns_identical_to_gymnasium_make(env_id):
+    assert (fast_stepper(get_env(env_id)) is not None) == (env_id in FAST_TASKS)  # Ant: env.step
     objective = trained_objective(env_id, bias=True)
     assert objective.obs_stats.count > 0
-    for seed in (0, 1, 2):
-        theta = random_theta(objective, seed)
+    limit, early_falls = max_episode_steps(env_id), 0
+    for seed, scale in itertools.product((0, 1, 2), (0.0, 0.05, 0.5)):
+        theta = random_theta(objective, seed, scale)
         result = objective.evaluate(theta, seed)
-        total, steps, terminated, truncated = gymnasium_make_episode(env_id, objective.make_policy(theta), seed)
+        total, steps, terminated, truncated, seen = gymnasium_make_episode(
+            env_id, objective.make_policy(theta), seed)
         assert result.value == total  # bit for bit
         assert result.steps == steps
         assert result.metrics["terminated"] == terminated
-        if env_id == "Hopper-v5":  # a random policy falls: termination step count matches
-            assert terminated and steps < max_episode_steps(env_id)
-        else:  # the swimmer never terminates: TimeLimit truncation at the spec's limit
-            assert truncated and not terminated and steps == max_episode_steps(env_id)
+        assert truncated == (not terminated and steps == limit)
+        assert result.extra["obs_stats"] == RunningStats.of(seen).to_dict()  # the same observations
+        early_falls += terminated and steps < limit
+    if env_id in FALLING_TASKS:  # random policies fall: the termination step matches
+        assert early_falls == 9
+    elif env_id != "Ant-v5":  # the swimmer and the cheetah never terminate: TimeLimit truncation
+        assert early_falls == 0
+
+
+def hopper_with_motors(tmp_path, motors: int) -> HopperEnv:
+    """Hopper-v5 from its XML with extra motors on the foot joint (xml_file kwarg)."""
+    xml = (Path(gymnasium.envs.mujoco.__file__).parent / "assets" / "hopper.xml").read_text()
+    extra = '<motor ctrlrange="-1 1" gear="10" joint="foot_joint"/>' * (motors - 3)
+    path = tmp_path / f"hopper_{motors}.xml"
+    path.write_text(xml.replace("</actuator>", extra + "</actuator>"))
+    return HopperEnv(xml_file=str(path))
+
+
+@pytest.mark.parametrize("env_id, kwargs", [
+    ("Hopper-v5", {"exclude_current_positions_from_observation": False, "healthy_z_range": (0.9, 2.0),
+                   "healthy_reward": 0.5, "ctrl_cost_weight": 0.1, "forward_reward_weight": 2.0,
+                   "frame_skip": 2, "reset_noise_scale": 0.05}),
+    ("Hopper-v5", {"terminate_when_unhealthy": False, "healthy_state_range": (-2.0, 2.0),
+                   "healthy_angle_range": (-0.1, 0.1)}),
+    ("Walker2d-v5", {"terminate_when_unhealthy": False, "healthy_reward": 2.0,
+                     "healthy_angle_range": (-0.3, 0.3), "exclude_current_positions_from_observation": False}),
+    ("Swimmer-v5", {"exclude_current_positions_from_observation": False, "ctrl_cost_weight": 0.5,
+                    "forward_reward_weight": 3.0}),
+    ("HalfCheetah-v5", {"forward_reward_weight": 0.5, "reset_noise_scale": 0.5, "frame_skip": 3}),
+])
+def test_fast_stepper_reads_non_default_parameters_from_the_env(env_id, kwargs):
+    reference = gymnasium.make(env_id, **kwargs)
+    stepper = fast_stepper(gymnasium.make(env_id, **kwargs).unwrapped)
+    default = fast_stepper(make_env(env_id))
+    assert stepper is not None
+    obs_dim, act_dim = reference.observation_space.shape[0], reference.action_space.shape[0]
+    rng = np.random.default_rng(5)
+    for seed, scale in itertools.product((3, 4), (0.0, 0.1, 1.0)):
+        policy = LinearPolicy(scale * rng.standard_normal((act_dim, obs_dim)), -np.ones(act_dim), np.ones(act_dim))
+        fast = stepper.run(policy, seed, 300)
+        expected = generic_episode(reference, policy, seed, 300)
+        assert fast.total == expected.total and fast.steps == expected.steps
+        assert fast.terminated == expected.terminated
+        assert np.array_equal(fast.observations, expected.observations)
+        if obs_dim == default.env.observation_space.shape[0]:  # the parameters did change the episode
+            assert default.run(policy, seed, 300).total != fast.total
+    if kwargs.get("terminate_when_unhealthy") is False:
+        assert fast.steps == 300 and not fast.terminated
+
+
+def test_what_the_fast_path_can_not_reproduce_takes_env_step(tmp_path):
+    class TippedHopper(HopperEnv):
+        """A subclass may change the step: only its own step is exact."""
+
+        def step(self, action):
+            obs, reward, terminated, truncated, info = super().step(action)
+            return obs, reward + 1.0, terminated, truncated, info
+
+    renamed = make_env("Walker2d-v5")
+    del renamed._healthy_z_range  # another Gymnasium version's attribute names
+    for env in (TippedHopper(), renamed, make_env("Ant-v5"), hopper_with_motors(tmp_path, 8),
+                gymnasium.make("Hopper-v5", render_mode="human").unwrapped):
+        assert fast_stepper(env) is None
+    assert fast_stepper(hopper_with_motors(tmp_path, 7)) is not None  # numpy sums 7 squares in order
+    env = hopper_with_motors(tmp_path, 7)
+    policy = LinearPolicy(0.3 * np.random.default_rng(0).standard_normal((7, 11)), -np.ones(7), np.ones(7))
+    fast = fast_stepper(env).run(policy, 0, 200)
+    assert fast[:3] == generic_episode(env, policy, 0, 200)[:3]
 
 
 def test_determinism_per_seed_and_independence_of_order():
