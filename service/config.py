@@ -79,6 +79,20 @@ class Settings(BaseSettings):
         """Whether the service upgrades the schema itself (default: SQLite only)."""
         return self.is_sqlite if self.auto_migrate is None else self.auto_migrate
 
+    def failure_error(self, failed: int, total: int, last_error: str | None, what: str = "evaluations") -> str | None:
+        """The error that fails a job once more than ``max_failed_fraction`` of its ``total`` ``what`` failed.
+
+        None (the job goes on) before ``min_evaluations_before_failing`` or within the allowed share.
+        """
+        if total < self.min_evaluations_before_failing:
+            return None
+        share = failed / total
+        if share <= self.max_failed_fraction:
+            return None
+        return (f"{failed} of {total} {what} failed ({share:.0%}, more than the allowed "
+                f"{self.max_failed_fraction:.0%}, POLSEARCH_MAX_FAILED_FRACTION); last error: "
+                f"{last_error or 'see the evaluations'}")
+
     def plugin_entries(self) -> dict[str, str]:
         """``POLSEARCH_PLUGINS`` as ``{name: "module:factory"}``; ``ValueError`` on a malformed entry."""
         entries: dict[str, str] = {}

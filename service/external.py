@@ -333,7 +333,8 @@ def _complete_population(session: Session, job: JobModel, built: _Built, index: 
                             .order_by(CheckpointModel.iteration.desc()).offset(settings.keep_checkpoints)).all()
     if stale:
         session.execute(delete(CheckpointModel).where(CheckpointModel.id.in_(stale)))
-    error = _failure_error(job, settings, next((r["error"] for r in reversed(rows) if r["error"]), None))
+    error = settings.failure_error(job.failed_evaluations, job.evaluations,
+                                   next((r["error"] for r in reversed(rows) if r["error"]), None), "candidates")
     reason = None if error else _stop_reason(built, job, settings)
     if error:
         _finish(job, "failed", error=error)
@@ -384,17 +385,6 @@ def _stop_reason(built: _Built, job: JobModel, settings: Settings) -> dict[str, 
     if not reached:
         reached.update({f"optimizer:{k}": v for k, v in built.optimizer.stop_reasons().items()})
     return store.jsonable(reached) or None
-
-
-def _failure_error(job: JobModel, settings: Settings, last_error: str | None) -> str | None:
-    """The job's error once too large a share of its candidates failed (the runner's rule)."""
-    if job.evaluations < settings.min_evaluations_before_failing:
-        return None
-    share = job.failed_evaluations / job.evaluations
-    if share <= settings.max_failed_fraction:
-        return None
-    return (f"{job.failed_evaluations} of {job.evaluations} candidates failed ({share:.0%}, more than the allowed "
-            f"{settings.max_failed_fraction:.0%}, POLSEARCH_MAX_FAILED_FRACTION); last error: {last_error}")
 
 
 def _finish(job: JobModel, state: str, *, error: str | None = None,

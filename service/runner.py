@@ -422,14 +422,7 @@ class _Progress:
 
     def failure_error(self, settings: Settings) -> str | None:
         """The job's error once too many evaluations failed (None: go on)."""
-        if self.evaluations < settings.min_evaluations_before_failing:
-            return None
-        share = self.failed / self.evaluations
-        if share <= settings.max_failed_fraction:
-            return None
-        return (f"{self.failed} of {self.evaluations} evaluations failed ({share:.0%}, more than the allowed "
-                f"{settings.max_failed_fraction:.0%}, POLSEARCH_MAX_FAILED_FRACTION); last error: "
-                f"{self.last_error or 'see the evaluations'}")
+        return settings.failure_error(self.failed, self.evaluations, self.last_error)
 
     def public(self, budget: Any) -> dict[str, Any]:
         """Iterations, evaluations, timesteps and the fraction of the budget used (as the API shows them)."""
