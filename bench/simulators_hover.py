@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import dataclass
 
 from policies.hover import LinearHoverController
 from simulators.helicopter import HoverEnv
@@ -57,34 +58,62 @@ def rollout_seconds(env: HoverEnv, controller: LinearHoverController, seed: int)
     return steps, (t2 - t1) - (t1 - t0), t2 - t1     # rollout resets itself: subtract one reset
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--turbulence", default="light")
-    parser.add_argument("--episodes", type=int, default=6)
-    parser.add_argument("--duration", type=float, default=30.0)
-    args = parser.parse_args()
-    env = HoverEnv(turbulence=args.turbulence, duration_s=args.duration)
+@dataclass
+class HoverSpeed:
+    """Steps per CPU second of the bare loop and of the two HoverEnv paths (stepping, with reset)."""
+
+    turbulence: str
+    episodes: int
+    duration_s: float
+    dt: float
+    bare: float
+    step: tuple[float, float]
+    rollout: tuple[float, float]
+
+    def ratio(self, path: tuple[float, float]) -> tuple[float, float]:
+        """``path``'s rates over the bare loop's."""
+        return path[0] / self.bare, path[1] / self.bare
+
+
+def measure(turbulence: str = "light", episodes: int = 6, duration_s: float = 30.0) -> HoverSpeed:
+    """Run the three loops interleaved on scenario seeds 0 .. episodes-1."""
+    env = HoverEnv(turbulence=turbulence, duration_s=duration_s)
     controller = LinearHoverController(LinearHoverController.default_gains())
-    for seed in range(args.episodes):
+    for seed in range(episodes):
         env.reset(seed=seed)                        # trims cached before timing
     bare = [0, 0.0]
     step = [0, 0.0, 0.0]
     tight = [0, 0.0, 0.0]
-    for seed in range(args.episodes):
+    for seed in range(episodes):
         bare[0] += env.max_steps
         bare[1] += bare_seconds(env, seed)
         for totals, result in ((step, step_seconds(env, controller, seed)),
                                (tight, rollout_seconds(env, controller, seed))):
             for i, x in enumerate(result):
                 totals[i] += x
-    bare_rate = bare[0] / bare[1]
-    print(f"turbulence={args.turbulence}, {args.episodes} episodes x {args.duration:g} s, dt={env.dt:.5f} s")
-    print(f"bare fdm.run() loop          : {bare_rate:8.0f} steps/s")
-    for label, (steps, stepping, with_reset) in (("HoverEnv.step + controller", step),
-                                                 ("HoverEnv.rollout (objective)", tight)):
-        print(f"{label:29s}: {steps / stepping:8.0f} steps/s  ratio {steps / stepping / bare_rate:.2f}"
-              f"   with reset per episode {steps / with_reset:8.0f} steps/s  ratio "
-              f"{steps / with_reset / bare_rate:.2f}   (target >= 0.6)")
+    return HoverSpeed(turbulence, episodes, duration_s, env.dt, bare[0] / bare[1],
+                      (step[0] / step[1], step[0] / step[2]), (tight[0] / tight[1], tight[0] / tight[2]))
+
+
+def report(speed: HoverSpeed) -> None:
+    """Print the rates and their ratios to the bare loop."""
+    print(f"turbulence={speed.turbulence}, {speed.episodes} episodes x {speed.duration_s:g} s, "
+          f"dt={speed.dt:.5f} s")
+    print(f"bare fdm.run() loop          : {speed.bare:8.0f} steps/s")
+    for label, path in (("HoverEnv.step + controller", speed.step),
+                        ("HoverEnv.rollout (objective)", speed.rollout)):
+        stepping, with_reset = speed.ratio(path)
+        print(f"{label:29s}: {path[0]:8.0f} steps/s  ratio {stepping:.2f}"
+              f"   with reset per episode {path[1]:8.0f} steps/s  ratio {with_reset:.2f}   (target >= 0.6)")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--turbulence", default="light")
+    parser.add_argument("--episodes", type=int, default=6)
+    parser.add_argument("--duration", type=float, default=30.0)
+    args = parser.parse_args()
+    report(measure(args.turbulence, args.episodes, args.duration))
 
 
 if __name__ == "__main__":

@@ -8,7 +8,9 @@ episode by episode so that load from other processes hits all three alike;
 each loop's CPU time (``time.process_time``) is summed, and steps per CPU
 second are printed with the ratios:
 
-- polsearch: ``GymnasiumObjective.evaluate`` (bare env, own time limit, obs statistics);
+- polsearch: ``GymnasiumObjective.evaluate`` (bare env, own time limit, obs statistics;
+  on Hopper, Walker2d, Swimmer and HalfCheetah v5 its own step loop,
+  ``simulators.mujoco_episode.FastStepper``);
 - gymnasium.make: the same episode loop through ``gymnasium.make(env_id)``;
 - bare mj_step: ``data.ctrl[:] = policy(last obs_dim entries of (qpos, qvel))``
   and ``mj_step(nstep=frame_skip)`` for as many steps as the polsearch episode
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import dataclass
 
 import gymnasium
 import mujoco
@@ -87,25 +90,39 @@ def step_costs(env_id: str, policy, steps: int) -> tuple[float, float]:
     return float(np.median(times[True])) / 1e3, float(np.median(times[False])) / 1e3
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--env", default="Hopper-v5")
-    parser.add_argument("--episodes", type=int, default=300)
-    args = parser.parse_args()
+@dataclass
+class MujocoSpeed:
+    """Steps per CPU second of the three loops on one task, and one step call's cost."""
 
-    objective = GymnasiumObjective(args.env)
+    env_id: str
+    policy_shape: tuple[int, int]
+    episodes: int
+    steps: int
+    wall_s: float
+    rate: dict[str, float]
+    identical: bool
+    step_us: tuple[float, float]
+
+    def ratio(self, other: str) -> float:
+        """polsearch's rate over ``other``'s ("gymnasium.make" or "bare mj_step")."""
+        return self.rate["polsearch"] / self.rate[other]
+
+
+def measure(env_id: str = "Hopper-v5", episodes: int = 300) -> MujocoSpeed:
+    """Run the three loops interleaved on scenario seeds 0 .. episodes-1, then the step costs."""
+    objective = GymnasiumObjective(env_id)
     rng = np.random.default_rng(0)
     objective.update([objective.evaluate(0.01 * rng.standard_normal(objective.dimension), s)
                       for s in range(4)])
     theta = 0.002 * rng.standard_normal(objective.dimension)
     policy = objective.make_policy(theta)
-    wrapped = gymnasium.make(args.env)
-    bare = BareLoop(args.env, policy)
+    wrapped = gymnasium.make(env_id)
+    bare = BareLoop(env_id, policy)
 
     cpu = {"polsearch": 0.0, "gymnasium.make": 0.0, "bare mj_step": 0.0}
     steps, identical = 0, True
     wall = time.perf_counter()
-    for seed in range(args.episodes):
+    for seed in range(episodes):
         t = time.process_time()
         result = objective.evaluate(theta, seed)
         cpu["polsearch"] += time.process_time() - t
@@ -118,19 +135,33 @@ def main() -> None:
         identical &= (value, n) == (result.value, result.steps)
         steps += result.steps
     wall = time.perf_counter() - wall
+    return MujocoSpeed(env_id, (objective.act_dim, objective.obs_dim), episodes, steps, wall,
+                       {name: steps / seconds for name, seconds in cpu.items()}, identical,
+                       step_costs(env_id, policy, steps))
 
-    rate = {name: steps / seconds for name, seconds in cpu.items()}
-    print(f"{args.env}: linear policy {objective.act_dim}x{objective.obs_dim}, {args.episodes} episodes, "
-          f"{steps} steps per loop (mean episode {steps / args.episodes:.0f}), {wall:.1f} s wall")
-    for name, r in rate.items():
+
+def report(speed: MujocoSpeed) -> None:
+    """Print the rates, the ratios and the wrappers' share of one step call."""
+    act_dim, obs_dim = speed.policy_shape
+    print(f"{speed.env_id}: linear policy {act_dim}x{obs_dim}, {speed.episodes} episodes, "
+          f"{speed.steps} steps per loop (mean episode {speed.steps / speed.episodes:.0f}), "
+          f"{speed.wall_s:.1f} s wall")
+    for name, r in speed.rate.items():
         print(f"  {name:15s} {r:8.0f} steps per CPU second")
-    print(f"  returns and step counts identical, polsearch vs gymnasium.make: {identical}")
-    print(f"  ratio polsearch / gymnasium.make: {rate['polsearch'] / rate['gymnasium.make']:.3f}"
-          f"  (target >= 1.2)")
-    print(f"  ratio polsearch / bare mj_step:   {rate['polsearch'] / rate['bare mj_step']:.3f}")
-    with_wrappers, without = step_costs(args.env, policy, steps)
+    print(f"  returns and step counts identical, polsearch vs gymnasium.make: {speed.identical}")
+    print(f"  ratio polsearch / gymnasium.make: {speed.ratio('gymnasium.make'):.3f}  (target >= 1.2)")
+    print(f"  ratio polsearch / bare mj_step:   {speed.ratio('bare mj_step'):.3f}")
+    with_wrappers, without = speed.step_us
     print(f"  one step call: {with_wrappers:.1f} us through gymnasium.make's wrappers, "
           f"{without:.1f} us bare ({with_wrappers - without:.1f} us of wrapper overhead)")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", default="Hopper-v5")
+    parser.add_argument("--episodes", type=int, default=300)
+    args = parser.parse_args()
+    report(measure(args.env, args.episodes))
 
 
 if __name__ == "__main__":
