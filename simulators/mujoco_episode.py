@@ -129,7 +129,10 @@ class FastStepper:
         return self._states
 
     def run(self, policy: Policy, seed: int, limit: int) -> Episode:
-        """The episode :func:`generic_episode` would give on this environment, faster."""
+        """The episode :func:`generic_episode` would give on this environment, faster.
+
+        ``policy`` sees rows of a buffer reused by the next episode: copy one to keep it.
+        """
         self.env.reset(seed=int(seed))
         model, data, frame_skip, dt = self.model, self.data, self.frame_skip, self.dt
         get_state, mj_step, ctrl = mujoco.mj_getState, mujoco.mj_step, data.ctrl
