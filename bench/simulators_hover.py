@@ -16,11 +16,17 @@ the per-episode set-up (fresh JSBSim instance + cached trim).
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
-from policies.hover import LinearHoverController
-from simulators.helicopter import HoverEnv
+# bench/simulators.py shadows the package of that name: put the repository root, not bench/,
+# first on the import path.
+sys.path[0] = str(Path(__file__).resolve().parents[1])
+
+from policies.hover import LinearHoverController  # noqa: E402
+from simulators.helicopter import HoverEnv  # noqa: E402
 
 
 def bare_seconds(env: HoverEnv, seed: int) -> float:

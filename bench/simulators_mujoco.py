@@ -25,16 +25,22 @@ that ``gymnasium.make`` adds, measured on the same environment by alternating
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import gymnasium
 import mujoco
 import numpy as np
 
-from policies.linear import RunningStats
-from simulators.gym_objective import GymnasiumObjective
-from simulators.locomotion import make_env
+# bench/simulators.py shadows the package of that name: put the repository root, not bench/,
+# first on the import path.
+sys.path[0] = str(Path(__file__).resolve().parents[1])
+
+from policies.linear import RunningStats  # noqa: E402
+from simulators.gym_objective import GymnasiumObjective  # noqa: E402
+from simulators.locomotion import make_env  # noqa: E402
 
 
 def make_episode(env, policy, seed: int, limit: int) -> tuple[float, int]:

@@ -1,6 +1,6 @@
 """Simulator speed criteria in one run: (a) the hover rollout vs bare JSBSim, (b) MuJoCo vs gymnasium.make.
 
-    python bench/simulators_speed.py [--hover-episodes 6] [--mujoco-episodes 300] [--env Hopper-v5]
+    python bench/simulators.py [--hover-episodes 6] [--mujoco-episodes 300] [--env Hopper-v5]
 
 (a) ``bench/simulators_hover.py``: HoverEnv steps/s with the linear hover
 controller vs a bare ``fdm.run()`` loop on the same model (target >= 0.6).
@@ -16,9 +16,17 @@ would shadow the ``simulators`` package for every script run from here.)
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
-import simulators_hover
-import simulators_mujoco
+BENCH = Path(__file__).resolve().parent
+# This script shares its name with the package it measures: the repository root, not bench/,
+# comes first on the import path; bench/ goes last, for the two parts this script runs.
+sys.path[0] = str(BENCH.parent)
+sys.path.append(str(BENCH))
+
+import simulators_hover  # noqa: E402
+import simulators_mujoco  # noqa: E402
 
 HOVER_TARGET = 0.6
 MUJOCO_TARGET = 1.2
