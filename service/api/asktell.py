@@ -16,7 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from fastapi import APIRouter
 
 from service import external
-from service.api.deps import JobIdDep, RegistryDep, SessionDep, SettingsDep, WriteAccess
+from service.api.deps import JobIdDep, RegistryDep, SessionsDep, SettingsDep, WriteAccess
 from service.spec import SpecError
 
 router = APIRouter(prefix="/v1/jobs", tags=["ask/tell"])
@@ -95,20 +95,21 @@ def _utc(value: dt.datetime) -> dt.datetime:
 
 
 @router.post("/{job_id}/ask", response_model=AskResponse, dependencies=WriteAccess)
-def ask(job_id: JobIdDep, body: AskRequest, session: SessionDep, settings: SettingsDep,
+def ask(job_id: JobIdDep, body: AskRequest, sessions: SessionsDep, settings: SettingsDep,
         registry: RegistryDep) -> AskResponse:
     """Lease up to ``n`` trials of the current population; 409 when the job has ended or is not external."""
     if body.n > settings.max_population:
         raise SpecError(("n",), f"must be at most {settings.max_population} (POLSEARCH_MAX_POPULATION)")
-    leased = external.ask(session, job_id=job_id, n=body.n, lease_s=body.lease_s or settings.trial_lease_s,
-                          registry=registry)
+    with sessions() as session:
+        leased = external.ask(session, job_id=job_id, n=body.n, lease_s=body.lease_s or settings.trial_lease_s,
+                              registry=registry)
     trials = [TrialPublic(trial_id=t.id, iteration=t.iteration, index=t.index, params=t.params, seed=t.seed,
                           lease=t.leases, lease_expires_at=_utc(t.lease_expires_at)) for t in leased["trials"]]
     return AskResponse(trials=trials, iteration=leased["iteration"], outstanding=leased["outstanding"])
 
 
 @router.post("/{job_id}/tell", response_model=TellResponse, dependencies=WriteAccess)
-def tell(job_id: JobIdDep, body: TellRequest, session: SessionDep, settings: SettingsDep,
+def tell(job_id: JobIdDep, body: TellRequest, sessions: SessionsDep, settings: SettingsDep,
          registry: RegistryDep) -> TellResponse:
     """Report trial results; 404: unknown trial; 409: told before, never asked, or the job has ended."""
     if len(body.results) > settings.max_population * settings.max_scenarios:
@@ -119,5 +120,6 @@ def tell(job_id: JobIdDep, body: TellRequest, session: SessionDep, settings: Set
             raise SpecError(("results", i, "trial_id"), f"trial {result.trial_id} appears twice in one tell")
         seen.add(result.trial_id)
     reports = [external.Report(r.trial_id, r.value, r.error, r.steps, r.metrics, r.lease) for r in body.results]
-    return TellResponse(**external.tell(session, job_id=job_id, reports=reports, registry=registry,
-                                        settings=settings))
+    with sessions() as session:
+        return TellResponse(**external.tell(session, job_id=job_id, reports=reports, registry=registry,
+                                            settings=settings))

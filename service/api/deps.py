@@ -1,4 +1,9 @@
-"""Dependencies of the route handlers: database session, settings, registry, write access, job id."""
+"""Dependencies of the route handlers: database session, settings, registry, write access, job id.
+
+Those that only read the request are ``async``: FastAPI runs a plain function
+dependency in a worker thread, a hand-off that costs more than such a
+dependency's work. Only the session (database I/O) stays in the thread pool.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +11,7 @@ import hmac
 from typing import Annotated, Iterator
 
 from fastapi import Depends, HTTPException, Request
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, sessionmaker
 
 from service.config import Settings
 from service.objectives import ObjectiveRegistry
@@ -19,12 +24,17 @@ def get_session(request: Request) -> Iterator[Session]:
         yield session
 
 
-def get_settings(request: Request) -> Settings:
+async def get_sessions(request: Request) -> sessionmaker[Session]:
+    """The session factory, for a handler that opens its session in its own thread (one hand-off, not three)."""
+    return request.app.state.sessions
+
+
+async def get_settings(request: Request) -> Settings:
     """The settings the app was created with."""
     return request.app.state.settings
 
 
-def get_registry(request: Request) -> ObjectiveRegistry:
+async def get_registry(request: Request) -> ObjectiveRegistry:
     """The objective registry of this service."""
     return request.app.state.registry
 
@@ -39,7 +49,11 @@ def require_write_access(request: Request, settings: Annotated[Settings, Depends
                             headers={"WWW-Authenticate": "Bearer"})
 
 
-def job_id_of(job_id: str) -> int:
+async def _write_access(request: Request, settings: Annotated[Settings, Depends(get_settings)]) -> None:
+    require_write_access(request, settings)
+
+
+async def job_id_of(job_id: str) -> int:
     """The integer id in the path; anything else names no job (404, not 422)."""
     if not job_id.isdigit() or len(job_id) > 18:
         raise NotFound(f"job {job_id} not found")
@@ -47,7 +61,8 @@ def job_id_of(job_id: str) -> int:
 
 
 SessionDep = Annotated[Session, Depends(get_session)]
+SessionsDep = Annotated[sessionmaker[Session], Depends(get_sessions)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 RegistryDep = Annotated[ObjectiveRegistry, Depends(get_registry)]
 JobIdDep = Annotated[int, Depends(job_id_of)]
-WriteAccess = [Depends(require_write_access)]
+WriteAccess = [Depends(_write_access)]
