@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
-from sqlalchemy import and_, delete, func, insert, or_, select, update
+from sqlalchemy import and_, bindparam, delete, func, insert, or_, select, update
 from sqlalchemy.orm import Session
 
 from service import store
@@ -90,16 +90,71 @@ def is_external(objective: Any) -> bool:
     return isinstance(inner, ExternalObjective)
 
 
-def lock_job(session: Session, *, job_id: int) -> JobModel:
-    """Take the job's write lock (first statement of the transaction) and return the external job.
+# -- statements of the hot path -----------------------------------------------------------------
+# Core statements built once: every ask and tell runs them with new parameters, so SQLAlchemy
+# neither builds nor compiles them again, and no ORM object is loaded unless an iteration ends.
+_JOBS, _TRIALS = JobModel.__table__, TrialModel.__table__
+_HEAD_COLUMNS = (_JOBS.c.id, _JOBS.c.created_at, _JOBS.c.state, _JOBS.c.cancel_requested, _JOBS.c.iterations)
+# A no-op write of an unindexed column: the lock, without touching keys or indexes.
+_LOCK = (update(_JOBS).where(_JOBS.c.id == bindparam("b_job"), _JOBS.c.external.is_(True))
+         .values(external=_JOBS.c.external))
+_OPEN_TRIALS = _TRIALS.alias("open_trials")
+_OPEN_COUNT = (select(func.count()).select_from(_OPEN_TRIALS)
+               .where(_OPEN_TRIALS.c.job_id == bindparam("b_job"), _OPEN_TRIALS.c.iteration == bindparam("b_iteration"),
+                      _OPEN_TRIALS.c.state.in_(OPEN_STATES)))
+_LEASABLE = (select(_TRIALS.c.id, _TRIALS.c.index, _TRIALS.c.params, _TRIALS.c.seed, _TRIALS.c.leases,
+                    _OPEN_COUNT.scalar_subquery().label("open"))
+             .where(_TRIALS.c.job_id == bindparam("b_job"), _TRIALS.c.iteration == bindparam("b_iteration"),
+                    or_(_TRIALS.c.state == "pending",
+                        and_(_TRIALS.c.state == "leased", _TRIALS.c.lease_expires_at < bindparam("b_now"))))
+             .order_by(_TRIALS.c.index, _TRIALS.c.scenario).limit(bindparam("b_n")))
+_LEASE = (update(_TRIALS).where(_TRIALS.c.id.in_(bindparam("b_ids", expanding=True)))
+          .values(state="leased", leases=_TRIALS.c.leases + 1, leased_at=bindparam("b_now"),
+                  lease_expires_at=bindparam("b_expires")))
+_REPORTED = (select(_TRIALS.c.id, _TRIALS.c.iteration, _TRIALS.c.state, _TRIALS.c.leases, _TRIALS.c.lease_expires_at,
+                    _OPEN_COUNT.scalar_subquery().label("open"))
+             .where(_TRIALS.c.job_id == bindparam("b_job"), _TRIALS.c.id.in_(bindparam("b_ids", expanding=True))))
+_RECORD = (update(_TRIALS).where(_TRIALS.c.id == bindparam("b_id"))
+           .values(state=bindparam("b_state"), value=bindparam("b_value"), error=bindparam("b_error"),
+                   steps=bindparam("b_steps"), metrics=bindparam("b_metrics"), told_at=bindparam("b_now")))
+
+
+@dataclass(frozen=True)
+class JobHead:
+    """What ask and tell need of the job they lock, read by the locking statement itself."""
+
+    id: int
+    created_at: dt.datetime
+    state: str
+    cancel_requested: bool
+    iterations: int
+    now: dt.datetime  # the database clock of this transaction: the one clock of every lease
+
+
+@dataclass(frozen=True)
+class LeasedTrial:
+    """A trial as ask hands it out: its candidate, and which lease this is until when."""
+
+    id: int
+    iteration: int
+    index: int
+    params: list[float]
+    seed: int | None
+    leases: int
+    lease_expires_at: dt.datetime
+
+
+def lock_job(session: Session, *, job_id: int) -> JobHead:
+    """Take the job's write lock (first statement of the transaction) and return what ask and tell read of it.
 
     :class:`store.NotFound` without such a job, :class:`store.Conflict` when its
-    objective is not ``external``.
+    objective is not ``external``. On PostgreSQL the same statement reads the
+    database clock (``now()`` is the transaction's start).
     """
-    # A no-op write of an unindexed column: the lock, without touching keys or indexes.
-    locked = session.execute(update(JobModel).where(JobModel.id == job_id, JobModel.external.is_(True))
-                             .values(external=JobModel.external).execution_options(synchronize_session=False))
-    if locked.rowcount != 1:
+    clock = store.db_clock(session)
+    returning = _HEAD_COLUMNS if clock is None else (*_HEAD_COLUMNS, clock.label("now"))
+    row = session.execute(_LOCK.returning(*returning), {"b_job": job_id}).one_or_none()
+    if row is None:
         job = session.get(JobModel, job_id)
         objective = None if job is None else job.spec["objective"]["name"]
         session.rollback()
@@ -107,55 +162,50 @@ def lock_job(session: Session, *, job_id: int) -> JobModel:
             raise store.NotFound(f"job {job_id} not found")
         raise store.Conflict(f"job {job_id} optimizes {objective!r}, which the service evaluates itself; "
                              "ask/tell is for jobs of the 'external' objective")
-    return session.get(JobModel, job_id, populate_existing=True)
+    return JobHead(*row[:5], now=utcnow() if clock is None else row.now)
 
 
-def _refuse_finished(session: Session, job: JobModel) -> None:
+def _refuse_finished(session: Session, head: JobHead) -> None:
     """Conflict when the job has ended (a cancel request ends an external job at once)."""
-    if job.state not in FINISHED_STATES and job.cancel_requested:
-        _finish(job, "cancelled")
+    state = head.state
+    if state not in FINISHED_STATES and head.cancel_requested:
+        _finish(session.get(JobModel, head.id), "cancelled")
         session.commit()
-    if job.state in FINISHED_STATES:
-        message = f"job {job.id} is {job.state}: it takes no more trials"
+        state = "cancelled"
+    if state in FINISHED_STATES:
         session.rollback()
-        raise store.Conflict(message)
+        raise store.Conflict(f"job {head.id} is {state}: it takes no more trials")
 
 
 def ask(session: Session, *, job_id: int, n: int, lease_s: float, registry: ObjectiveRegistry) -> dict[str, Any]:
     """Lease up to ``n`` open trials of the current population (creating it if needed); commits.
 
-    Returns ``{trials: [TrialModel], iteration, outstanding}``: ``outstanding``
+    Returns ``{trials: [LeasedTrial], iteration, outstanding}``: ``outstanding``
     counts the population's trials not told yet, besides those returned.
     """
-    job = lock_job(session, job_id=job_id)
-    _refuse_finished(session, job)
-    now = store.db_now(session)  # the one clock of every lease, as for the runners
-    index = job.iterations
+    head = lock_job(session, job_id=job_id)
+    _refuse_finished(session, head)
+    now, index = head.now, head.iterations
+    where = {"b_job": job_id, "b_iteration": index, "b_now": now, "b_n": n}
+    rows = session.execute(_LEASABLE, where).all()
+    open_count = rows[0].open if rows else session.scalar(_OPEN_COUNT, where)
     # No open trial at the job's current iteration means no population yet: the tell
     # of its last trial completes it and moves the job on in the same transaction.
-    population, open_count = None, _open_count(session, job_id, index)
+    population = None
     if open_count == 0:
+        job = session.get(JobModel, job_id)
         built = _cache.take(job, index, asked=False) or _build(session, job, registry)
         population = _create_population(session, job, built, index, now)
-        open_count = len(population.population) * len(population.seeds(index))
-    open_trials = session.scalars(
-        select(TrialModel).where(TrialModel.job_id == job_id, TrialModel.iteration == index,
-                                 or_(TrialModel.state == "pending",
-                                     and_(TrialModel.state == "leased", TrialModel.lease_expires_at < now)))
-        .order_by(TrialModel.index, TrialModel.scenario).limit(n)).all()
+        rows = session.execute(_LEASABLE, where).all()
+        open_count = rows[0].open if rows else 0
     expires = now + dt.timedelta(seconds=lease_s)
-    for trial in open_trials:
-        trial.state, trial.leases, trial.leased_at, trial.lease_expires_at = "leased", trial.leases + 1, now, expires
+    if rows:
+        session.execute(_LEASE, {"b_ids": [r.id for r in rows], "b_now": now, "b_expires": expires})
     session.commit()
     if population is not None:
-        _cache.put(job, index, asked=True, built=population)
-    return {"trials": list(open_trials), "iteration": index, "outstanding": open_count - len(open_trials)}
-
-
-def _open_count(session: Session, job_id: int, index: int) -> int:
-    """Trials of iteration ``index`` not told yet (pending or leased)."""
-    return int(session.scalar(select(func.count()).select_from(TrialModel).where(
-        TrialModel.job_id == job_id, TrialModel.iteration == index, TrialModel.state.in_(OPEN_STATES))) or 0)
+        _cache.put(head, index, asked=True, built=population)
+    trials = [LeasedTrial(r.id, index, r.index, r.params, r.seed, r.leases + 1, expires) for r in rows]
+    return {"trials": trials, "iteration": index, "outstanding": open_count - len(trials)}
 
 
 def tell(session: Session, *, job_id: int, reports: Sequence[Report], registry: ObjectiveRegistry,
@@ -170,10 +220,9 @@ def tell(session: Session, *, job_id: int, reports: Sequence[Report], registry: 
     before anyone else told it, is accepted (the value of a candidate does not
     depend on who evaluated it) and listed in ``late``.
     """
-    job = lock_job(session, job_id=job_id)
-    ids = [r.trial_id for r in reports]
-    trials = {t.id: t for t in session.scalars(select(TrialModel).where(TrialModel.job_id == job_id,
-                                                                        TrialModel.id.in_(ids)))}
+    head = lock_job(session, job_id=job_id)
+    index, ids = head.iterations, [r.trial_id for r in reports]
+    trials = {t.id: t for t in session.execute(_REPORTED, {"b_job": job_id, "b_iteration": index, "b_ids": ids})}
     missing = [i for i in ids if i not in trials]
     if missing:
         session.rollback()
@@ -187,31 +236,31 @@ def tell(session: Session, *, job_id: int, reports: Sequence[Report], registry: 
     if unleased:
         session.rollback()
         raise store.Conflict(f"trial(s) {unleased} of job {job_id} were not handed out by ask yet")
-    _refuse_finished(session, job)
-    now = store.db_now(session)  # the one clock of every lease, as for the runners
-    late = []
+    _refuse_finished(session, head)
+    now, late, records = head.now, [], []
     for report in reports:
         trial = trials[report.trial_id]
         expired = trial.lease_expires_at is not None and trial.lease_expires_at < now
         if expired or (report.lease is not None and report.lease != trial.leases):
             late.append(trial.id)
-        if report.error is not None:
-            trial.state, trial.error = "failed", report.error
-        else:
-            trial.state, trial.value = "done", float(report.value)
-            trial.steps, trial.metrics = int(report.steps), store.jsonable(report.metrics or {})
-        trial.told_at = now
-    session.flush()
-    index = job.iterations
-    completed = _open_count(session, job_id, index) == 0
+        failed = report.error is not None
+        records.append({"b_id": trial.id, "b_state": "failed" if failed else "done", "b_error": report.error,
+                        "b_value": None if failed else float(report.value), "b_steps": 0 if failed else int(report.steps),
+                        "b_metrics": {} if failed else store.jsonable(report.metrics or {}), "b_now": now})
+    session.execute(_RECORD, records)
+    # Every reported trial was open (leased); those of the current iteration close now.
+    open_count = next(iter(trials.values())).open - sum(t.iteration == index for t in trials.values())
+    completed, state = open_count == 0, head.state
     if completed:
+        job = session.get(JobModel, job_id)
         built = _cache.take(job, index, asked=True) or _build(session, job, registry)
         _complete_population(session, job, built, index, settings, now)
+        state = job.state
     session.commit()
     if completed:
-        _cache.put(job, index + 1, asked=False, built=built)
+        _cache.put(head, index + 1, asked=False, built=built)
     return {"accepted": len(reports), "late": late, "iteration": index, "iteration_completed": completed,
-            "state": job.state}
+            "state": state}
 
 
 # -- populations ------------------------------------------------------------------------------
@@ -232,10 +281,10 @@ class _OptimizerCache:
         self._lock = threading.Lock()
 
     @staticmethod
-    def _key(job: JobModel) -> tuple:
+    def _key(job: JobModel | JobHead) -> tuple:
         return job.id, job.created_at
 
-    def take(self, job: JobModel, index: int, *, asked: bool) -> _Built | None:
+    def take(self, job: JobModel | JobHead, index: int, *, asked: bool) -> _Built | None:
         """The job's optimizer at iteration ``index`` in phase ``asked``, removed from the cache; else None."""
         with self._lock:
             entry = self._entries.pop(self._key(job), None)
@@ -248,7 +297,7 @@ class _OptimizerCache:
         with self._lock:
             self._entries.clear()
 
-    def put(self, job: JobModel, index: int, *, asked: bool, built: _Built) -> None:
+    def put(self, job: JobModel | JobHead, index: int, *, asked: bool, built: _Built) -> None:
         """Remember the job's optimizer as it is after iteration ``index``'s ask (or before it)."""
         if not asked:
             built.population = None

@@ -11,7 +11,7 @@ import datetime as dt
 import math
 from typing import Any, Sequence
 
-from sqlalchemy import delete, func, insert, or_, select, update
+from sqlalchemy import ColumnElement, delete, func, insert, or_, select, update
 from sqlalchemy.orm import Session
 
 from service.models import (FINISHED_STATES, CheckpointModel, EvaluationModel, IterationModel, JobModel,
@@ -155,9 +155,15 @@ def db_now(session: Session) -> dt.datetime:
     timed by its clock (``now()``, the transaction's start), never by each
     runner's own. SQLite lives on one machine, whose clock it is anyway.
     """
+    clock = db_clock(session)
+    return utcnow() if clock is None else session.scalar(select(clock))
+
+
+def db_clock(session: Session) -> ColumnElement[dt.datetime] | None:
+    """The SQL of :func:`db_now`, to fetch with another statement; None where the clock is this machine's."""
     if session.get_bind().dialect.name == "postgresql":
-        return session.scalar(select(func.timezone("UTC", func.now())))
-    return utcnow()
+        return func.timezone("UTC", func.now())
+    return None
 
 
 def claim_job(session: Session, *, runner_id: str, lease_s: float,
