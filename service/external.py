@@ -24,13 +24,14 @@ threads, processes and API servers, and each trial is counted at most once.
 from __future__ import annotations
 
 import datetime as dt
+import functools
 import math
 import threading
 from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
-from sqlalchemy import and_, bindparam, delete, func, insert, or_, select, update
+from sqlalchemy import Row, Update, and_, bindparam, delete, func, insert, or_, select, update
 from sqlalchemy.orm import Session
 
 from service import store
@@ -114,9 +115,18 @@ _LEASE = (update(_TRIALS).where(_TRIALS.c.id.in_(bindparam("b_ids", expanding=Tr
 _REPORTED = (select(_TRIALS.c.id, _TRIALS.c.iteration, _TRIALS.c.state, _TRIALS.c.leases, _TRIALS.c.lease_expires_at,
                     _OPEN_COUNT.scalar_subquery().label("open"))
              .where(_TRIALS.c.job_id == bindparam("b_job"), _TRIALS.c.id.in_(bindparam("b_ids", expanding=True))))
+_POPULATION = (select(_TRIALS).where(_TRIALS.c.job_id == bindparam("b_job"), _TRIALS.c.iteration == bindparam("b_iteration"))
+               .order_by(_TRIALS.c.index, _TRIALS.c.scenario))
 _RECORD = (update(_TRIALS).where(_TRIALS.c.id == bindparam("b_id"))
            .values(state=bindparam("b_state"), value=bindparam("b_value"), error=bindparam("b_error"),
                    steps=bindparam("b_steps"), metrics=bindparam("b_metrics"), told_at=bindparam("b_now")))
+
+
+@functools.cache
+def _lock_statement(dialect: str) -> Update:
+    """The locking UPDATE returning the job's head, and the database clock where it is not this machine's."""
+    clock = store.db_clock(dialect)
+    return _LOCK.returning(*_HEAD_COLUMNS) if clock is None else _LOCK.returning(*_HEAD_COLUMNS, clock.label("now"))
 
 
 @dataclass(frozen=True)
@@ -151,9 +161,8 @@ def lock_job(session: Session, *, job_id: int) -> JobHead:
     objective is not ``external``. On PostgreSQL the same statement reads the
     database clock (``now()`` is the transaction's start).
     """
-    clock = store.db_clock(session)
-    returning = _HEAD_COLUMNS if clock is None else (*_HEAD_COLUMNS, clock.label("now"))
-    row = session.execute(_LOCK.returning(*returning), {"b_job": job_id}).one_or_none()
+    row = session.connection().execute(_lock_statement(session.get_bind().dialect.name),
+                                       {"b_job": job_id}).one_or_none()
     if row is None:
         job = session.get(JobModel, job_id)
         objective = None if job is None else job.spec["objective"]["name"]
@@ -162,7 +171,7 @@ def lock_job(session: Session, *, job_id: int) -> JobHead:
             raise store.NotFound(f"job {job_id} not found")
         raise store.Conflict(f"job {job_id} optimizes {objective!r}, which the service evaluates itself; "
                              "ask/tell is for jobs of the 'external' objective")
-    return JobHead(*row[:5], now=utcnow() if clock is None else row.now)
+    return JobHead(*row[:5], now=row.now if len(row) > 5 else utcnow())
 
 
 def _refuse_finished(session: Session, head: JobHead) -> None:
@@ -187,8 +196,9 @@ def ask(session: Session, *, job_id: int, n: int, lease_s: float, registry: Obje
     _refuse_finished(session, head)
     now, index = head.now, head.iterations
     where = {"b_job": job_id, "b_iteration": index, "b_now": now, "b_n": n}
-    rows = session.execute(_LEASABLE, where).all()
-    open_count = rows[0].open if rows else session.scalar(_OPEN_COUNT, where)
+    connection = session.connection()
+    rows = connection.execute(_LEASABLE, where).all()
+    open_count = rows[0].open if rows else connection.scalar(_OPEN_COUNT, where)
     # No open trial at the job's current iteration means no population yet: the tell
     # of its last trial completes it and moves the job on in the same transaction.
     population = None
@@ -196,11 +206,11 @@ def ask(session: Session, *, job_id: int, n: int, lease_s: float, registry: Obje
         job = session.get(JobModel, job_id)
         built = _cache.take(job, index, asked=False) or _build(session, job, registry)
         population = _create_population(session, job, built, index, now)
-        rows = session.execute(_LEASABLE, where).all()
+        rows = connection.execute(_LEASABLE, where).all()
         open_count = rows[0].open if rows else 0
     expires = now + dt.timedelta(seconds=lease_s)
     if rows:
-        session.execute(_LEASE, {"b_ids": [r.id for r in rows], "b_now": now, "b_expires": expires})
+        connection.execute(_LEASE, {"b_ids": [r.id for r in rows], "b_now": now, "b_expires": expires})
     session.commit()
     if population is not None:
         _cache.put(head, index, asked=True, built=population)
@@ -222,7 +232,8 @@ def tell(session: Session, *, job_id: int, reports: Sequence[Report], registry: 
     """
     head = lock_job(session, job_id=job_id)
     index, ids = head.iterations, [r.trial_id for r in reports]
-    trials = {t.id: t for t in session.execute(_REPORTED, {"b_job": job_id, "b_iteration": index, "b_ids": ids})}
+    connection = session.connection()
+    trials = {t.id: t for t in connection.execute(_REPORTED, {"b_job": job_id, "b_iteration": index, "b_ids": ids})}
     missing = [i for i in ids if i not in trials]
     if missing:
         session.rollback()
@@ -247,7 +258,7 @@ def tell(session: Session, *, job_id: int, reports: Sequence[Report], registry: 
         records.append({"b_id": trial.id, "b_state": "failed" if failed else "done", "b_error": report.error,
                         "b_value": None if failed else float(report.value), "b_steps": 0 if failed else int(report.steps),
                         "b_metrics": {} if failed else store.jsonable(report.metrics or {}), "b_now": now})
-    session.execute(_RECORD, records)
+    connection.execute(_RECORD, records)
     # Every reported trial was open (leased); those of the current iteration close now.
     open_count = next(iter(trials.values())).open - sum(t.iteration == index for t in trials.values())
     completed, state = open_count == 0, head.state
@@ -330,7 +341,7 @@ def _create_population(session: Session, job: JobModel, built: _Built, index: in
     """Insert the trials of iteration ``index``: every candidate on every scenario seed; ``built``, asked."""
     X = built.population = built.optimizer.ask()
     seeds = built.seeds(index)
-    session.execute(insert(TrialModel), [
+    session.connection().execute(insert(_TRIALS), [
         {"job_id": job.id, "iteration": index, "index": i, "scenario": k, "seed": seed,
          "params": [float(v) for v in x], "state": "pending", "leases": 0, "steps": 0, "metrics": {},
          "created_at": now}
@@ -343,8 +354,8 @@ def _create_population(session: Session, job: JobModel, built: _Built, index: in
 def _complete_population(session: Session, job: JobModel, built: _Built, index: int, settings: Settings,
                          now: dt.datetime) -> None:
     """Tell the optimizer the population's values and write iteration, evaluations, checkpoint, counters."""
-    trials = session.scalars(select(TrialModel).where(TrialModel.job_id == job.id, TrialModel.iteration == index)
-                             .order_by(TrialModel.index, TrialModel.scenario)).all()
+    connection = session.connection()
+    trials = connection.execute(_POPULATION, {"b_job": job.id, "b_iteration": index}).all()
     X = built.population if built.population is not None else built.optimizer.ask()
     stored = np.array([t.params for t in trials if t.scenario == 0], dtype=float)
     if stored.shape != X.shape or not np.allclose(stored, X, rtol=0, atol=_SAME_POPULATION_ATOL):
@@ -368,16 +379,16 @@ def _complete_population(session: Session, job: JobModel, built: _Built, index: 
     if params is not None and math.isfinite(value) and (job.best_value is None or value > job.best_value):
         job.best_params, job.best_value, job.best_iteration = [float(v) for v in params], float(value), index
         job.best_metadata = store.jsonable(built.objective.metadata())
-    session.add(IterationModel(job_id=job.id, index=index, evaluations=job.evaluations, timesteps=job.timesteps,
-                               best=float(finite.max()) if finite.size else None,
-                               mean=float(finite.mean()) if finite.size else None,
-                               std=float(finite.std()) if finite.size else None, incumbent=None, validation=None,
-                               wall_s=wall_s, stats=store.jsonable(stats), created_at=now))
-    session.execute(insert(EvaluationModel), [{"job_id": job.id, "iteration": index, **store.jsonable(r)}
-                                              for r in rows])
-    session.add(CheckpointModel(job_id=job.id, iteration=index, optimizer_state=store.jsonable(
-        built.optimizer.state_dict()), objective_state=store.jsonable(built.objective.state_dict()), created_at=now))
-    session.flush()
+    connection.execute(insert(IterationModel.__table__), {
+        "job_id": job.id, "index": index, "evaluations": job.evaluations, "timesteps": job.timesteps,
+        "best": float(finite.max()) if finite.size else None, "mean": float(finite.mean()) if finite.size else None,
+        "std": float(finite.std()) if finite.size else None, "incumbent": None, "validation": None,
+        "wall_s": wall_s, "stats": store.jsonable(stats), "created_at": now})
+    connection.execute(insert(EvaluationModel.__table__), [{"job_id": job.id, "iteration": index,
+                                                            **store.jsonable(r)} for r in rows])
+    connection.execute(insert(CheckpointModel.__table__), {
+        "job_id": job.id, "iteration": index, "optimizer_state": store.jsonable(built.optimizer.state_dict()),
+        "objective_state": store.jsonable(built.objective.state_dict()), "created_at": now})
     stale = session.scalars(select(CheckpointModel.id).where(CheckpointModel.job_id == job.id)
                             .order_by(CheckpointModel.iteration.desc()).offset(settings.keep_checkpoints)).all()
     if stale:
@@ -391,7 +402,7 @@ def _complete_population(session: Session, job: JobModel, built: _Built, index: 
         _finish(job, "succeeded", stop_reason=reason)
 
 
-def _evaluation_row(index: int, x: np.ndarray, trials: list[TrialModel], sign: float) -> dict[str, Any]:
+def _evaluation_row(index: int, x: np.ndarray, trials: list[Row], sign: float) -> dict[str, Any]:
     """The evaluation row of one candidate from its told trials (failed if any trial failed)."""
     row: dict[str, Any] = {"index": index, "params": [float(v) for v in x], "value": None, "returns": [],
                            "steps": 0, "metrics": {}, "status": "failed", "error": None,
@@ -413,7 +424,7 @@ def _evaluation_row(index: int, x: np.ndarray, trials: list[TrialModel], sign: f
     return row
 
 
-def _trial_wall_s(trial: TrialModel) -> float:
+def _trial_wall_s(trial: Row) -> float:
     if trial.leased_at is None or trial.told_at is None:
         return 0.0
     return max(0.0, (trial.told_at - trial.leased_at).total_seconds())

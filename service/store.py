@@ -155,13 +155,13 @@ def db_now(session: Session) -> dt.datetime:
     timed by its clock (``now()``, the transaction's start), never by each
     runner's own. SQLite lives on one machine, whose clock it is anyway.
     """
-    clock = db_clock(session)
+    clock = db_clock(session.get_bind().dialect.name)
     return utcnow() if clock is None else session.scalar(select(clock))
 
 
-def db_clock(session: Session) -> ColumnElement[dt.datetime] | None:
-    """The SQL of :func:`db_now`, to fetch with another statement; None where the clock is this machine's."""
-    if session.get_bind().dialect.name == "postgresql":
+def db_clock(dialect: str) -> ColumnElement[dt.datetime] | None:
+    """The SQL of :func:`db_now` on ``dialect``, to fetch with another statement; None: the clock is this machine's."""
+    if dialect == "postgresql":
         return func.timezone("UTC", func.now())
     return None
 
