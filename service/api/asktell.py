@@ -13,7 +13,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Response
 
 from service import external
 from service.api.deps import JobIdDep, RegistryDep, SessionsDep, SettingsDep, WriteAccess
@@ -94,9 +94,14 @@ def _utc(value: dt.datetime) -> dt.datetime:
     return value.replace(tzinfo=dt.timezone.utc)
 
 
+def _json(body: BaseModel) -> Response:
+    """``body`` as the response, serialized here: FastAPI would validate a returned model again in another thread."""
+    return Response(body.model_dump_json(), media_type="application/json")
+
+
 @router.post("/{job_id}/ask", response_model=AskResponse, dependencies=WriteAccess)
 def ask(job_id: JobIdDep, body: AskRequest, sessions: SessionsDep, settings: SettingsDep,
-        registry: RegistryDep) -> AskResponse:
+        registry: RegistryDep) -> Response:
     """Lease up to ``n`` trials of the current population; 409 when the job has ended or is not external."""
     if body.n > settings.max_population:
         raise SpecError(("n",), f"must be at most {settings.max_population} (POLSEARCH_MAX_POPULATION)")
@@ -105,12 +110,12 @@ def ask(job_id: JobIdDep, body: AskRequest, sessions: SessionsDep, settings: Set
                               registry=registry)
     trials = [TrialPublic(trial_id=t.id, iteration=t.iteration, index=t.index, params=t.params, seed=t.seed,
                           lease=t.leases, lease_expires_at=_utc(t.lease_expires_at)) for t in leased["trials"]]
-    return AskResponse(trials=trials, iteration=leased["iteration"], outstanding=leased["outstanding"])
+    return _json(AskResponse(trials=trials, iteration=leased["iteration"], outstanding=leased["outstanding"]))
 
 
 @router.post("/{job_id}/tell", response_model=TellResponse, dependencies=WriteAccess)
 def tell(job_id: JobIdDep, body: TellRequest, sessions: SessionsDep, settings: SettingsDep,
-         registry: RegistryDep) -> TellResponse:
+         registry: RegistryDep) -> Response:
     """Report trial results; 404: unknown trial; 409: told before, never asked, or the job has ended."""
     if len(body.results) > settings.max_population * settings.max_scenarios:
         raise SpecError(("results",), "holds more results than a population has trials")
@@ -121,5 +126,5 @@ def tell(job_id: JobIdDep, body: TellRequest, sessions: SessionsDep, settings: S
         seen.add(result.trial_id)
     reports = [external.Report(r.trial_id, r.value, r.error, r.steps, r.metrics, r.lease) for r in body.results]
     with sessions() as session:
-        return TellResponse(**external.tell(session, job_id=job_id, reports=reports, registry=registry,
-                                            settings=settings))
+        told = external.tell(session, job_id=job_id, reports=reports, registry=registry, settings=settings)
+    return _json(TellResponse(**told))
