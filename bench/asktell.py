@@ -10,8 +10,12 @@ One run, side by side, 12-D CMA-ES on a sphere, one client, SQLite:
   RDB storage on SQLite (only when ``optuna`` and ``cmaes`` can be imported:
   install them in the bench environment, not in polsearch's).
 
-Usage: ``python bench/asktell.py [--evaluations 300]``. Prints the rates and
-their ratios; asserts nothing.
+Fairness: each side first runs a short untimed warm-up (imports, the first
+job or study, statement caches), then the modes run ``--repeats`` times,
+interleaved, each time on a fresh job or study; the medians are printed.
+
+Usage: ``python bench/asktell.py [--evaluations 300] [--repeats 3]``. Prints
+the rates and their ratios; asserts nothing.
 """
 
 from __future__ import annotations
@@ -19,11 +23,13 @@ from __future__ import annotations
 import argparse
 import os
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Callable
 
 import httpx
 import numpy as np
@@ -95,55 +101,80 @@ def in_process(evaluations: int) -> float:
     return told / (time.perf_counter() - started)
 
 
-def optuna_rate(tmp: Path, evaluations: int) -> float | None:
-    """Trials per second of Optuna's ask/tell with CmaEsSampler on SQLite RDB storage (None if not installed)."""
+def optuna_study(tmp: Path) -> Callable[[int], float] | None:
+    """Trials per second of ``evaluations`` Optuna ask/tells (CmaEsSampler, SQLite RDB storage) on a fresh study.
+
+    None when ``optuna`` or ``cmaes`` is not installed.
+    """
     try:
         import optuna
         import cmaes  # noqa: F401  (CmaEsSampler needs it)
     except ImportError:
         return None
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.create_study(storage=f"sqlite:///{tmp / 'optuna.db'}", direction="minimize",
-                                sampler=optuna.samplers.CmaEsSampler(seed=0))
+    storage = f"sqlite:///{tmp / 'optuna.db'}"
     space = {f"x{i}": optuna.distributions.FloatDistribution(-5.0, 5.0) for i in range(DIMENSION)}
-    started = time.perf_counter()
-    for _ in range(evaluations):
-        trial = study.ask(space)
-        study.tell(trial, sphere([trial.params[f"x{i}"] for i in range(DIMENSION)]))
-    return evaluations / (time.perf_counter() - started)
+
+    def rate(evaluations: int) -> float:
+        study = optuna.create_study(storage=storage, direction="minimize",
+                                    sampler=optuna.samplers.CmaEsSampler(seed=0))
+        started = time.perf_counter()
+        for _ in range(evaluations):
+            trial = study.ask(space)
+            study.tell(trial, sphere([trial.params[f"x{i}"] for i in range(DIMENSION)]))
+        return evaluations / (time.perf_counter() - started)
+
+    return rate
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--evaluations", type=int, default=300, help="evaluations per mode (default %(default)s)")
+    parser.add_argument("--repeats", type=int, default=3, help="interleaved runs of each mode (default %(default)s)")
     args = parser.parse_args()
     popsize = len(optimizers.make("cmaes", DIMENSION, np.zeros(DIMENSION), 0).ask())
+    runs: dict[str, list[tuple[float, float]]] = {"rest n=1": [], f"rest n={popsize}": [], "optuna": []}
     with tempfile.TemporaryDirectory(prefix="polsearch-bench-") as tmp_name:
         tmp = Path(tmp_name)
+        optuna = optuna_study(tmp)
         server, url = start_server(tmp)
         try:
-            trips_1, evals_1 = rest(url, args.evaluations, 1)
-            trips_pop, evals_pop = rest(url, args.evaluations, popsize)
+            warm_up = 2 * popsize  # two populations: the optimizer's import, first build and first completion
+            rest(url, warm_up, 1)
+            rest(url, warm_up, popsize)
+            if optuna is not None:
+                optuna(warm_up)
+            for _ in range(args.repeats):
+                runs["rest n=1"].append(rest(url, args.evaluations, 1))
+                runs[f"rest n={popsize}"].append(rest(url, args.evaluations, popsize))
+                if optuna is not None:
+                    runs["optuna"].append((optuna(args.evaluations),) * 2)
         finally:
             server.terminate()
             server.wait(30)
-        local = in_process(args.evaluations * 20)
-        optuna = optuna_rate(tmp, args.evaluations)
+        local = statistics.median(in_process(args.evaluations * 20) for _ in range(args.repeats))
 
-    print(f"12-D CMA-ES (popsize {popsize}), one client, SQLite, {args.evaluations} evaluations per mode")
+    trips_1, evals_1 = (statistics.median(r[k] for r in runs["rest n=1"]) for k in (0, 1))
+    trips_pop, evals_pop = (statistics.median(r[k] for r in runs[f"rest n={popsize}"]) for k in (0, 1))
+    print(f"12-D CMA-ES (popsize {popsize}), one client, SQLite, {args.evaluations} evaluations per mode, "
+          f"median of {args.repeats} interleaved runs after a warm-up")
     print(f"  rest n=1         {trips_1:10.1f} round trips/s  {evals_1:10.1f} evaluations/s")
     print(f"  rest n={popsize:<2d}        {trips_pop:10.1f} round trips/s  {evals_pop:10.1f} evaluations/s")
     print(f"  in process       {'':>10s}                {local:10.1f} evaluations/s")
     if optuna is None:
         print("  optuna           not installed in this environment (pip install optuna cmaes)")
     else:
-        print(f"  optuna (RDB)     {optuna:10.1f} round trips/s  {optuna:10.1f} evaluations/s")
+        rates = [r[0] for r in runs["optuna"]]
+        optuna_rate = statistics.median(rates)
+        print(f"  optuna (RDB)     {optuna_rate:10.1f} round trips/s  {optuna_rate:10.1f} evaluations/s")
+    print("each run, round trips/s: " + "; ".join(f"{mode}: {', '.join(f'{r[0]:.1f}' for r in values)}"
+                                             for mode, values in runs.items() if values))
     print("ratios")
     print(f"  rest n=1 / in process (evaluations/s):     {evals_1 / local:.4f}")
     print(f"  rest n={popsize} / in process (evaluations/s):    {evals_pop / local:.4f}")
     if optuna is not None:
-        print(f"  rest n=1 / optuna (round trips/s):         {trips_1 / optuna:.2f}")
-        print(f"  rest n={popsize} / optuna (evaluations/s):        {evals_pop / optuna:.2f}")
+        print(f"  rest n=1 / optuna (round trips/s):         {trips_1 / optuna_rate:.2f}")
+        print(f"  rest n={popsize} / optuna (evaluations/s):        {evals_pop / optuna_rate:.2f}")
 
 
 if __name__ == "__main__":
