@@ -5,23 +5,28 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+import optimizers
 from service.config import Settings
 from service.objectives import ObjectiveRegistry
 from service.spec import JobSpec, build
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 FILES = sorted(EXAMPLES.glob("*.json"))
-HOVER_ALGORITHMS = ("cmaes", "cem", "rwr", "pi2", "power", "fd", "ars")
+HOVER_ALGORITHMS = tuple(optimizers.names())  # every registered algorithm has a hover example
 
 
 @pytest.mark.parametrize("path", FILES, ids=[p.name for p in FILES])
 def test_example_validates_and_builds(path: Path) -> None:
     spec = JobSpec.model_validate(json.loads(path.read_text()))
     built = build(spec, ObjectiveRegistry(entry_points=False), Settings())
-    assert spec.name == path.stem
-    assert built.dimension >= 1 and built.popsize >= 2
+    assert spec.name == path.stem and built.dimension >= 1
+    if optimizers.kind(spec.algorithm.name) == optimizers.TRAJECTORY:
+        assert built.popsize == 1  # told rollouts of one policy: no population
+    else:
+        assert built.popsize >= 2
 
 
 @pytest.mark.parametrize("algorithm", HOVER_ALGORITHMS)
@@ -30,3 +35,12 @@ def test_hover_example_for_each_algorithm(algorithm: str) -> None:
     assert spec["algorithm"]["name"] == algorithm
     assert spec["objective"]["name"] == "helicopter-hover"
     assert spec["pegasus"]["validation"] >= 1 and spec["pegasus"]["resample"] is False
+
+
+def test_trpo_hover_example_starts_from_the_default_gains_with_its_stick_noise():
+    spec = JobSpec.model_validate(json.loads((EXAMPLES / "hover-trpo.json").read_text()))
+    built = build(spec, ObjectiveRegistry(entry_points=False), Settings())
+    mean, log_std = built.optimizer.policy.split(built.optimizer.params)
+    np.testing.assert_array_equal(mean, built.objective.x0)
+    np.testing.assert_array_equal(log_std, np.full(4, spec.algorithm.params["init_log_std"]))
+    assert built.optimizer.gamma == spec.algorithm.params["gamma"]
