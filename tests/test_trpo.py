@@ -10,6 +10,7 @@ from optimizers._baselines import LinearFeatureBaseline, MLPValueFunction
 from optimizers._gae import gae
 from optimizers.trpo import TRPO, conjugate_gradient
 from policies.mlp import BoundGaussianPolicy, GaussianMLP, gaussian_hover_policy
+from simulators.hover_objective import HelicopterHover
 from simulators.locomotion import get_env, max_episode_steps
 from simulators.rollout import Trajectory, collect_trajectories, run_episode
 
@@ -233,6 +234,23 @@ def test_short_learning_run_improves_and_every_accepted_step_is_in_the_trust_reg
     assert end >= 300 and end > 5 * start, (start, end)
     assert opt.best[1] > 100 and opt.best[0].shape == (opt.policy.n_mean_params,)
     json.dumps(opt.history)
+
+
+def test_short_hover_run_improves_the_held_out_return_of_the_default_gains():
+    """Issue 5's hover criterion, CI-sized: 40k steps on 5 s hovers with nominal sensor noise (bench/trpo.py runs longer)."""
+    objective = HelicopterHover(duration_s=5.0, sensor_noise=1.0)
+    held_out = [2_000_000 + i for i in range(8)]  # TRPO's rollouts draw their own scenario seeds
+
+    def returns(gains):
+        return np.array([objective.evaluate(gains, seed).value for seed in held_out])
+
+    opt = TRPO(gaussian_hover_policy(init_log_std=np.log(0.05)), seed=0, batch_timesteps=5000, gamma=0.998)
+    default = returns(opt.mean)
+    np.testing.assert_array_equal(opt.mean, objective.x0)
+    for _ in range(8):
+        opt.tell(*collect(objective.env(), opt, None))
+    change = returns(opt.mean) - default
+    assert change.mean() >= 0.5 and np.all(change > 0), (default.mean(), change)
 
 
 @pytest.mark.parametrize("params", [dict(baseline="mlp", normalize_observations=True, rollout_chunks=2),
