@@ -115,7 +115,8 @@ _LEASE = (update(_TRIALS).where(_TRIALS.c.id.in_(bindparam("b_ids", expanding=Tr
 _REPORTED = (select(_TRIALS.c.id, _TRIALS.c.iteration, _TRIALS.c.state, _TRIALS.c.leases, _TRIALS.c.lease_expires_at,
                     _OPEN_COUNT.scalar_subquery().label("open"))
              .where(_TRIALS.c.job_id == bindparam("b_job"), _TRIALS.c.id.in_(bindparam("b_ids", expanding=True))))
-_POPULATION = (select(_TRIALS).where(_TRIALS.c.job_id == bindparam("b_job"), _TRIALS.c.iteration == bindparam("b_iteration"))
+_POPULATION = (select(_TRIALS)
+               .where(_TRIALS.c.job_id == bindparam("b_job"), _TRIALS.c.iteration == bindparam("b_iteration"))
                .order_by(_TRIALS.c.index, _TRIALS.c.scenario))
 _RECORD = (update(_TRIALS).where(_TRIALS.c.id == bindparam("b_id"))
            .values(state=bindparam("b_state"), value=bindparam("b_value"), error=bindparam("b_error"),
@@ -256,11 +257,16 @@ def tell(session: Session, *, job_id: int, reports: Sequence[Report], registry: 
             late.append(trial.id)
         failed = report.error is not None
         records.append({"b_id": trial.id, "b_state": "failed" if failed else "done", "b_error": report.error,
-                        "b_value": None if failed else float(report.value), "b_steps": 0 if failed else int(report.steps),
+                        "b_value": None if failed else float(report.value),
+                        "b_steps": 0 if failed else int(report.steps),
                         "b_metrics": {} if failed else store.jsonable(report.metrics or {}), "b_now": now})
-    connection.execute(_RECORD, records)
+    if records:
+        connection.execute(_RECORD, records)
     # Every reported trial was open (leased); those of the current iteration close now.
-    open_count = next(iter(trials.values())).open - sum(t.iteration == index for t in trials.values())
+    open_before = next((t.open for t in trials.values()), None)
+    if open_before is None:
+        open_before = connection.scalar(_OPEN_COUNT, {"b_job": job_id, "b_iteration": index})
+    open_count = open_before - sum(t.iteration == index for t in trials.values())
     completed, state = open_count == 0, head.state
     if completed:
         job = session.get(JobModel, job_id)

@@ -50,6 +50,7 @@ def require_write_access(request: Request, settings: Annotated[Settings, Depends
 
 
 async def _write_access(request: Request, settings: Annotated[Settings, Depends(get_settings)]) -> None:
+    """:func:`require_write_access` as a dependency that runs in the event loop."""
     require_write_access(request, settings)
 
 
