@@ -47,6 +47,9 @@ class Settings(BaseSettings):
     api_token: str | None = Field(None, description="when set, mutating requests need 'Authorization: Bearer <token>'")
     protect_reads: bool = Field(
         False, description="reads (GET) need the token too, except /healthz and the dashboard's pages; needs api_token")
+    access_log: bool = Field(
+        False, description="log one line per HTTP request (off by default, as in gunicorn: dashboards poll "
+                           "and ask/tell clients make hundreds of requests a second; costs ~6% of ask/tell speed)")
     max_request_bytes: int = Field(4 * 1024 * 1024, ge=1024, description="largest accepted request body (413 above)")
     max_active_jobs: int = Field(
         1000, ge=1, description="queued plus running jobs at most; a submission beyond it gets 429")

@@ -52,7 +52,7 @@ def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, workers: int | Non
         thread.start()
     try:
         app = create_app(settings=settings, engine=engine, registry=registry, evaluate_pool=evaluate_pool)
-        uvicorn.run(app, host=host, port=port, log_level="info")
+        uvicorn.run(app, host=host, port=port, log_level="info", access_log=settings.access_log)
     finally:
         if thread is not None:
             runner.stop.set()

@@ -172,3 +172,14 @@ def test_binding_beyond_loopback_without_a_token_warns(tmp_path):
         assert "WARNING: polsearch listens on 0.0.0.0" in exposed.log()
     finally:
         exposed.stop()
+
+
+@pytest.mark.parametrize("setting, logged", [(None, False), ("true", True)])
+def test_access_log_is_off_unless_asked_for(tmp_path, setting, logged):
+    live = start_server(f"sqlite:///{tmp_path / 'access.db'}", tmp_path,
+                        **({} if setting is None else {"POLSEARCH_ACCESS_LOG": setting}))
+    try:
+        httpx.get(f"{live.url}/v1/algorithms", timeout=30).raise_for_status()
+    finally:
+        live.stop()
+    assert ('"GET /v1/algorithms HTTP/1.1" 200' in live.log()) is logged, live.log()
