@@ -122,10 +122,16 @@ def _cell(value: Any) -> str:
     return str(value)
 
 
+def table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A fixed-width text table, columns as wide as their widest cell."""
+    rows = [tuple(header), *rows]
+    widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(row, widths)).rstrip() for row in rows)
+
+
 def job_table(jobs: Sequence[dict[str, Any]]) -> str:
     """A fixed-width table of jobs: id, name, state, iterations, evaluations, done, best."""
-    header = ("ID", "NAME", "STATE", "ITER", "EVALS", "DONE", "BEST")
-    rows = [header]
+    rows = []
     for job in jobs:
         progress = job.get("progress") or {}
         fraction = progress.get("fraction")
@@ -136,8 +142,15 @@ def job_table(jobs: Sequence[dict[str, Any]]) -> str:
             f"{100 * fraction:.0f}%" if isinstance(fraction, (int, float)) else "-",
             _cell(best.get("value")),
         ))
-    widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
-    return "\n".join("  ".join(c.ljust(w) for c, w in zip(row, widths)).rstrip() for row in rows)
+    return table(("ID", "NAME", "STATE", "ITER", "EVALS", "DONE", "BEST"), rows)
+
+
+def worker_table(workers: Sequence[dict[str, Any]]) -> str:
+    """A fixed-width table of live runners: host, pid, backend, pool size, jobs held, last heartbeat."""
+    rows = [(_cell(w.get("host")), _cell(w.get("pid")), _cell(w.get("backend")), _cell(w.get("workers")),
+             ",".join(str(j) for j in w.get("jobs") or []) or "-", _cell(w.get("last_heartbeat")))
+            for w in workers]
+    return table(("HOST", "PID", "BACKEND", "POOL", "JOBS", "LAST HEARTBEAT"), rows)
 
 
 # -- commands ------------------------------------------------------------------------------
@@ -228,6 +241,14 @@ def cmd_jobs(args: argparse.Namespace) -> int:
     total = page.get("total")
     if isinstance(total, int) and total > len(items) + (args.offset or 0):
         info(f"showing {len(items)} of {total} jobs (use --limit and --offset for more)")
+    return 0
+
+
+def cmd_workers(args: argparse.Namespace) -> int:
+    """List the live job runners as a table."""
+    with Client(args.url) as client:
+        page = client.workers()
+    print(worker_table(page.get("items", [])))
     return 0
 
 
@@ -348,7 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"polsearch {_version()}")
     parser.add_argument("--url", default=os.environ.get("POLSEARCH_URL", DEFAULT_URL),
-                        help="server address for submit/jobs/show/best/cancel/ask/tell/plot "
+                        help="server address for submit/jobs/workers/show/best/cancel/ask/tell/plot "
                              "(default: $POLSEARCH_URL or %(default)s)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -384,6 +405,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--state", choices=JOB_STATES, default=None, help="only jobs in this state")
     p.add_argument("--limit", type=positive_int, default=50, help="at most this many (default %(default)s)")
     p.add_argument("--offset", type=int, default=0, help="skip this many (default %(default)s)")
+
+    add("workers", cmd_workers, "list the live job runners (polsearch serve / polsearch worker) and their jobs")
 
     for name, func, help_text in (("show", cmd_show, "show one job (state, progress, best) as JSON"),
                                   ("best", cmd_best, "print the best parameters of a job as JSON"),

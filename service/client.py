@@ -191,6 +191,10 @@ class Client:
         """``DELETE /v1/jobs/{id}``: remove the job and everything stored for it."""
         return self._request("DELETE", f"/v1/jobs/{job_id}")
 
+    def workers(self, *, limit: int | None = None, offset: int | None = None) -> dict[str, Any]:
+        """``GET /v1/workers``: one page of live runners (host, pid, backend, pool size, jobs, last heartbeat)."""
+        return self._request("GET", "/v1/workers", params={"limit": limit, "offset": offset})
+
     def evaluate(self, objective: dict[str, Any], params: Sequence[float],
                  scenarios: Sequence[int]) -> dict[str, Any]:
         """``POST /v1/evaluate``: score ``params`` on the given scenario seeds.

@@ -141,6 +141,18 @@ def test_submit_jobs_show_cancel(server: str, tmp_path: Path) -> None:
     job = json.loads(shown.stdout)
     assert str(job["id"]) == job_id and job["spec"]["name"] == "cli-long"
 
+    deadline = time.monotonic() + 30  # the serve process's runner claims the job and lists it as its own
+    while True:
+        workers = polsearch("workers", url=server)
+        assert workers.returncode == 0, workers.stderr
+        header, *rows = workers.stdout.splitlines()
+        assert header.split() == ["HOST", "PID", "BACKEND", "POOL", "JOBS", "LAST", "HEARTBEAT"]
+        assert [row.split()[2:4] for row in rows] == [["local", "2"]], workers.stdout
+        if job_id in rows[0].split()[4].split(","):
+            break
+        assert time.monotonic() < deadline, f"job {job_id} not held by the runner:\n{workers.stdout}"
+        time.sleep(0.3)
+
     cancelled = polsearch("cancel", job_id, url=server)
     assert cancelled.returncode == 0, cancelled.stderr
     assert cancelled.stdout.startswith(f"job {job_id}: cancel")
