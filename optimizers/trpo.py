@@ -167,7 +167,7 @@ class TRPO:
                                    "objectives ([] for a linear mean); not for helicopter-hover, whose mean is "
                                    "the hover controller with its gains"),
         "init_log_std": (None, "initial log standard deviation of the Gaussian action noise (default: 0 for "
-                               "gymnasium, log 0.1 for helicopter-hover)"),
+                               "gymnasium, log 0.05 = -3.0 for helicopter-hover: stick units)"),
     }
 
     def __init__(self, policy: GaussianPolicy, x0: Any = None, seed: int = 0, *,

@@ -341,7 +341,13 @@ class HoverGainsAct:
         return LinearHoverController(theta, **self.kwargs)(obs)
 
 
-def gaussian_hover_policy(*, integral: bool = False, init_log_std: float = math.log(0.1),
+HOVER_STICK_STD = 0.05
+"""Default exploration noise on the sticks (std, stick units): at 120 Hz white noise of std 0.1 costs
+more control-rate penalty than the whole deterministic hover return; 0.05 is what the TRPO hover runs
+of ``bench/trpo.py`` start from."""
+
+
+def gaussian_hover_policy(*, integral: bool = False, init_log_std: float = math.log(HOVER_STICK_STD),
                           position_limit_m: float = 3.0, integral_limit_ms: float = 10.0) -> GaussianPolicy:
     """Gaussian policy whose mean is the hover controller: TRPO tunes the same gains as CMA-ES.
 

@@ -29,7 +29,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-from policies.mlp import BoundGaussianPolicy, GaussianMLP, GaussianPolicy, gaussian_hover_policy
+from policies.mlp import HOVER_STICK_STD, BoundGaussianPolicy, GaussianMLP, GaussianPolicy, gaussian_hover_policy
 from simulators.gym_objective import GymnasiumObjective
 from simulators.hover_objective import HelicopterHover
 from simulators.locomotion import get_env
@@ -136,7 +136,7 @@ class HoverSource(TrajectorySource):
         if hidden_sizes is not None:
             raise ValueError("hidden_sizes is not for helicopter-hover: its policy mean is the hover controller, "
                              "whose parameters are the controller's gains")
-        log_std = math.log(0.1) if init_log_std is None else _check_log_std(init_log_std)
+        log_std = math.log(HOVER_STICK_STD) if init_log_std is None else _check_log_std(init_log_std)
         return gaussian_hover_policy(integral=self.objective.integral, init_log_std=log_std)
 
     @property
