@@ -272,6 +272,6 @@ def test_two_workers_on_one_sqlite_file_run_each_job_once(tmp_path):
     logs = [w.log() for w in workers]
     for job_id in ids:
         assert sum(f"took job {job_id}\n" in log for log in logs) == 1
-    assert all(f"took job" in log for log in logs), "both workers should have run jobs"
+    assert all("took job" in log for log in logs), "both workers should have run jobs"
     for log in logs:  # no lock error, no lost claim, no failed write in either worker
         assert "Traceback" not in log and "locked" not in log, log
