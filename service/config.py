@@ -6,6 +6,8 @@ CLI build their own ``Settings(...)`` and pass it down explicitly.
 
 from __future__ import annotations
 
+from typing import Any
+
 import functools
 import os
 from pathlib import Path
@@ -47,6 +49,9 @@ class Settings(BaseSettings):
     api_token: str | None = Field(None, description="when set, mutating requests need 'Authorization: Bearer <token>'")
     protect_reads: bool = Field(
         False, description="reads (GET) need the token too, except /healthz and the dashboard's pages; needs api_token")
+    ray_runtime_env: dict[str, Any] | None = Field(
+        None, description="Ray runtime environment of the workers with --backend ray, as JSON, e.g. "
+                          '{"py_modules": ["/path/to/my_plugin"]} (docs/ray.md)')
     access_log: bool = Field(
         False, description="log one line per HTTP request (off by default, as in gunicorn: dashboards poll "
                            "and ask/tell clients make hundreds of requests a second; costs ~6% of ask/tell speed)")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from service.config import Settings
 from service.pool import LocalPool, WorkerPool
 
 BACKENDS = ("local", "ray")
@@ -32,3 +33,15 @@ def make_pool(backend: str, workers: int | None, *, timeout_s: float | None = No
         except ImportError as exc:
             raise ValueError(f"backend 'ray': {exc}") from None
     raise ValueError(f"backend must be one of {', '.join(map(repr, BACKENDS))}, got {backend!r}")
+
+
+def service_pool(settings: Settings, backend: str, workers: int | None, *,
+                 ray_address: str | None = None) -> WorkerPool:
+    """The pool of ``polsearch serve`` or ``worker``: ``backend`` with the operator's settings.
+
+    ``workers`` None means ``settings.workers`` (itself None: one per CPU); the
+    per-evaluation timeout and, on Ray, the runtime environment come from the settings.
+    """
+    return make_pool(backend, workers if workers is not None else settings.workers,
+                     timeout_s=settings.eval_timeout_s, ray_address=ray_address,
+                     ray_runtime_env=settings.ray_runtime_env if backend == "ray" else None)

@@ -45,7 +45,7 @@ from service.config import Settings, get_settings
 from service.db import prepare, session_factory, upgrade
 from service.evaluation import EvaluationTask, evaluate_task, scenario_summary, training_seeds, validation_seeds
 from service.objectives import ObjectiveRegistry
-from service.pools import make_pool
+from service.pools import service_pool
 from service.schemas import job_public, progress_dict
 from service.spec import JobSpec, SpecError, build, build_objective, build_optimizer
 from service.trajectory_runner import TrajectoryIteration
@@ -459,8 +459,7 @@ def work(workers: int | None, backend: str = "local", *, settings: Settings | No
     settings = settings or get_settings()
     engine = prepare(settings)
     registry = registry_for(settings)
-    pool = make_pool(backend, workers if workers is not None else settings.workers,
-                     timeout_s=settings.eval_timeout_s, ray_address=ray_address)
+    pool = service_pool(settings, backend, workers, ray_address=ray_address)
     runner = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry, backend=backend)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _interrupt)  # `kill`, systemd, docker stop: shut down as Ctrl-C does
@@ -495,8 +494,7 @@ def run_inline(spec: dict[str, Any], *, workers: int | None = None,
         sessions = session_factory(engine)
         with sessions() as session:
             job = store.create_job(session, name=parsed.display_name, spec=parsed.model_dump())
-        pool = make_pool("local", workers if workers is not None else settings.workers,
-                         timeout_s=settings.eval_timeout_s)
+        pool = service_pool(settings, "local", workers)
         try:
             runner = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry,
                                on_iteration=on_iteration)

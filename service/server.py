@@ -10,7 +10,7 @@ import uvicorn
 from service.app import create_app
 from service.config import Settings, get_settings
 from service.db import prepare
-from service.pools import make_pool
+from service.pools import service_pool
 from service.runner import JobRunner, configure_logging, registry_for
 from service.security import exposure_warning
 
@@ -41,13 +41,12 @@ def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, workers: int | Non
     registry = registry_for(settings)
     runner = pool = thread = None
     if run_jobs:
-        pool = make_pool(backend, workers if workers is not None else settings.workers,
-                         timeout_s=settings.eval_timeout_s, ray_address=ray_address)
+        pool = service_pool(settings, backend, workers, ray_address=ray_address)
         runner = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry, backend=backend)
         thread = threading.Thread(target=runner.run_forever, name="job-runner", daemon=True)
     # POST /v1/evaluate runs in a pool of its own: an objective that crashes or hangs
     # must not take the API down, and it need not wait for the runner's batch.
-    evaluate_pool = make_pool(backend, 1, timeout_s=settings.eval_timeout_s, ray_address=ray_address)
+    evaluate_pool = service_pool(settings, backend, 1, ray_address=ray_address)
     if thread is not None:
         thread.start()
     try:

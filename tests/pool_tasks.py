@@ -62,3 +62,8 @@ def return_unpicklable(_: object) -> object:
 def call(fn, arg):
     """``fn(arg)``: lets one batch mix task functions."""
     return fn(arg)
+
+
+def environment_variable(name: str) -> str | None:
+    """The worker's value of the environment variable ``name``."""
+    return os.environ.get(name)

@@ -34,7 +34,7 @@ from service.config import Settings
 from service.db import prepare, session_factory
 from service.evaluation import EvaluationTask, evaluate_task
 from service.pool import LocalPool
-from service.pools import make_pool
+from service.pools import make_pool, service_pool
 from service.ray_pool import RAY_MISSING, RayPool
 from service.runner import JobRunner, registry_for
 from service.schemas import evaluation_public, iteration_public, job_public
@@ -324,6 +324,17 @@ def test_make_pool_backends():
         make_pool("local", 1, ray_address="auto")
     with pytest.raises(ValueError, match="ray_runtime_env needs backend 'ray'"):
         make_pool("local", 1, ray_runtime_env={"env_vars": {}})
+
+
+def test_the_runtime_env_setting_reaches_the_ray_workers_only(pool):
+    settings = Settings(ray_runtime_env={"env_vars": {"POLSEARCH_TEST_MARK": "shipped"}}, eval_timeout_s=TIMEOUT_S)
+    with service_pool(settings, "ray", 1) as shipped:
+        (outcome,) = shipped.map(pool_tasks.environment_variable, ["POLSEARCH_TEST_MARK"])
+    assert outcome.ok and outcome.value == "shipped"
+    (plain,) = pool.map(pool_tasks.environment_variable, ["POLSEARCH_TEST_MARK"])
+    assert plain.ok and plain.value is None
+    with service_pool(settings, "local", 1) as local:  # a Ray setting does not stop a local pool
+        assert isinstance(local, LocalPool) and local.size == 1
 
 
 @pytest.mark.parametrize("kwargs, field", [({"workers": 0}, "workers"), ({"timeout_s": -1.0}, "timeout_s"),
