@@ -1,11 +1,15 @@
 """Evaluations each registered optimizer needs to reach targets on standard functions.
 
-    python bench/optimizers.py [--dim 10] [--seeds 5] [--budget 20000] [--algorithms cem,pi2]
+    python bench/optimizers.py [--dim 10] [--seeds 5] [--budget 20000] [--algorithms cem,pi2] [--score mean]
 
 Every algorithm runs with its default parameters from the function's default
 start (3.0 in every coordinate, optimum shifted to 0.5) until it reaches the
 last target, stops by its own criteria, or uses the budget. Printed: the
-median over seeds of the evaluations to reach f(best) <= target ("-" when
+median over seeds of the evaluations to reach f(best) <= target (with
+``--score mean``: f(mean) <= target, the search distribution's mean or the
+current iterate, which is what fd and ars move: their candidates are
+perturbations a fixed distance away, so f(best) stalls at that distance; the
+mean's evaluation is not counted) ("-" when
 fewer than half of the seeds reached it), the number of seeds that did, and
 each median as a ratio to the fastest algorithm's. Algorithms that fail to
 import are skipped with a note. Nothing is asserted.
@@ -37,8 +41,9 @@ TARGETS = {
 SHIFT = 0.5
 
 
-def evaluations_to_targets(name: str, function: str, dim: int, seed: int, budget: int) -> list[float]:
-    """Evaluations at which f(best) first reached each target of ``function`` (inf: never)."""
+def evaluations_to_targets(name: str, function: str, dim: int, seed: int, budget: int,
+                           score: str = "best") -> list[float]:
+    """Evaluations at which f(best) (or f(mean)) first reached each target of ``function`` (inf: never)."""
     f = BenchmarkFunction(function, dim, shift=SHIFT)
     targets = TARGETS[function]
     hits = [math.inf] * len(targets)
@@ -46,7 +51,7 @@ def evaluations_to_targets(name: str, function: str, dim: int, seed: int, budget
     while opt.evaluations < budget and not opt.done and math.isinf(hits[-1]):
         X = opt.ask()
         opt.tell(X, [f.evaluate(x, 0).value for x in X])
-        value = -opt.best[1]
+        value = -(opt.best[1] if score == "best" else f.evaluate(opt.mean, 0).value)
         for i, target in enumerate(targets):
             if math.isinf(hits[i]) and value <= target:
                 hits[i] = opt.evaluations
@@ -89,6 +94,8 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--budget", type=int, default=20000, help="evaluation cap per run")
     parser.add_argument("--algorithms", default=",".join(optimizers.episodic_names()))
+    parser.add_argument("--score", choices=("best", "mean"), default="best",
+                        help="what reaches the target: the best candidate evaluated, or the mean (default %(default)s)")
     args = parser.parse_args()
 
     names = importable([n for n in args.algorithms.split(",") if n])
@@ -99,7 +106,8 @@ def main() -> None:
     for name in names:
         start = time.perf_counter()
         for function, targets in TARGETS.items():
-            runs = [evaluations_to_targets(name, function, args.dim, seed, args.budget) for seed in range(args.seeds)]
+            runs = [evaluations_to_targets(name, function, args.dim, seed, args.budget, args.score)
+                    for seed in range(args.seeds)]
             for i, target in enumerate(targets):
                 row = f"{function} <= {target:g}"
                 per_seed = [run[i] for run in runs]
@@ -107,7 +115,8 @@ def main() -> None:
                 counts[(row, name)] = sum(math.isfinite(v) for v in per_seed)
         seconds[name] = time.perf_counter() - start
 
-    print(f"{args.dim}-D, optimum at {SHIFT}, start 3.0, {args.seeds} seeds, budget {args.budget} evaluations")
+    print(f"{args.dim}-D, optimum at {SHIFT}, start 3.0, {args.seeds} seeds, budget {args.budget} evaluations, "
+          f"scored on f({args.score})")
     cells = {
         (r, n): ("-" if math.isinf(medians[(r, n)]) else f"{medians[(r, n)]:.0f}") + f" ({counts[(r, n)]}/{args.seeds})"
         for r in rows for n in names
