@@ -168,14 +168,16 @@ RESUME_JOB = {
 
 
 def test_kill_minus_nine_mid_trpo_job_resumes_to_the_uninterrupted_result(tmp_path):
-    kill_after = random.Random().randint(1, RESUME_ITERATIONS - 3)
+    # At most half-way, and within 0.05 s after that iteration is seen (polled every 0.05 s): an
+    # iteration of this job takes about 0.06 s, so the kill lands with iterations left to resume.
+    kill_after = random.Random().randint(1, RESUME_ITERATIONS // 2)
     with make_database("sqlite", tmp_path) as url:
         first = start_server(url, tmp_path)
         try:
             with httpx.Client(base_url=first.url, timeout=30) as client:
                 job_id = client.post("/v1/jobs", json=RESUME_JOB).raise_for_status().json()["id"]
                 wait_for(client, job_id, until=lambda j: j["progress"]["iterations"] >= kill_after)
-                time.sleep(random.Random().uniform(0.0, 0.2))
+                time.sleep(random.Random().uniform(0.0, 0.05))
         finally:
             first.kill()
 
