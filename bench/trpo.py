@@ -1,37 +1,41 @@
-"""TRPO (optimizers.trpo) on Swimmer-v5 and Hopper-v5, and on the hover gains: learning curve and final return.
+"""TRPO (and VPG) presets on the MuJoCo tasks against sb3-contrib's TRPO; TRPO on the hover gains.
 
-    python bench/trpo.py                                  # both tasks, 1M steps each, seed 0
-    python bench/trpo.py --env Hopper-v5 --timesteps 200000 --seeds 0 1
-    python bench/trpo.py --env hover --seeds 0 1 2         # the 12 hover gains (policies.hover), ~2 min a seed
+    python bench/trpo.py --envs Hopper-v5 HalfCheetah-v5 Walker2d-v5 Swimmer-v5 --seeds 0 1 2 --timesteps 1000000
+    python bench/trpo.py --envs Hopper-v5 --seeds 0 --timesteps 100000 --set max_kl=0.02   # an ablation
+    python bench/trpo.py --envs Hopper-v5 --algorithm vpg                                  # what the trust region buys
+    python bench/trpo.py --summarize /tmp/trpo-bench                                       # the table of finished runs
+    python bench/trpo.py --envs hover --seeds 0 1 2         # the 12 hover gains (policies.hover), ~2 min a seed
 
-Prints, per iteration, the timesteps so far, the mean return of the batch's
-complete episodes (stochastic policy), the accepted KL, the entropy, the
-line-search steps and the value function's explained variance; every
-``--eval-every`` iterations the mean return of the deterministic (mean)
-policy over ``--eval-episodes`` episodes; and at the end the final
-deterministic return and the average return over all training episodes,
-next to the published TRPO figures below.
+MuJoCo tasks: each (task, seed) is one process (``--workers`` at a time) that
+runs the preset ``examples/trpo-<task>.json`` with that seed, built by the
+service's ``service.spec.build`` and collected with the job runner's own units
+of work (``simulators.trajectory_sources.collect_chunk``), so its learning curve
+is the one a job of that preset records; ``--set key=value`` overrides an
+algorithm parameter (JSON values) and ``--algorithm vpg`` runs the same preset
+with the vanilla policy gradient (TRPO-only parameters dropped). A run stops, as
+the job does, before a batch that would pass ``--timesteps``. Each run writes its
+curve to ``<log-dir>/<task>-<algorithm>-s<seed>.log`` as it goes and its figures
+to ``.json`` next to it; ``--summarize DIR`` prints the table of the runs found there.
 
-Published figures to compare with (Duan, Chen, Houthooft, Schulman & Abbeel
-2016, "Benchmarking Deep Reinforcement Learning for Continuous Control",
-ICML, Table 1, column TRPO; mean +- std over 5 seeds):
+Per task the table gives the final deterministic return (mean action, frozen
+observation normalization, ``--eval-episodes`` held-out episodes with scenario
+seeds 1000000 + i) as mean +- standard error over seeds (the numerator), the
+reference figure (the denominator) and their ratio, the timesteps at which the
+deterministic return (evaluated every ``--eval-every`` iterations) first reached
+90 % of the reference, wall time and steps/s, and the split of a run's wall time
+between simulation (environment steps), the policy's forward passes during
+rollouts, and TRPO's own compute: the policy step (gradient, Fisher-vector
+products and conjugate gradient, line search), the value fit, and the rest
+(GAE, normalization statistics). Evaluation episodes are timed apart.
 
-- Swimmer:  96.0 +- 0.2
-- Hopper: 1183.3 +- 150.0
+Reference figures: sb3-contrib's TRPO with the RL Zoo's hyperparameters at 1M
+steps, mean +- std over 3 seeds on the Gymnasium -v3 tasks (sb3-contrib
+documentation, docs/modules/trpo.md, "Results"): Hopper 3372 +- 215,
+HalfCheetah 1803 +- 46, Walker2d 4502 +- 234, Swimmer 359 +- 2. Here the -v5
+tasks (same models and rewards; v5 fixes bugs that do not change these tasks'
+returns much).
 
-They are NOT directly comparable with this benchmark's numbers, and the
-script prints them only as the reference point they are:
-- Duan et al. used rllab's own MuJoCo models and rewards, not Gymnasium's
-  ``-v5`` environments (Hopper-v5 runs 1000-step episodes with a healthy
-  reward of 1 per step; rllab's episodes were shorter);
-- as far as this author knows, their figure is the average return over all
-  training iterations (a measure of learning speed and final return
-  together), with a far larger budget (batches of tens of thousands of steps
-  for hundreds of iterations) than the default here; the matching number
-  printed below is "average over all training episodes". These setup details
-  are quoted from memory and should be checked against the paper.
-
-``--env hover`` tunes the 12 gains of ``policies.hover.LinearHoverController``
+``--envs hover`` tunes the 12 gains of ``policies.hover.LinearHoverController``
 (the structure CMA-ES tunes) with TRPO, Gaussian exploration noise on the
 sticks, starting from the default gains. Training rollouts and the held-out
 score use the same ``helicopter-hover`` objective: its defaults (30 s
@@ -40,27 +44,24 @@ the nominal sensor noise. It prints the held-out return and RMS position error
 (``--eval-episodes`` scenarios, seeds 2000000 + i; TRPO's rollouts draw their
 own scenario seeds) of the default gains and of TRPO's mean gains, and the
 paired standard error of the difference over those scenarios. No published
-figure exists for this task.
-
-Hover defaults (each can be overridden): 300k steps, batches of 10000,
-stick noise std 0.05 (log-std learned), gamma 0.998 (a 4 s horizon at
-120 Hz; 0.99 is 0.8 s, shorter than the position dynamics), lambda 0.97,
-linear baseline, max_kl 0.01, nominal sensor noise (1.0), 30 held-out
-scenarios. The default gains were hand-tuned with exact observations; with
-sensor noise they pass too much of it to the sticks, which the control and
-control-rate costs charge, and TRPO lowers them (a slightly larger RMS
-position error for a better return). With exact observations
-(``--hover-sensor-noise 0``) it does not reliably improve on them in this
-budget: seeds 0, 1, 2 changed the held-out return of the default gains
-(-30.06) by -0.49, +0.12 and +0.62 (paired s.e. about 0.2).
+figure exists for this task. Hover settings: 300k steps, batches of 10000,
+stick noise std 0.05 (log-std learned), gamma 0.998 (a 4 s horizon at 120 Hz),
+lambda 0.97, linear baseline, max_kl 0.01, nominal sensor noise, 30 held-out
+scenarios. With exact observations (``--hover-sensor-noise 0``) TRPO does not
+reliably improve on the default gains in this budget: seeds 0, 1, 2 changed
+their held-out return (-30.06) by -0.49, +0.12 and +0.62 (paired s.e. about 0.2).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
+import multiprocessing
 import pathlib
 import sys
 import time
+from typing import Any, Callable
 
 import numpy as np
 
@@ -69,67 +70,152 @@ import numpy as np
 sys.path[0] = str(pathlib.Path(__file__).resolve().parents[1])
 
 from optimizers.trpo import TRPO  # noqa: E402
-from policies.mlp import BoundGaussianPolicy, GaussianMLP, gaussian_hover_policy  # noqa: E402
-from simulators.locomotion import get_env, max_episode_steps  # noqa: E402
-from simulators.rollout import collect_trajectories, run_episode  # noqa: E402
+from policies.mlp import gaussian_hover_policy  # noqa: E402
+from service.config import Settings  # noqa: E402
+from service.objectives import ObjectiveRegistry  # noqa: E402
+from service.spec import JobSpec, build  # noqa: E402
+from simulators.rollout import collect_trajectories  # noqa: E402
+from simulators.trajectory_sources import collect_chunk, score_mean_policy, trajectory_source  # noqa: E402
 
-# Settings whose default differs between the MuJoCo tasks and the hover (a command-line value wins).
-TASK_DEFAULTS = {
-    "mujoco": {"timesteps": 1_000_000, "batch": 5000, "gamma": 0.99, "baseline": "mlp", "eval_every": 10,
-               "eval_episodes": 10},
-    "hover": {"timesteps": 300_000, "batch": 10_000, "gamma": 0.998, "baseline": "linear", "eval_every": 10,
-              "eval_episodes": 30},
-}
-HOVER_HELD_OUT_BASE = 2_000_000  # held-out scenario seeds: 2000000 + i
-
-PUBLISHED = {  # Duan et al. 2016, Table 1, TRPO (rllab models; see the module docstring)
-    "Swimmer-v5": ("Duan et al. 2016 Table 1, TRPO, rllab Swimmer", 96.0, 0.2),
-    "Hopper-v5": ("Duan et al. 2016 Table 1, TRPO, rllab Hopper", 1183.3, 150.0),
-}
-
-
-def deterministic_return(env, opt, episodes: int, max_steps: int) -> float:
-    """Mean return of the mean-action policy over held-out scenario seeds."""
-    norm = opt.observation_normalization or (None, None)
-    policy = BoundGaussianPolicy(opt.policy, opt.params, *norm)
-    return float(np.mean([run_episode(env, policy.act, 1_000_000 + i, max_steps)[0] for i in range(episodes)]))
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+PRESETS = {"Hopper-v5": "hopper", "HalfCheetah-v5": "halfcheetah", "Walker2d-v5": "walker2d", "Swimmer-v5": "swimmer"}
+# sb3-contrib docs/modules/trpo.md, "Results" (RL Zoo hyperparameters, 1M steps, 3 seeds, -v3 tasks): mean, std.
+REFERENCE = {"Hopper-v5": (3372.0, 215.0), "HalfCheetah-v5": (1803.0, 46.0), "Walker2d-v5": (4502.0, 234.0),
+             "Swimmer-v5": (359.0, 2.0)}
+EVAL_SEED_BASE = 1_000_000  # held-out episodes of the MuJoCo tasks: scenario seeds 1000000 + i
+HOVER_HELD_OUT_BASE = 2_000_000  # held-out hover scenarios: 2000000 + i
+HOVER_TRPO = {"batch_timesteps": 10_000, "gamma": 0.998, "gae_lambda": 0.97, "baseline": "linear", "max_kl": 0.01}
+TRPO_ONLY = ("max_kl", "cg_iters", "cg_damping", "fvp_subsample", "backtrack_ratio", "max_backtracks")
+PHASES = ("simulation", "policy_forward", "policy_step", "value_fit", "other_update", "evaluation")
 
 
-def run(env_id: str, seed: int, args: argparse.Namespace) -> dict[str, float]:
-    """One TRPO run; prints the learning curve and returns the summary figures."""
-    env = get_env(env_id)
-    T = max_episode_steps(env_id)
-    policy = GaussianMLP(env.observation_space.shape[0], env.action_space.shape[0], tuple(args.hidden))
-    opt = TRPO(policy, seed=seed, batch_timesteps=args.batch, max_kl=args.max_kl, gamma=args.gamma,
-               gae_lambda=args.gae_lambda, baseline=args.baseline,
-               normalize_observations=args.normalize_observations, cg_iters=args.cg_iters,
-               fvp_subsample=args.fvp_subsample, value_epochs=args.value_epochs,
-               value_batch_size=args.value_batch_size)
-    print(f"\n== {env_id} seed {seed}: {args.timesteps} steps, batch {args.batch}, hidden {tuple(args.hidden)}, "
-          f"baseline {args.baseline}, max_kl {args.max_kl}, gamma {args.gamma}, lambda {args.gae_lambda}, "
-          f"normalized observations {args.normalize_observations}, cg_iters {args.cg_iters}, "
-          f"fvp_subsample {args.fvp_subsample}, value epochs {args.value_epochs} x batches of {args.value_batch_size}")
-    print(f"{'iter':>4} {'steps':>8} {'batch_ret':>9} {'kl':>7} {'entropy':>7} {'ls':>3} {'expl_var':>8} "
-          f"{'det_ret':>8} {'wall_s':>7}")
+class PhaseClock:
+    """Wall time per phase: ``run(phase, fn)`` times a call; ``wrap(fn, phase, within)`` moves the time of
+    ``fn``'s calls made during phase ``within`` out of it into ``phase``."""
+
+    def __init__(self) -> None:
+        self.seconds = dict.fromkeys(PHASES, 0.0)
+        self.current: str | None = None
+
+    def wrap(self, fn: Callable[..., Any], phase: str, within: str) -> Callable[..., Any]:
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            if self.current != within:
+                return fn(*args, **kwargs)
+            start = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent = time.perf_counter() - start
+                self.seconds[phase] += spent
+                self.seconds[within] -= spent
+        return timed
+
+    def run(self, phase: str, fn: Callable[..., Any], *args: Any) -> Any:
+        """``fn(*args)``, its wall time charged to ``phase`` (less what wrapped calls moved elsewhere)."""
+        self.current, start = phase, time.perf_counter()
+        try:
+            return fn(*args)
+        finally:
+            self.seconds[phase] += time.perf_counter() - start
+            self.current = None
+
+
+def preset_spec(env_id: str, algorithm: str, seed: int, timesteps: int, overrides: dict[str, Any]) -> JobSpec:
+    """The preset's job spec with this seed, budget, algorithm and parameter overrides."""
+    spec = json.loads((ROOT / "examples" / f"trpo-{PRESETS[env_id]}.json").read_text())
+    params = spec["algorithm"]["params"]
+    if algorithm != "trpo":
+        params = {k: v for k, v in params.items() if k not in TRPO_ONLY}
+    spec["algorithm"] = {"name": algorithm, "params": {**params, **overrides}}
+    spec.update(seed=seed, budget={"max_timesteps": timesteps})
+    return JobSpec.model_validate(spec)
+
+
+def deterministic_return(source: Any, opt: Any, episodes: int) -> float:
+    """Mean unshifted return of the mean-action policy (frozen normalization) on the held-out episodes."""
+    norm = opt.observation_normalization
+    normalization = None if norm is None else (norm[0].tolist(), norm[1].tolist())
+    results = score_mean_policy(source, opt.policy, opt.params.tolist(), normalization,
+                                [EVAL_SEED_BASE + i for i in range(episodes)])
+    return float(np.mean([r.value for r in results]))
+
+
+def run_preset(env_id: str, algorithm: str, seed: int, timesteps: int, overrides: dict[str, Any],
+               eval_every: int, eval_episodes: int, log_dir: str) -> dict[str, Any]:
+    """One preset run; writes its curve to the log as it goes and returns (and saves) its figures."""
+    spec = preset_spec(env_id, algorithm, seed, timesteps, overrides)
+    job = build(spec, ObjectiveRegistry(entry_points=False), Settings())
+    opt, source = job.optimizer, trajectory_source(job.objective)
+    clock = PhaseClock()
+    opt.policy.mean_action = clock.wrap(opt.policy.mean_action, "policy_forward", within="simulation")
+    opt._policy_step = clock.wrap(opt._policy_step, "policy_step", within="other_update")
+    opt.baseline.fit = clock.wrap(opt.baseline.fit, "value_fit", within="other_update")
+    stem = pathlib.Path(log_dir) / f"{PRESETS[env_id]}-{algorithm}-s{seed}"
+    curve: list[list[Any]] = []
     start = time.perf_counter()
-    all_returns: list[float] = []
-    while opt.timesteps < args.timesteps:
-        request = opt.ask()
-        trajectories = []
-        for seeds, rng, steps in request.streams():
-            trajectories += collect_trajectories(env, request.bind(policy), seeds, rng=rng, timesteps=steps,
-                                                 max_episode_steps=T)
-        all_returns += [tr.episode_return for tr in trajectories if tr.complete]
-        s = opt.tell(request, trajectories)
-        det = (deterministic_return(env, opt, args.eval_episodes, T)
-               if s["iteration"] % args.eval_every == 0 else float("nan"))
-        ret = float("nan") if s["mean_return"] is None else s["mean_return"]
-        ev = float("nan") if s["explained_variance"] is None else s["explained_variance"]
-        print(f"{s['iteration']:>4} {s['timesteps']:>8} {ret:>9.1f} {s['kl']:>7.4f} {s['entropy']:>7.3f} "
-              f"{s['line_search_steps']:>3} {ev:>8.2f} {det:>8.1f} {time.perf_counter() - start:>7.1f}", flush=True)
-    final = deterministic_return(env, opt, args.eval_episodes, T)
-    return {"final": final, "average": float(np.mean(all_returns)) if all_returns else float("nan"),
-            "wall_s": time.perf_counter() - start, "steps_per_s": opt.timesteps / (time.perf_counter() - start)}
+    with open(f"{stem}.log", "w") as log:
+        log.write(f"{env_id} {algorithm} seed {seed}: {json.dumps(spec.algorithm.params)}\n"
+                  f"{'iter':>4} {'steps':>8} {'batch_ret':>9} {'kl':>7} {'entropy':>7} {'expl_var':>8} "
+                  f"{'det_ret':>8} {'wall_s':>7}\n")
+        while True:
+            request = opt.ask()
+            if opt.timesteps + request.timesteps * len(request.seeds) > timesteps:  # the job's budget rule
+                break
+            trajectories = clock.run("simulation", lambda: [tr for i in range(len(request.seeds))
+                                                            for tr in collect_chunk(source, opt.policy, request, i)])
+            stats = clock.run("other_update", opt.tell, request, trajectories)
+            det = None
+            if stats["iteration"] % eval_every == 0:
+                det = clock.run("evaluation", deterministic_return, source, opt, eval_episodes)
+            curve.append([stats["timesteps"], stats["mean_return"], det])
+            fmt = lambda v, spec: format(v, spec) if v is not None else format("-", ">" + spec.lstrip(">").split(".")[0])  # noqa: E731
+            log.write(f"{stats['iteration']:>4} {stats['timesteps']:>8} {fmt(stats['mean_return'], '>9.1f')} "
+                      f"{fmt(stats.get('kl'), '>7.4f')} {stats['entropy']:>7.3f} "
+                      f"{fmt(stats['explained_variance'], '>8.2f')} {fmt(det, '>8.1f')} "
+                      f"{time.perf_counter() - start:>7.1f}\n")
+            log.flush()
+        final = clock.run("evaluation", deterministic_return, source, opt, eval_episodes)
+        wall = time.perf_counter() - start
+        log.write(f"final deterministic return {final:.1f} ({eval_episodes} episodes), {wall:.0f} s\n")
+    result = {"env": env_id, "algorithm": algorithm, "seed": seed, "overrides": overrides, "timesteps": opt.timesteps,
+              "final": final, "curve": curve, "wall_s": wall, "steps_per_s": opt.timesteps / wall,
+              "phases_s": clock.seconds}
+    pathlib.Path(f"{stem}.json").write_text(json.dumps(result))
+    return result
+
+
+def _run_preset(args: tuple) -> dict[str, Any]:
+    return run_preset(*args)
+
+
+def steps_to(curve: list[list[Any]], level: float) -> int | None:
+    """Timesteps at the first deterministic evaluation at or above ``level`` (None if none)."""
+    return next((steps for steps, _, det in curve if det is not None and det >= level), None)
+
+
+def print_summary(results: list[dict[str, Any]]) -> None:
+    """Per task and algorithm: final return mean +- s.e. over seeds next to the reference, and the time split."""
+    print(f"\n{'task':<15} {'alg':<5} {'seeds':<7} {'final det. return':>18} {'reference':>13} {'ratio':>6} "
+          f"{'steps to 90%':>14} {'wall_s':>7} {'steps/s':>7}  per seed")
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in results:
+        groups.setdefault((r["env"], r["algorithm"]), []).append(r)
+    for (env_id, algorithm), runs in sorted(groups.items()):
+        runs.sort(key=lambda r: r["seed"])
+        finals = np.array([r["final"] for r in runs])
+        se = finals.std(ddof=1) / math.sqrt(finals.size) if finals.size > 1 else float("nan")
+        ref, ref_std = REFERENCE[env_id]
+        reached = [steps_to(r["curve"], 0.9 * ref) for r in runs]
+        reached_text = ",".join("-" if s is None else f"{s // 1000}k" for s in reached)
+        print(f"{env_id:<15} {algorithm:<5} {','.join(str(r['seed']) for r in runs):<7} "
+              f"{finals.mean():>9.1f} +- {se:<6.1f} {ref:>6.0f} +- {ref_std:<4.0f} {finals.mean() / ref:>6.2f} "
+              f"{reached_text:>14} {np.mean([r['wall_s'] for r in runs]):>7.0f} "
+              f"{np.mean([r['steps_per_s'] for r in runs]):>7.0f}  {', '.join(f'{v:.1f}' for v in finals)}")
+    print(f"\nshare of wall time per phase (mean over seeds):")
+    print(f"{'task':<15} {'alg':<5} " + " ".join(f"{p:>14}" for p in PHASES))
+    for (env_id, algorithm), runs in sorted(groups.items()):
+        shares = [np.array([r["phases_s"][p] for p in PHASES]) / r["wall_s"] for r in runs]
+        print(f"{env_id:<15} {algorithm:<5} " + " ".join(f"{100 * v:>13.1f}%" for v in np.mean(shares, axis=0)))
 
 
 def held_out_scores(objective, gains: np.ndarray, seeds: list[int]) -> tuple[np.ndarray, np.ndarray]:
@@ -146,13 +232,11 @@ def run_hover(seed: int, args: argparse.Namespace) -> dict[str, float]:
                                 w_position=args.hover_w_position)
     env = objective.env()
     policy = gaussian_hover_policy(init_log_std=float(np.log(args.hover_std)))
-    opt = TRPO(policy, seed=seed, batch_timesteps=args.batch, max_kl=args.max_kl, gamma=args.gamma,
-               gae_lambda=args.gae_lambda, baseline=args.baseline)
+    opt = TRPO(policy, seed=seed, **HOVER_TRPO)
     validation = [HOVER_HELD_OUT_BASE + i for i in range(args.eval_episodes)]
     default, default_rms = held_out_scores(objective, opt.mean, validation)
-    print(f"\n== hover seed {seed}: {args.timesteps} steps, batch {args.batch}, {args.hover_duration} s episodes, "
-          f"sensor noise x{args.hover_sensor_noise}, stick noise std {args.hover_std}, gamma {args.gamma}, "
-          f"lambda {args.gae_lambda}, baseline {args.baseline}, max_kl {args.max_kl}; default gains: held-out "
+    print(f"\n== hover seed {seed}: {args.timesteps} steps, {HOVER_TRPO}, {args.hover_duration} s episodes, "
+          f"sensor noise x{args.hover_sensor_noise}, stick noise std {args.hover_std}; default gains: held-out "
           f"return {default.mean():.2f}, RMS position {default_rms.mean():.3f} m ({len(validation)} scenarios)")
     print(f"{'iter':>4} {'steps':>8} {'batch_ret':>9} {'kl':>7} {'entropy':>7} {'held_out':>8} {'wall_s':>7}")
     start = time.perf_counter()
@@ -180,11 +264,6 @@ def run_hover(seed: int, args: argparse.Namespace) -> dict[str, float]:
             "steps_per_s": opt.timesteps / wall}
 
 
-def per_task(text: str, key: str) -> str:
-    """Help text naming the MuJoCo and the hover default of ``key``."""
-    return f"{text} (default: MuJoCo {TASK_DEFAULTS['mujoco'][key]}, hover {TASK_DEFAULTS['hover'][key]})"
-
-
 def print_hover_summary(rows: list[tuple[int, dict[str, float]]]) -> None:
     """Held-out figures of the default and the TRPO gains, one row per seed."""
     print("\nhover (no published figure): held-out return and RMS position error, default gains vs TRPO")
@@ -194,26 +273,32 @@ def print_hover_summary(rows: list[tuple[int, dict[str, float]]]) -> None:
               f"{r['change_se']:<4.2f} {r['default_rms']:>9.3f} m {r['rms']:>7.3f} m {r['steps_per_s']:>8.0f}")
 
 
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """``key=value`` pairs, values parsed as JSON (a bare word stays a string)."""
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set {item!r}: expected key=value")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--env", nargs="+", default=["Swimmer-v5", "Hopper-v5"], help="Gymnasium ids, or hover")
-    parser.add_argument("--timesteps", type=int, help=per_task("budget per run (simulator steps)", "timesteps"))
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
-    parser.add_argument("--batch", type=int, help=per_task("timesteps per iteration", "batch"))
-    parser.add_argument("--hidden", type=int, nargs="*", default=[64, 64], help="policy hidden sizes")
-    parser.add_argument("--baseline", choices=["linear", "mlp"], help=per_task("value baseline", "baseline"))
-    parser.add_argument("--max-kl", type=float, default=0.01)
-    parser.add_argument("--gamma", type=float, help=per_task("discount factor", "gamma"))
-    parser.add_argument("--gae-lambda", type=float, default=0.97)
-    parser.add_argument("--normalize-observations", action="store_true")
-    parser.add_argument("--cg-iters", type=int, default=10, help="conjugate-gradient iterations (MuJoCo)")
-    parser.add_argument("--fvp-subsample", type=float, default=0.2, help="fraction of the batch in Fisher products")
-    parser.add_argument("--value-epochs", type=int, default=5, help="Adam passes of the mlp baseline per update")
-    parser.add_argument("--value-batch-size", type=int, default=64, help="minibatch of the mlp baseline")
-    parser.add_argument("--eval-every", type=int, help=per_task("iterations between deterministic evaluations",
-                                                                "eval_every"))
-    parser.add_argument("--eval-episodes", type=int, help=per_task("evaluation episodes (hover: held-out scenarios)",
-                                                                   "eval_episodes"))
+    parser.add_argument("--envs", nargs="+", default=list(PRESETS), help=f"{', '.join(PRESETS)} or hover")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--timesteps", type=int, help="budget per run (default: MuJoCo 1000000, hover 300000)")
+    parser.add_argument("--algorithm", choices=["trpo", "vpg"], default="trpo", help="MuJoCo presets only")
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="algorithm parameter overrides")
+    parser.add_argument("--workers", type=int, default=2, help="runs at the same time (MuJoCo)")
+    parser.add_argument("--log-dir", default="/tmp/trpo-bench")
+    parser.add_argument("--summarize", metavar="DIR", help="only print the table of the runs saved in DIR")
+    parser.add_argument("--eval-every", type=int, default=10, help="iterations between deterministic evaluations")
+    parser.add_argument("--eval-episodes", type=int, help="evaluation episodes (default: MuJoCo 10, hover 30)")
     parser.add_argument("--hover-duration", type=float, default=30.0, help="hover episode length (s)")
     parser.add_argument("--hover-std", type=float, default=0.05, help="initial stick noise std (hover)")
     parser.add_argument("--hover-sensor-noise", type=float, default=1.0,
@@ -222,26 +307,30 @@ def main() -> None:
                         help="position cost weight (1: the cost the TRPO hover figures were measured with; "
                              "the objective's default is 4)")
     args = parser.parse_args()
-
-    summary = []
-    for env_id in args.env:
-        task = "hover" if env_id == "hover" else "mujoco"
-        unset = {key: value for key, value in TASK_DEFAULTS[task].items() if getattr(args, key) is None}
-        settings = argparse.Namespace(**{**vars(args), **unset})
-        for seed in args.seeds:
-            result = run_hover(seed, settings) if task == "hover" else run(env_id, seed, settings)
-            summary.append((env_id, seed, result))
-    hover = [(seed, r) for env_id, seed, r in summary if env_id == "hover"]
-    if hover:
-        print_hover_summary(hover)
-    mujoco = [(env_id, seed, r) for env_id, seed, r in summary if env_id != "hover"]
+    if args.summarize:
+        print_summary([json.loads(p.read_text()) for p in sorted(pathlib.Path(args.summarize).glob("*.json"))])
+        return
+    unknown = [e for e in args.envs if e != "hover" and e not in PRESETS]
+    if unknown:
+        raise SystemExit(f"--envs: no preset for {unknown} (known: {', '.join(PRESETS)}, hover)")
+    if "hover" in args.envs:
+        hover_args = argparse.Namespace(**{**vars(args), "timesteps": args.timesteps or 300_000,
+                                           "eval_episodes": args.eval_episodes or 30})
+        print_hover_summary([(seed, run_hover(seed, hover_args)) for seed in args.seeds])
+    mujoco = [e for e in args.envs if e != "hover"]
     if not mujoco:
         return
-    print(f"\n{'env':<12} {'seed':>4} {'final det.':>10} {'avg train':>10} {'steps/s':>8}  published TRPO")
-    for env_id, seed, r in mujoco:
-        source, mean, std = PUBLISHED.get(env_id, ("(none)", float("nan"), float("nan")))
-        print(f"{env_id:<12} {seed:>4} {r['final']:>10.1f} {r['average']:>10.1f} {r['steps_per_s']:>8.0f}  "
-              f"{mean:.1f} +- {std:.1f} ({source}; ratio avg/published {r['average'] / mean:.2f})")
+    pathlib.Path(args.log_dir).mkdir(parents=True, exist_ok=True)
+    overrides = parse_overrides(args.set)
+    jobs = [(env_id, args.algorithm, seed, args.timesteps or 1_000_000, overrides, args.eval_every,
+             args.eval_episodes or 10, args.log_dir) for env_id in mujoco for seed in args.seeds]
+    print(f"{len(jobs)} runs, {args.workers} at a time; curves in {args.log_dir}/<task>-{args.algorithm}-s<seed>.log")
+    results = []
+    with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
+        for r in pool.imap_unordered(_run_preset, jobs):
+            results.append(r)
+            print(f"{r['env']} seed {r['seed']}: final {r['final']:.1f} in {r['wall_s']:.0f} s", flush=True)
+    print_summary(results)
 
 
 if __name__ == "__main__":

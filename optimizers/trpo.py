@@ -166,6 +166,8 @@ class TRPO:
         "hidden_sizes": ((64, 64), "tanh hidden layer widths of the GaussianMLP policy mean on gymnasium "
                                    "objectives ([] for a linear mean); not for helicopter-hover, whose mean is "
                                    "the hover controller with its gains"),
+        "init": (None, "initial weights of the GaussianMLP mean on gymnasium objectives: 'orthogonal' (default; "
+                       "gain sqrt(2) on hidden layers, 0.01 on the output, as Stable-Baselines3) or 'glorot'"),
         "init_log_std": (None, "initial log standard deviation of the Gaussian action noise (default: 0 for "
                                "gymnasium, log 0.05 = -3.0 for helicopter-hover: stick units)"),
     }

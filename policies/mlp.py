@@ -64,21 +64,40 @@ class MeanFunction(abc.ABC):
         """``J_n v`` for every observation: the directional derivative of the means, ``(N, act_dim)``."""
 
 
+def _orthogonal(rng: np.random.Generator, rows: int, cols: int) -> np.ndarray:
+    """A random ``(rows, cols)`` matrix with orthonormal rows or columns (QR of a Gaussian, sign-fixed)."""
+    a = rng.standard_normal((max(rows, cols), min(rows, cols)))
+    q, r = np.linalg.qr(a)
+    q *= np.sign(np.diag(r))
+    return q if rows >= cols else q.T
+
+
 class MLPMean(MeanFunction):
     """tanh MLP ``obs -> mean``; the output layer is linear; ``hidden_sizes=()`` is a linear map.
 
     Parameter layout: for each layer in order, its weight matrix
     ``(out, in)`` row-major, then its bias ``(out,)``.
+
+    ``init`` picks the initial weights: ``"orthogonal"`` (random orthogonal
+    matrices, gain sqrt(2) on hidden layers and ``output_scale`` on the
+    output layer, as Stable-Baselines3's ``ortho_init``) or ``"glorot"``
+    (Glorot-uniform, the output layer times ``output_scale``). Biases start at 0.
     """
 
+    INITS = ("orthogonal", "glorot")
+    HIDDEN_GAIN = math.sqrt(2.0)
+
     def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (64, 64),
-                 *, output_scale: float = 0.01) -> None:
+                 *, output_scale: float = 0.01, init: str = "orthogonal") -> None:
         sizes = [obs_dim, *hidden_sizes, act_dim]
         if any(isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 1 for s in sizes):
             raise ValueError(f"hidden_sizes must be positive integers, got {list(hidden_sizes)!r}")
         self.obs_dim, self.act_dim = int(obs_dim), int(act_dim)
         self.hidden_sizes = tuple(int(h) for h in hidden_sizes)
         self.output_scale = float(output_scale)
+        if init not in self.INITS:
+            raise ValueError(f"init must be one of {list(self.INITS)}, got {init!r}")
+        self.init = init
         self._shapes = [(int(o), int(i)) for i, o in zip(sizes[:-1], sizes[1:])]
         self.n_params = sum(o * i + o for o, i in self._shapes)
 
@@ -92,13 +111,15 @@ class MLPMean(MeanFunction):
         return layers
 
     def initial_params(self, rng: np.random.Generator) -> np.ndarray:
-        """Glorot-uniform weights, zero biases; the output layer scaled by ``output_scale``."""
+        """Weights as ``init`` says, zero biases; the output layer scaled by ``output_scale``."""
         parts = []
         for n, (o, i) in enumerate(self._shapes):
-            limit = math.sqrt(6.0 / (i + o))
-            W = rng.uniform(-limit, limit, size=(o, i))
-            if n == len(self._shapes) - 1:
-                W *= self.output_scale
+            output = n == len(self._shapes) - 1
+            if self.init == "orthogonal":
+                W = _orthogonal(rng, o, i) * (self.output_scale if output else self.HIDDEN_GAIN)
+            else:
+                limit = math.sqrt(6.0 / (i + o))
+                W = rng.uniform(-limit, limit, size=(o, i)) * (self.output_scale if output else 1.0)
             parts += [W.ravel(), np.zeros(o)]
         return np.concatenate(parts)
 
@@ -310,11 +331,12 @@ class GaussianMLP(GaussianPolicy):
     hidden_sizes: widths of the tanh hidden layers; empty for a linear mean.
     init_log_std: initial log standard deviation of every action dimension.
     output_scale: factor on the initial output-layer weights (small: near-zero initial mean).
+    init: initial weights, "orthogonal" or "glorot" (see :class:`MLPMean`).
     """
 
     def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int] = (64, 64), *,
-                 init_log_std: float = 0.0, output_scale: float = 0.01) -> None:
-        super().__init__(MLPMean(obs_dim, act_dim, hidden_sizes, output_scale=output_scale),
+                 init_log_std: float = 0.0, output_scale: float = 0.01, init: str = "orthogonal") -> None:
+        super().__init__(MLPMean(obs_dim, act_dim, hidden_sizes, output_scale=output_scale, init=init),
                          init_log_std=init_log_std)
         self.hidden_sizes = self.mean_function.hidden_sizes
 

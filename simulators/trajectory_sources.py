@@ -53,7 +53,7 @@ class TrajectorySource(abc.ABC):
 
     @abc.abstractmethod
     def policy(self, *, hidden_sizes: Sequence[int] | None = None,
-               init_log_std: float | None = None) -> GaussianPolicy:
+               init_log_std: float | None = None, init: str | None = None) -> GaussianPolicy:
         """The Gaussian policy a job learns (``None``: this objective's default)."""
 
     @property
@@ -91,12 +91,13 @@ class GymnasiumSource(TrajectorySource):
     objective: GymnasiumObjective
 
     def policy(self, *, hidden_sizes: Sequence[int] | None = None,
-               init_log_std: float | None = None) -> GaussianPolicy:
+               init_log_std: float | None = None, init: str | None = None) -> GaussianPolicy:
         sizes = DEFAULT_HIDDEN_SIZES if hidden_sizes is None else hidden_sizes
         if isinstance(sizes, (str, bytes)) or not isinstance(sizes, Sequence):
             raise ValueError(f"hidden_sizes must be a list of positive integers, got {sizes!r}")
         log_std = 0.0 if init_log_std is None else _check_log_std(init_log_std)
-        return GaussianMLP(self.objective.obs_dim, self.objective.act_dim, tuple(sizes), init_log_std=log_std)
+        return GaussianMLP(self.objective.obs_dim, self.objective.act_dim, tuple(sizes), init_log_std=log_std,
+                           init="orthogonal" if init is None else init)
 
     def env(self) -> Any:
         return get_env(self.objective.env_id)
@@ -132,10 +133,13 @@ class HoverSource(TrajectorySource):
     objective: HelicopterHover
 
     def policy(self, *, hidden_sizes: Sequence[int] | None = None,
-               init_log_std: float | None = None) -> GaussianPolicy:
+               init_log_std: float | None = None, init: str | None = None) -> GaussianPolicy:
         if hidden_sizes is not None:
             raise ValueError("hidden_sizes is not for helicopter-hover: its policy mean is the hover controller, "
                              "whose parameters are the controller's gains")
+        if init is not None:
+            raise ValueError("init is not for helicopter-hover: its policy mean starts at the controller's "
+                             "default gains (or x0)")
         log_std = math.log(HOVER_STICK_STD) if init_log_std is None else _check_log_std(init_log_std)
         return gaussian_hover_policy(integral=self.objective.integral, init_log_std=log_std)
 
