@@ -2,7 +2,7 @@
 
 Two kinds (:func:`kind`): ``episodic`` optimizers ask for parameter vectors
 and are told one return each (:class:`optimizers.base.Optimizer`);
-``trajectory`` ones (``trpo``) ask for rollouts of a stochastic policy and
+``trajectory`` ones (``trpo``, ``vpg``) ask for rollouts of a stochastic policy and
 are told the trajectories, so they are built with a policy.
 
 ``make(name, dim, x0, seed, **params)`` builds one; ``describe()`` lists them
@@ -30,6 +30,7 @@ _REGISTRY: dict[str, str] = {
     "fd": "optimizers.fd:FiniteDifferences",
     "ars": "optimizers.ars:ARS",
     "trpo": "optimizers.trpo:TRPO",
+    "vpg": "optimizers.vpg:VPG",
 }
 
 EPISODIC = "episodic"
@@ -72,9 +73,19 @@ def get_class(name: str) -> type[Optimizer]:
 
 
 def hyperparameters(cls: type[Optimizer]) -> dict[str, inspect.Parameter]:
-    """The keyword-only hyperparameters of an optimizer class (besides dim, x0, seed)."""
-    sig = inspect.signature(cls.__init__)
-    return {n: p for n, p in sig.parameters.items() if p.kind is inspect.Parameter.KEYWORD_ONLY}
+    """The keyword-only hyperparameters of an optimizer class (besides dim, x0, seed).
+
+    A constructor that passes ``**kwargs`` on to its base class has the base's too (its own first).
+    """
+    found: dict[str, inspect.Parameter] = {}
+    for klass in cls.__mro__:
+        if "__init__" not in vars(klass):
+            continue
+        params = inspect.signature(vars(klass)["__init__"]).parameters.values()
+        found.update({p.name: p for p in params if p.kind is inspect.Parameter.KEYWORD_ONLY and p.name not in found})
+        if not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params):
+            break
+    return found
 
 
 def make(name: str, dim: int, x0: Any = None, seed: int = 0, *, policy: Any = None, **params: Any) -> Any:

@@ -20,6 +20,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from optimizers._adam import AdamMoments
 from policies.linear import RunningStats
 from policies.mlp import MLPMean
 
@@ -99,16 +100,12 @@ class MLPValueFunction(ValueBaseline):
     value of a state does not depend on how long the episode has run.
     """
 
-    BETA1, BETA2, EPS = 0.9, 0.999, 1e-8
-
     def __init__(self, obs_dim: int, rng: np.random.Generator, *, hidden_sizes: Sequence[int] = (64, 64),
                  epochs: int = 5, learning_rate: float = 1e-3, batch_size: int = 64) -> None:
         self.net = MLPMean(obs_dim, 1, hidden_sizes, output_scale=1.0)
         self.epochs, self.learning_rate, self.batch_size = int(epochs), float(learning_rate), int(batch_size)
         self.params = self.net.initial_params(rng)
-        self.adam_m = np.zeros_like(self.params)
-        self.adam_v = np.zeros_like(self.params)
-        self.adam_steps = 0
+        self.adam = AdamMoments(self.params.size)
         self.obs_stats = RunningStats(obs_dim)
         self.target_stats = RunningStats(1)
 
@@ -144,23 +141,13 @@ class MLPValueFunction(ValueBaseline):
                 idx = order[start:start + self.batch_size]
                 pred, cache = self.net.forward(self.params, x[idx])
                 grad = self.net.backward(self.params, cache, 2.0 * (pred - y[idx, None]) / idx.size)
-                self._adam_step(grad)
-
-    def _adam_step(self, grad: np.ndarray) -> None:
-        self.adam_steps += 1
-        self.adam_m = self.BETA1 * self.adam_m + (1 - self.BETA1) * grad
-        self.adam_v = self.BETA2 * self.adam_v + (1 - self.BETA2) * grad ** 2
-        m_hat = self.adam_m / (1 - self.BETA1 ** self.adam_steps)
-        v_hat = self.adam_v / (1 - self.BETA2 ** self.adam_steps)
-        self.params = self.params - self.learning_rate * m_hat / (np.sqrt(v_hat) + self.EPS)
+                self.params = self.params - self.adam.step(grad, self.learning_rate)
 
     def state_dict(self) -> dict[str, Any]:
         """Weights, Adam moments and step count, input and target statistics."""
         return {
             "params": self.params.tolist(),
-            "adam_m": self.adam_m.tolist(),
-            "adam_v": self.adam_v.tolist(),
-            "adam_steps": self.adam_steps,
+            "adam": self.adam.state_dict(),
             "obs_stats": self.obs_stats.to_dict(),
             "target_stats": self.target_stats.to_dict(),
         }
@@ -168,8 +155,6 @@ class MLPValueFunction(ValueBaseline):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore everything :meth:`state_dict` saved."""
         self.params = np.asarray(state["params"], dtype=float)
-        self.adam_m = np.asarray(state["adam_m"], dtype=float)
-        self.adam_v = np.asarray(state["adam_v"], dtype=float)
-        self.adam_steps = int(state["adam_steps"])
+        self.adam.load_state_dict(state["adam"])
         self.obs_stats = RunningStats.from_dict(state["obs_stats"])
         self.target_stats = RunningStats.from_dict(state["target_stats"])

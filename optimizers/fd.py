@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from optimizers._adam import AdamMoments
 from optimizers.base import Optimizer, check_choice, check_positive_float, check_positive_int
 
 
@@ -132,9 +133,7 @@ class FiniteDifferences(Optimizer):
         self.beta2 = check_decay("beta2", beta2)
         self.adam_eps = check_positive_float("adam_eps", adam_eps)
         self.theta = self.x0.copy()
-        self._m = np.zeros(self.dim)
-        self._v = np.zeros(self.dim)
-        self._adam_steps = 0
+        self._adam = AdamMoments(self.dim, beta1=self.beta1, beta2=self.beta2, eps=self.adam_eps)
         # line search state: phase, the gradient at theta, the direction, the inverse Hessian of -returns
         self._phase = "gradient"
         self._g: np.ndarray | None = None
@@ -181,12 +180,7 @@ class FiniteDifferences(Optimizer):
             g = g / norm if norm > 0 else g
         if not self.adam:
             return g
-        self._adam_steps += 1
-        self._m = self.beta1 * self._m + (1.0 - self.beta1) * g
-        self._v = self.beta2 * self._v + (1.0 - self.beta2) * g * g
-        m_hat = self._m / (1.0 - self.beta1 ** self._adam_steps)
-        v_hat = self._v / (1.0 - self.beta2 ** self._adam_steps)
-        return m_hat / (np.sqrt(v_hat) + self.adam_eps)
+        return self._adam.step(g)
 
     def _tell(self, X: np.ndarray, returns: np.ndarray) -> None:
         if self.step != "line_search":
@@ -245,8 +239,7 @@ class FiniteDifferences(Optimizer):
         def arr(a: np.ndarray | None) -> list | None:
             return None if a is None else a.tolist()
 
-        return {"theta": self.theta.tolist(), "m": self._m.tolist(), "v": self._v.tolist(),
-                "adam_steps": self._adam_steps, "phase": self._phase, "g": arr(self._g), "d": arr(self._d),
+        return {"theta": self.theta.tolist(), "adam": self._adam.state_dict(), "phase": self._phase, "g": arr(self._g), "d": arr(self._d),
                 "h": arr(self._h), "s": arr(self._s), "g_prev": arr(self._g_prev), "length": self._length,
                 "shrink": self._shrink, "failures": self._failures,
                 "eps_factor": self._eps_factor}
@@ -256,9 +249,7 @@ class FiniteDifferences(Optimizer):
             return None if a is None else np.asarray(a, dtype=float)
 
         self.theta = np.asarray(state["theta"], dtype=float)
-        self._m = np.asarray(state["m"], dtype=float)
-        self._v = np.asarray(state["v"], dtype=float)
-        self._adam_steps = int(state["adam_steps"])
+        self._adam.load_state_dict(state["adam"])
         self._phase = state["phase"]
         self._g, self._d, self._h = arr(state["g"]), arr(state["d"]), arr(state["h"])
         self._s, self._g_prev = arr(state["s"]), arr(state["g_prev"])

@@ -6,99 +6,28 @@ Optimization"; advantages by Schulman, Moritz, Levine, Jordan & Abbeel 2016,
 
 Unlike the episodic optimizers TRPO learns from trajectories, so it does not
 subclass :class:`optimizers.base.Optimizer` (whose ``tell`` takes one return
-per candidate); it keeps the same shape otherwise::
+per candidate); rollouts, GAE, the baseline and the state are
+:class:`optimizers._policy_gradient.PolicyGradient`'s (shared with ``vpg``).
 
-    opt = TRPO(GaussianMLP(obs_dim, act_dim), seed=0)
-    while timesteps < budget:
-        request = opt.ask()                          # RolloutRequest
-        trajectories = []
-        for seeds, rng, steps in request.streams():  # one stream per rollout chunk
-            trajectories += collect_trajectories(env, request.bind(opt.policy), seeds,
-                                                 rng=rng, timesteps=steps, max_episode_steps=T)
-        opt.tell(request, trajectories)              # simulators.rollout.Trajectory records
-    opt.mean, opt.best, opt.stats, opt.state_dict()
-
-One iteration: advantages by GAE(gamma, lambda) with the value baseline
-(bootstrapped from V(final observation) where an episode was truncated, 0
-where it terminated), standardized; the surrogate gradient ``g``; the
-natural direction ``s ~ F^-1 g`` by conjugate gradient on Fisher-vector
-products over a subsample; the step ``sqrt(2 max_kl / s^T F s) s``; a
-backtracking line search that accepts the first fraction of the step whose
-surrogate improves and whose mean KL over the whole batch is <= max_kl,
-else keeps the old parameters; then the baseline is fit to the
-lambda-returns of the batch.
+TRPO's policy step: the surrogate gradient ``g``; the natural direction
+``s ~ F^-1 g`` by conjugate gradient on Fisher-vector products over a
+subsample; the step ``sqrt(2 max_kl / s^T F s) s``; a backtracking line search
+that accepts the first fraction of the step whose surrogate improves and whose
+mean KL over the whole batch is <= max_kl, else keeps the old parameters.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any, ClassVar, Iterator, Sequence
+from typing import Any, ClassVar
 
 import numpy as np
 
-from optimizers._baselines import LinearFeatureBaseline, MLPValueFunction, ValueBaseline
-from optimizers._gae import gae
-from optimizers.base import check_choice, check_fraction, check_positive_float, check_positive_int
-from policies.linear import RunningStats
-from policies.mlp import BoundGaussianPolicy, GaussianPolicy, MLPMean
+from optimizers._policy_gradient import PolicyGradient, RolloutRequest
+from optimizers.base import check_fraction, check_positive_float, check_positive_int
+from policies.mlp import GaussianPolicy
 
-ADV_EPS = 1e-8
-
-
-@dataclass
-class RolloutRequest:
-    """What :meth:`TRPO.ask` wants collected: ``timesteps`` steps per chunk seed under ``params``.
-
-    ``params`` is the full policy vector (mean parameters and log-std);
-    ``obs_mean``/``obs_std`` the frozen observation normalization (None when
-    off). Each entry of ``seeds`` is one independent chunk of ``timesteps``
-    steps (see :meth:`streams`); chunks may run in parallel, and the batch
-    is the concatenation of their trajectories in chunk order.
-    """
-
-    iteration: int
-    params: np.ndarray
-    obs_mean: np.ndarray | None
-    obs_std: np.ndarray | None
-    seeds: list[int]
-    timesteps: int
-
-    def bind(self, policy: GaussianPolicy) -> BoundGaussianPolicy:
-        """The stochastic policy to roll out (``sample(obs, rng)``)."""
-        return BoundGaussianPolicy(policy, self.params, self.obs_mean, self.obs_std)
-
-    def streams(self) -> list[tuple[Iterator[int], np.random.Generator, int]]:
-        """Per chunk: an endless iterator of episode scenario seeds, the action-noise generator, the steps."""
-        out = []
-        for seed in self.seeds:
-            episode_ss, noise_ss = np.random.SeedSequence(seed).spawn(2)
-            out.append((_seed_stream(np.random.default_rng(episode_ss)), np.random.default_rng(noise_ss),
-                        self.timesteps))
-        return out
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-able form."""
-        return {
-            "iteration": self.iteration,
-            "params": self.params.tolist(),
-            "obs_mean": None if self.obs_mean is None else self.obs_mean.tolist(),
-            "obs_std": None if self.obs_std is None else self.obs_std.tolist(),
-            "seeds": list(self.seeds),
-            "timesteps": self.timesteps,
-        }
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "RolloutRequest":
-        """Inverse of :meth:`to_dict`."""
-        arr = lambda v: None if v is None else np.asarray(v, dtype=float)  # noqa: E731
-        return cls(int(data["iteration"]), arr(data["params"]), arr(data["obs_mean"]), arr(data["obs_std"]),
-                   [int(s) for s in data["seeds"]], int(data["timesteps"]))
-
-
-def _seed_stream(rng: np.random.Generator) -> Iterator[int]:
-    while True:
-        yield int(rng.integers(0, 2 ** 31 - 1))
+__all__ = ["TRPO", "RolloutRequest", "conjugate_gradient"]
 
 
 def conjugate_gradient(matvec: Any, b: np.ndarray, iterations: int, tolerance: float = 1e-10) -> np.ndarray:
@@ -120,77 +49,29 @@ def conjugate_gradient(matvec: Any, b: np.ndarray, iterations: int, tolerance: f
     return x
 
 
-def _check_sizes(name: str, value: Any) -> tuple[int, ...]:
-    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
-        raise ValueError(f"{name} must be a list of positive integers, got {value!r}")
-    return tuple(check_positive_int(f"{name}[{i}]", v) for i, v in enumerate(value))
-
-
-class TRPO:
+class TRPO(PolicyGradient):
     """TRPO with GAE and a value baseline; asks for rollouts, is told trajectories.
 
-    ``policy`` is a :class:`policies.mlp.GaussianPolicy` (``GaussianMLP``, or
-    an ``AffineInParamsMean`` such as the hover controller's gains); ``x0``
-    its starting mean parameters (the mean function's default if omitted);
-    the log-std starts at the policy's ``init_log_std``. ``mean`` and
-    ``best[0]`` are mean-function parameters: the deterministic policy.
+    ``policy``, ``x0``, ``seed`` and the shared hyperparameters (batch, GAE,
+    baseline, normalization) are :class:`optimizers._policy_gradient.PolicyGradient`'s.
 
     Parameters
     ----------
-    batch_timesteps: simulator steps collected per iteration (over all chunks).
-    rollout_chunks: independent chunks the batch is split into, each of batch_timesteps // rollout_chunks steps with its own seed (they may run in parallel; the result does not depend on how).
     max_kl: trust region: the largest mean KL(old || new) over the batch an accepted step may have.
     cg_iters: conjugate-gradient iterations for the natural-gradient direction.
     cg_damping: added to the Fisher matrix (F + damping I) in conjugate gradient.
     fvp_subsample: fraction of the batch's steps the Fisher-vector products use.
     backtrack_ratio: factor by which the line search shrinks the step.
     max_backtracks: step sizes the line search tries before keeping the old parameters.
-    gamma: discount factor.
-    gae_lambda: GAE lambda (0: one-step TD advantages, 1: Monte-Carlo returns minus the baseline).
-    standardize_advantages: scale the batch's advantages to mean 0, std 1.
-    normalize_observations: feed the policy (obs - mean) / std with running statistics, frozen during each iteration; not for affine-in-parameters means, whose gains refer to raw observations.
-    learn_log_std: adapt the exploration noise (log-std) too; false keeps it at the policy's init_log_std and spends the whole trust region on the mean.
-    baseline: value baseline: 'linear' (rllab feature regression) or 'mlp' (tanh MLP fit by Adam).
-    value_hidden_sizes: hidden layer widths of the 'mlp' baseline.
-    value_epochs: Adam passes over the batch per iteration for the 'mlp' baseline.
-    value_learning_rate: Adam step size of the 'mlp' baseline.
-    value_batch_size: Adam minibatch size of the 'mlp' baseline.
     """
 
     name: ClassVar[str] = "trpo"
-    kind: ClassVar[str] = "trajectory"
     summary: ClassVar[str] = ("Trust Region Policy Optimization with GAE: natural-gradient steps of a Gaussian "
                               "policy within a KL trust region (learns from trajectories).")
-    # What a job spec sets besides the hyperparameters: how the job builds the policy (name -> default, text).
-    policy_parameters: ClassVar[dict[str, tuple[Any, str]]] = {
-        "hidden_sizes": ((64, 64), "tanh hidden layer widths of the GaussianMLP policy mean on gymnasium "
-                                   "objectives ([] for a linear mean); not for helicopter-hover, whose mean is "
-                                   "the hover controller with its gains"),
-        "init": (None, "initial weights of the GaussianMLP mean on gymnasium objectives: 'orthogonal' (default; "
-                       "gain sqrt(2) on hidden layers, 0.01 on the output, as Stable-Baselines3) or 'glorot'"),
-        "init_log_std": (None, "initial log standard deviation of the Gaussian action noise (default: 0 for "
-                               "gymnasium, log 0.05 = -3.0 for helicopter-hover: stick units)"),
-    }
 
-    def __init__(self, policy: GaussianPolicy, x0: Any = None, seed: int = 0, *,
-                 batch_timesteps: int = 5000, rollout_chunks: int = 1, max_kl: float = 0.01,
+    def __init__(self, policy: GaussianPolicy, x0: Any = None, seed: int = 0, *, max_kl: float = 0.01,
                  cg_iters: int = 10, cg_damping: float = 0.1, fvp_subsample: float = 0.2,
-                 backtrack_ratio: float = 0.8, max_backtracks: int = 15, gamma: float = 0.99,
-                 gae_lambda: float = 0.97, standardize_advantages: bool = True,
-                 normalize_observations: bool = False, learn_log_std: bool = True, baseline: str = "linear",
-                 value_hidden_sizes: Sequence[int] = (64, 64), value_epochs: int = 5,
-                 value_learning_rate: float = 1e-3, value_batch_size: int = 64) -> None:
-        if not isinstance(policy, GaussianPolicy):
-            raise ValueError(f"policy must be a policies.mlp.GaussianPolicy, got {type(policy).__name__}")
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-        self.policy = policy
-        self.seed = int(seed)
-        self.batch_timesteps = check_positive_int("batch_timesteps", batch_timesteps)
-        self.rollout_chunks = check_positive_int("rollout_chunks", rollout_chunks)
-        if self.rollout_chunks > self.batch_timesteps:
-            raise ValueError(f"rollout_chunks must be <= batch_timesteps ({self.batch_timesteps}), "
-                             f"got {rollout_chunks!r}")
+                 backtrack_ratio: float = 0.8, max_backtracks: int = 15, **common: Any) -> None:
         self.max_kl = check_positive_float("max_kl", max_kl)
         self.cg_iters = check_positive_int("cg_iters", cg_iters)
         self.cg_damping = check_positive_float("cg_damping", cg_damping, allow_zero=True)
@@ -199,222 +80,18 @@ class TRPO:
         if self.backtrack_ratio == 1.0:
             raise ValueError("backtrack_ratio must be in (0, 1), got 1.0")
         self.max_backtracks = check_positive_int("max_backtracks", max_backtracks)
-        self.gamma = check_fraction("gamma", gamma)
-        self.gae_lambda = check_positive_float("gae_lambda", gae_lambda, allow_zero=True)
-        if self.gae_lambda > 1:
-            raise ValueError(f"gae_lambda must be in [0, 1], got {gae_lambda!r}")
-        for name, flag in (("standardize_advantages", standardize_advantages),
-                           ("normalize_observations", normalize_observations),
-                           ("learn_log_std", learn_log_std)):
-            if not isinstance(flag, (bool, np.bool_)):
-                raise ValueError(f"{name} must be true or false, got {flag!r}")
-        self.standardize_advantages = bool(standardize_advantages)
-        self.normalize_observations = bool(normalize_observations)
-        self.learn_log_std = bool(learn_log_std)
-        if self.normalize_observations and not isinstance(policy.mean_function, MLPMean):
-            raise ValueError("normalize_observations is only for MLP/linear GaussianMLP policies: the "
-                             "parameters of an affine-in-parameters controller refer to raw observations")
-        self.baseline_kind = check_choice("baseline", baseline, ("linear", "mlp"))
-        self.value_hidden_sizes = _check_sizes("value_hidden_sizes", value_hidden_sizes)
-        self.value_epochs = check_positive_int("value_epochs", value_epochs)
-        self.value_learning_rate = check_positive_float("value_learning_rate", value_learning_rate)
-        self.value_batch_size = check_positive_int("value_batch_size", value_batch_size)
-
-        self.rng = np.random.default_rng(self.seed)
-        self.x0 = self._check_x0(x0)
-        self.params = policy.initial_params(self.rng, self.x0)
-        self.baseline = self._make_baseline()
-        self.obs_stats = RunningStats(policy.obs_dim)
-        self.iteration = 0
-        self.timesteps = 0
-        self.episodes = 0
-        self.history: list[dict[str, Any]] = []
-        self._best_x: np.ndarray | None = None
-        self._best_value = -math.inf
-        self._best_norm: tuple[np.ndarray, np.ndarray] | None = None
-        self._pending: RolloutRequest | None = None
-
-    def _check_x0(self, x0: Any) -> np.ndarray | None:
-        if x0 is None:
-            return None
-        try:
-            arr = np.asarray(x0, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"x0 must be a list of {self.policy.n_mean_params} numbers") from None
-        if arr.shape != (self.policy.n_mean_params,):
-            raise ValueError(f"x0 must have shape ({self.policy.n_mean_params},), got {arr.shape}")
-        if not np.all(np.isfinite(arr)):
-            raise ValueError("x0 must be finite (no NaN or inf)")
-        return arr.copy()
-
-    def _make_baseline(self) -> ValueBaseline:
-        if self.baseline_kind == "linear":
-            return LinearFeatureBaseline(self.policy.obs_dim)
-        return MLPValueFunction(self.policy.obs_dim, self.rng, hidden_sizes=self.value_hidden_sizes,
-                                epochs=self.value_epochs, learning_rate=self.value_learning_rate,
-                                batch_size=self.value_batch_size)
-
-    # -- what the service reads ---------------------------------------------------
-    @property
-    def dim(self) -> int:
-        """Number of mean-function parameters (the deterministic policy's parameter vector)."""
-        return self.policy.n_mean_params
-
-    @property
-    def mean(self) -> np.ndarray:
-        """Current mean-function parameters: the deterministic (mean-action) policy."""
-        return self.policy.split(self.params)[0].copy()
-
-    @property
-    def best(self) -> tuple[np.ndarray | None, float]:
-        """``(mean parameters, value)`` of the iteration whose batch had the highest mean episode return.
-
-        The value is the average return of the complete episodes the
-        *stochastic* policy ran in that batch; ``(None, -inf)`` before any.
-        """
-        return (None if self._best_x is None else self._best_x.copy(), self._best_value)
-
-    @property
-    def done(self) -> bool:
-        """Always False: TRPO has no stopping rule of its own; the job budget ends it."""
-        return False
-
-    def stop_reasons(self) -> dict[str, Any]:
-        """Always empty (see :attr:`done`)."""
-        return {}
-
-    @property
-    def stats(self) -> dict[str, Any]:
-        """Statistics of the last iteration (empty before the first); ``history`` holds them all."""
-        return dict(self.history[-1]) if self.history else {}
-
-    @property
-    def observation_normalization(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """``(mean, std)`` the policy currently applies to observations, None when off."""
-        if not self.normalize_observations:
-            return None
-        return self.obs_stats.mean.copy(), self.obs_stats.std.copy()
-
-    @property
-    def best_observation_normalization(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """``(mean, std)`` that go with ``best[0]`` (the normalization of that iteration), None when off."""
-        return None if self._best_norm is None else (self._best_norm[0].copy(), self._best_norm[1].copy())
-
-    # -- ask / tell -----------------------------------------------------------------
-    def ask(self) -> RolloutRequest:
-        """The rollouts wanted under the current policy (the same request again until told)."""
-        if self._pending is None:
-            seeds = [int(s) for s in self.rng.integers(0, 2 ** 63 - 1, size=self.rollout_chunks)]
-            norm = self.observation_normalization
-            self._pending = RolloutRequest(
-                self.iteration, self.params.copy(), None if norm is None else norm[0],
-                None if norm is None else norm[1], seeds, self.batch_timesteps // self.rollout_chunks)
-        return RolloutRequest.from_dict(self._pending.to_dict())
-
-    def tell(self, request: RolloutRequest, trajectories: Sequence[Any]) -> dict[str, Any]:
-        """Update from the trajectories collected for ``request``; returns this iteration's statistics.
-
-        Each trajectory has ``observations`` (T, obs_dim), ``actions``
-        (T, act_dim) as sampled, ``rewards`` (T,), ``terminated`` (T,) with the
-        last entry True when the episode terminated, ``final_observation`` and
-        ``complete`` (as ``simulators.rollout.Trajectory``).
-        """
-        if self._pending is None or request.to_dict() != self._pending.to_dict():
-            raise ValueError("request must be the RolloutRequest returned by the last ask()")
-        trajectories = self._check_trajectories(trajectories)
-        obs = np.concatenate([tr.observations for tr in trajectories])
-        actions = np.concatenate([tr.actions for tr in trajectories])
-        steps = np.concatenate([np.arange(len(tr.rewards)) for tr in trajectories])
-        advantages, targets, values = self._advantages(trajectories)
-
-        policy_obs = self._normalize(obs, request)
-        if self.standardize_advantages:
-            advantages = (advantages - advantages.mean()) / (advantages.std() + ADV_EPS)
-        step_stats = self._policy_step(policy_obs, actions, advantages)
-
-        self.baseline.fit(obs, steps, targets, self.rng)
-        value_loss = float(np.mean((self.baseline.predict(obs, steps) - targets) ** 2))
-        if self.normalize_observations:
-            self.obs_stats.merge(RunningStats.of(obs))
-
-        returns = [float(np.sum(tr.rewards)) for tr in trajectories if tr.complete]
-        mean_return = float(np.mean(returns)) if returns else None
-        if mean_return is not None and mean_return > self._best_value:
-            self._best_value = mean_return
-            self._best_x = self.policy.split(request.params)[0].copy()
-            if request.obs_mean is not None:
-                self._best_norm = (request.obs_mean.copy(), request.obs_std.copy())
-        self.iteration += 1
-        self.timesteps += int(obs.shape[0])
-        self.episodes += len(returns)
-        stats = {
-            "iteration": self.iteration,
-            "timesteps": self.timesteps,
-            "batch_timesteps": int(obs.shape[0]),
-            "episodes": len(returns),
-            "mean_return": mean_return,
-            **step_stats,
-            "value_loss": value_loss,
-            "explained_variance": _explained_variance(values, targets),
-        }
-        self.history.append(stats)
-        self._pending = None
-        return dict(stats)
-
-    def _check_trajectories(self, trajectories: Sequence[Any]) -> list[Any]:
-        trajectories = list(trajectories)
-        if not trajectories:
-            raise ValueError("trajectories must not be empty")
-        for i, tr in enumerate(trajectories):
-            T = np.asarray(tr.rewards).shape[0]
-            shapes = {
-                "observations": (np.shape(tr.observations), (T, self.policy.obs_dim)),
-                "actions": (np.shape(tr.actions), (T, self.policy.act_dim)),
-                "terminated": (np.shape(tr.terminated), (T,)),
-                "final_observation": (np.shape(tr.final_observation), (self.policy.obs_dim,)),
-            }
-            if T == 0:
-                raise ValueError(f"trajectories[{i}] has no steps")
-            for field, (got, want) in shapes.items():
-                if got != want:
-                    raise ValueError(f"trajectories[{i}].{field} must have shape {want}, got {got}")
-            for field in ("observations", "actions", "rewards", "final_observation"):
-                if not np.all(np.isfinite(getattr(tr, field))):
-                    raise ValueError(f"trajectories[{i}].{field} must be finite")
-        return trajectories
-
-    def _normalize(self, obs: np.ndarray, request: RolloutRequest) -> np.ndarray:
-        if request.obs_mean is None:
-            return obs
-        return (obs - request.obs_mean) / request.obs_std
-
-    def _advantages(self, trajectories: list[Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """GAE advantages, lambda-return targets and the baseline's values, concatenated over trajectories."""
-        advs, values = [], []
-        for tr in trajectories:
-            T = tr.rewards.shape[0]
-            v = self.baseline.predict(tr.observations, np.arange(T))
-            terminated = bool(tr.terminated[-1])
-            final = 0.0 if terminated else float(self.baseline.predict(tr.final_observation[None, :],
-                                                                       np.array([T]))[0])
-            advs.append(gae(tr.rewards, v, final, terminated, self.gamma, self.gae_lambda))
-            values.append(v)
-        adv, val = np.concatenate(advs), np.concatenate(values)
-        return adv, adv + val, val
+        super().__init__(policy, x0, seed, **common)
 
     def _policy_step(self, obs: np.ndarray, actions: np.ndarray, advantages: np.ndarray) -> dict[str, Any]:
         """Natural-gradient step with KL line search; updates ``self.params`` if a step is accepted."""
         policy, old = self.policy, self.params
         n = obs.shape[0]
-        logp_old = policy.log_prob(old, obs, actions)
+        logp_old, grad = self._log_prob_gradient(obs, actions, advantages)
 
         def surrogate(params: np.ndarray) -> float:
             return float(np.mean(np.exp(policy.log_prob(params, obs, actions) - logp_old) * advantages))
 
         surr_old = surrogate(old)
-        grad = policy.log_prob_grad(old, obs, actions, advantages / n)
-        if not self.learn_log_std:  # F is block-diagonal (mean | log-std): the step keeps log-std fixed
-            grad[policy.n_mean_params:] = 0.0
         k = max(1, int(round(self.fvp_subsample * n)))
         sub = np.sort(self.rng.choice(n, size=k, replace=False)) if k < n else np.arange(n)
         sub_obs = obs[sub]
@@ -446,50 +123,3 @@ class TRPO:
             fraction *= self.backtrack_ratio
         stats["entropy"] = policy.entropy(self.params)
         return stats
-
-    # -- serialization ------------------------------------------------------------
-    def state_dict(self) -> dict[str, Any]:
-        """A JSON-able snapshot from which :meth:`load_state_dict` resumes exactly."""
-        return {
-            "algorithm": self.name,
-            "n_params": self.policy.n_params,
-            "iteration": self.iteration,
-            "timesteps": self.timesteps,
-            "episodes": self.episodes,
-            "rng": self.rng.bit_generator.state,
-            "params": self.params.tolist(),
-            "baseline": self.baseline.state_dict(),
-            "obs_stats": self.obs_stats.to_dict(),
-            "best_x": None if self._best_x is None else self._best_x.tolist(),
-            "best_value": self._best_value if math.isfinite(self._best_value) else None,
-            "best_norm": None if self._best_norm is None else [a.tolist() for a in self._best_norm],
-            "pending": None if self._pending is None else self._pending.to_dict(),
-            "history": [dict(h) for h in self.history],
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore a snapshot taken by :meth:`state_dict` on a TRPO built with the same arguments."""
-        if state.get("algorithm") != self.name or state.get("n_params") != self.policy.n_params:
-            raise ValueError(f"state is for {state.get('algorithm')!r} with {state.get('n_params')} policy "
-                             f"parameters, not {self.name!r} with {self.policy.n_params}")
-        self.iteration = int(state["iteration"])
-        self.timesteps = int(state["timesteps"])
-        self.episodes = int(state["episodes"])
-        self.rng.bit_generator.state = state["rng"]
-        self.params = np.asarray(state["params"], dtype=float)
-        self.baseline.load_state_dict(state["baseline"])
-        self.obs_stats = RunningStats.from_dict(state["obs_stats"])
-        self._best_x = None if state["best_x"] is None else np.asarray(state["best_x"], dtype=float)
-        self._best_value = -math.inf if state["best_value"] is None else float(state["best_value"])
-        self._best_norm = (None if state["best_norm"] is None
-                           else tuple(np.asarray(a, dtype=float) for a in state["best_norm"]))
-        self._pending = None if state["pending"] is None else RolloutRequest.from_dict(state["pending"])
-        self.history = [dict(h) for h in state["history"]]
-
-
-def _explained_variance(predictions: np.ndarray, targets: np.ndarray) -> float | None:
-    """``1 - Var[targets - predictions] / Var[targets]``; None when the targets do not vary."""
-    var = float(np.var(targets))
-    if var == 0:
-        return None
-    return float(1.0 - np.var(targets - predictions) / var)

@@ -1,4 +1,4 @@
-"""TRPO as a job algorithm: rollouts on the pool, stats served, best usable, 422s, resume after kill -9."""
+"""TRPO and VPG as job algorithms: rollouts on the pool, stats served, best usable, 422s, resume after kill -9."""
 
 from __future__ import annotations
 
@@ -113,7 +113,8 @@ def test_trpo_job_on_the_helicopter_tunes_the_hover_gains(client):
 def _with(base: dict, change: dict) -> dict:
     """``base`` with top-level fields of ``change``; its ``params`` go over the algorithm's."""
     job = {**base, **{k: v for k, v in change.items() if k != "params"}}
-    job["algorithm"] = {"name": "trpo", "params": {**base["algorithm"]["params"], **change.get("params", {})}}
+    job["algorithm"] = {"name": base["algorithm"]["name"],
+                        "params": {**base["algorithm"]["params"], **change.get("params", {})}}
     return job
 
 
@@ -131,6 +132,7 @@ BAD_TRPO_JOBS = [
     ({"params": {"rollout_chunks": 2000, "batch_timesteps": 1000}}, ["body", "algorithm", "params", "rollout_chunks"],
      "rollout_chunks"),
     ({"params": {"normalize_observations": "yes"}}, ["body", "algorithm", "params", "normalize_observations"], ""),
+    ({"params": {"init": "xavier"}}, ["body", "algorithm", "params", "init"], "orthogonal"),
     ({"budget": {"max_timesteps": 500}}, ["body", "budget", "max_timesteps"], "one batch"),
     ({"x0": [0.0, 1.0]}, ["body", "x0"], "mean parameters"),
 ]
@@ -138,12 +140,20 @@ BAD_HOVER_JOBS = [
     ({"params": {"hidden_sizes": [8]}}, ["body", "algorithm", "params", "hidden_sizes"], "hover controller"),
     ({"params": {"normalize_observations": True}}, ["body", "algorithm", "params", "normalize_observations"], ""),
     ({"x0": [0.0] * 15}, ["body", "x0"], "12 entries"),
+    ({"params": {"init": "glorot"}}, ["body", "algorithm", "params", "init"], "helicopter-hover"),
 ]
+BAD_VPG_JOBS = [
+    ({"params": {"max_kl": 0.01}}, ["body", "algorithm", "params", "max_kl"], "unknown parameter for vpg"),
+    ({"params": {"learning_rate": 0}}, ["body", "algorithm", "params", "learning_rate"], "learning_rate"),
+    ({"params": {"policy_steps": 0}}, ["body", "algorithm", "params", "policy_steps"], "policy_steps"),
+]
+VPG_JOB = {**PENDULUM_JOB, "name": "pendulum-vpg",
+           "algorithm": {"name": "vpg", "params": {"batch_timesteps": 1000, "rollout_chunks": 2, "hidden_sizes": [16]}}}
 
 
 def test_bad_trpo_specs_are_422_naming_the_field(client):
     before = client.get("/v1/jobs").json()["total"]
-    for base, cases in ((PENDULUM_JOB, BAD_TRPO_JOBS), (HOVER_JOB, BAD_HOVER_JOBS)):
+    for base, cases in ((PENDULUM_JOB, BAD_TRPO_JOBS), (HOVER_JOB, BAD_HOVER_JOBS), (VPG_JOB, BAD_VPG_JOBS)):
         for change, loc, fragment in cases:
             response = client.post("/v1/jobs", json=_with(base, change))
             assert response.status_code == 422, (change, response.status_code, response.text)
@@ -152,6 +162,23 @@ def test_bad_trpo_specs_are_422_naming_the_field(client):
     assert client.get("/v1/jobs").json()["total"] == before
     trpo = next(a for a in client.get("/v1/algorithms").json() if a["name"] == "trpo")
     assert trpo["kind"] == "trajectory" and {"max_kl", "hidden_sizes"} <= {p["name"] for p in trpo["parameters"]}
+    vpg = next(a for a in client.get("/v1/algorithms").json() if a["name"] == "vpg")
+    names = {p["name"] for p in vpg["parameters"]}
+    assert vpg["kind"] == "trajectory" and {"learning_rate", "gae_lambda", "hidden_sizes"} <= names
+    assert "max_kl" not in names
+
+
+def test_vpg_job_runs_and_its_best_replays_to_its_recorded_value(client):
+    job = wait_for(client, client.post("/v1/jobs", json=VPG_JOB).raise_for_status().json()["id"])
+    assert job["state"] == "succeeded", job["error"]
+    rows = all_pages(client, f"/v1/jobs/{job['id']}/iterations")
+    assert len(rows) == 4 and all("line_search_steps" not in r["stats"] and r["stats"]["accepted"] for r in rows)
+    best = client.get(f"/v1/jobs/{job['id']}/best").raise_for_status().json()
+    assert best["metadata"]["algorithm"] == "vpg"
+    act = mean_policy_from_metadata(best["metadata"], best["params"])
+    seeds = training_seeds(VPG_JOB["seed"], 2)
+    assert np.mean([replay(act, get_env("InvertedPendulum-v5"), s, 200) for s in seeds]) == pytest.approx(
+        best["value"], rel=1e-9)
 
 
 RESUME_ITERATIONS = 8
@@ -167,15 +194,17 @@ RESUME_JOB = {
 }
 
 
-def test_kill_minus_nine_mid_trpo_job_resumes_to_the_uninterrupted_result(tmp_path):
+@pytest.mark.parametrize("algorithm", ["trpo", "vpg"])
+def test_kill_minus_nine_mid_job_resumes_to_the_uninterrupted_result(tmp_path, algorithm):
     # At most half-way, and within 0.05 s after that iteration is seen (polled every 0.05 s): an
     # iteration of this job takes about 0.06 s, so the kill lands with iterations left to resume.
     kill_after = random.Random().randint(1, RESUME_ITERATIONS // 2)
+    job = {**RESUME_JOB, "algorithm": {**RESUME_JOB["algorithm"], "name": algorithm}}
     with make_database("sqlite", tmp_path) as url:
         first = start_server(url, tmp_path)
         try:
             with httpx.Client(base_url=first.url, timeout=30) as client:
-                job_id = client.post("/v1/jobs", json=RESUME_JOB).raise_for_status().json()["id"]
+                job_id = client.post("/v1/jobs", json=job).raise_for_status().json()["id"]
                 wait_for(client, job_id, until=lambda j: j["progress"]["iterations"] >= kill_after)
                 time.sleep(random.Random().uniform(0.0, 0.05))
         finally:
@@ -187,13 +216,13 @@ def test_kill_minus_nine_mid_trpo_job_resumes_to_the_uninterrupted_result(tmp_pa
                 assert client.get(f"/v1/jobs/{job_id}").json()["progress"]["iterations"] < RESUME_ITERATIONS, \
                     "the kill came too late to test anything"
                 resumed = wait_for(client, job_id)
-                reference = wait_for(client, client.post("/v1/jobs", json=RESUME_JOB).raise_for_status().json()["id"])
+                reference = wait_for(client, client.post("/v1/jobs", json=job).raise_for_status().json()["id"])
                 assert resumed["state"] == reference["state"] == "succeeded", (resumed["error"], reference["error"])
                 assert resumed["best"] == reference["best"]
                 best = resumed["best"]
                 assert best["metadata"]["obs_mean"] is not None  # served with the normalization it acts with
                 act = mean_policy_from_metadata(best["metadata"], best["params"])
-                seeds = training_seeds(RESUME_JOB["seed"], 2, best["iteration"])  # resampled training set
+                seeds = training_seeds(job["seed"], 2, best["iteration"])  # resampled training set
                 assert np.mean([replay(act, get_env("InvertedPendulum-v5"), s, 200) for s in seeds]) == \
                     pytest.approx(best["value"], rel=1e-9)
                 assert resumed["progress"]["timesteps"] == reference["progress"]["timesteps"] == 1500 * RESUME_ITERATIONS

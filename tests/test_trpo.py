@@ -1,4 +1,4 @@
-"""TRPO (optimizers.trpo), its Gaussian policies (policies.mlp), GAE and value baselines."""
+"""TRPO (optimizers.trpo) and VPG (optimizers.vpg), their Gaussian policies (policies.mlp), GAE and value baselines."""
 
 import json
 
@@ -9,6 +9,7 @@ import optimizers
 from optimizers._baselines import LinearFeatureBaseline, MLPValueFunction
 from optimizers._gae import gae
 from optimizers.trpo import TRPO, conjugate_gradient
+from optimizers.vpg import VPG
 from policies.mlp import BoundGaussianPolicy, GaussianMLP, gaussian_hover_policy
 from simulators.hover_objective import HelicopterHover
 from simulators.locomotion import get_env, max_episode_steps
@@ -207,10 +208,10 @@ def mean_policy_return(env, opt, episodes, max_steps):
     return float(np.mean([run_episode(env, policy.act, 10_000 + i, max_steps)[0] for i in range(episodes)]))
 
 
-def pendulum_trpo(seed, **params):
+def pendulum_trpo(seed, algorithm=TRPO, **params):
     env = get_env(PENDULUM)
     policy = GaussianMLP(env.observation_space.shape[0], env.action_space.shape[0], (32, 32))
-    return env, TRPO(policy, seed=seed, **params)
+    return env, algorithm(policy, seed=seed, **params)
 
 
 def test_short_learning_run_improves_and_every_accepted_step_is_in_the_trust_region():
@@ -257,39 +258,76 @@ def test_short_hover_run_improves_the_held_out_return_of_the_default_gains():
     assert change.mean() >= 0.5 and np.all(change > 0), (default.mean(), change)
 
 
-@pytest.mark.parametrize("params", [dict(baseline="mlp", normalize_observations=True, rollout_chunks=2),
-                                    dict(baseline="linear")])
-def test_resume_through_json_is_exact(params):
+@pytest.mark.parametrize("algorithm, params", [
+    (TRPO, dict(baseline="mlp", normalize_observations=True, rollout_chunks=2)),
+    (TRPO, dict(baseline="linear")),
+    (VPG, dict(baseline="mlp", normalize_observations=True, rollout_chunks=2, learning_rate=1e-3)),
+    (VPG, dict(baseline="linear", policy_steps=3)),
+])
+def test_resume_through_json_is_bit_identical(algorithm, params):
+    """Every piece of state (policy, Adam moments, baseline, normalization statistics, best, RNG) survives JSON."""
     T = max_episode_steps(PENDULUM)
-    env, full = pendulum_trpo(7, batch_timesteps=400, **params)
+    env, full = pendulum_trpo(7, algorithm, batch_timesteps=400, **params)
     reference = []
     for _ in range(4):
         request, trajectories = collect(env, full, T)
         full.tell(request, trajectories)
         reference.append(request.to_dict())
 
-    env, first = pendulum_trpo(7, batch_timesteps=400, **params)
+    env, first = pendulum_trpo(7, algorithm, batch_timesteps=400, **params)
     for _ in range(2):
         first.tell(*collect(env, first, T))
     first.ask()  # checkpoint between ask and tell: the pending request survives
     state = json.loads(json.dumps(first.state_dict()))
-    _, second = pendulum_trpo(7, batch_timesteps=400, **params)
+    _, second = pendulum_trpo(7, algorithm, batch_timesteps=400, **params)
     second.load_state_dict(state)
+    assert json.dumps(second.state_dict()) == json.dumps(state)
     resumed = []
     for _ in range(2):
         request, trajectories = collect(env, second, T)
         second.tell(request, trajectories)
         resumed.append(request.to_dict())
-    assert resumed == reference[2:]
-    np.testing.assert_array_equal(second.params, full.params)
-    assert second.best[1] == full.best[1]
+    assert resumed == reference[2:]  # same rollout requests: same parameters and frozen normalization
+    assert json.dumps(second.state_dict()) == json.dumps(full.state_dict())
     np.testing.assert_array_equal(second.mean, full.mean)
-    assert second.history == full.history
     if params.get("normalize_observations"):
+        assert second.observation_normalization is not None
         for a, b in zip(second.best_observation_normalization, full.best_observation_normalization):
             np.testing.assert_array_equal(a, b)
     else:
         assert second.best_observation_normalization is None
+
+
+def test_state_of_one_algorithm_is_refused_by_the_other():
+    _, trpo = pendulum_trpo(0, TRPO, batch_timesteps=200)
+    _, vpg = pendulum_trpo(0, VPG, batch_timesteps=200)
+    with pytest.raises(ValueError, match="trpo"):
+        vpg.load_state_dict(trpo.state_dict())
+
+
+def test_vpg_short_run_improves_without_a_trust_region():
+    env, opt = pendulum_trpo(0, VPG, batch_timesteps=1000, learning_rate=1e-2)
+    T = max_episode_steps(PENDULUM)
+    start = mean_policy_return(env, opt, 5, T)
+    for _ in range(30):
+        stats = opt.tell(*collect(env, opt, T))
+        assert stats["accepted"] and stats["kl"] >= 0 and "line_search_steps" not in stats
+    end = mean_policy_return(env, opt, 5, T)
+    assert end > 3 * start, (start, end)
+    assert opt.adam.steps == 30
+
+
+def test_vpg_takes_policy_steps_adam_steps_per_batch_and_a_bigger_rate_moves_further():
+    moves = {}
+    for lr, steps in ((1e-3, 1), (1e-3, 4), (1e-2, 1)):
+        env, opt = pendulum_trpo(2, VPG, batch_timesteps=500, learning_rate=lr, policy_steps=steps)
+        before = opt.params.copy()
+        opt.tell(*collect(env, opt, 1000))
+        assert opt.adam.steps == steps
+        moves[lr, steps] = float(np.linalg.norm(opt.params - before))
+    assert moves[1e-3, 1] < moves[1e-3, 4] and moves[1e-3, 1] < moves[1e-2, 1]
+    # Adam's first step moves every coordinate by about the learning rate
+    assert moves[1e-3, 1] == pytest.approx(1e-3 * np.sqrt(opt.params.size), rel=0.05)
 
 
 def test_fixed_log_std_moves_only_the_mean():
@@ -325,15 +363,50 @@ def test_bad_hyperparameters_raise_value_error_naming_them(kwargs, field):
         TRPO(GaussianMLP(4, 1, ()), **kwargs)
 
 
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(learning_rate=0.0), "learning_rate"), (dict(policy_steps=0), "policy_steps"), (dict(gamma=1.5), "gamma"),
+    (dict(baseline="quadratic"), "baseline"), (dict(max_kl=0.01), "max_kl"),
+])
+def test_bad_vpg_hyperparameters_raise_naming_them(kwargs, field):
+    with pytest.raises((ValueError, TypeError), match=field):
+        VPG(GaussianMLP(4, 1, ()), **kwargs)
+
+
 def test_affine_controller_refuses_observation_normalization():
     with pytest.raises(ValueError, match="normalize_observations"):
         TRPO(gaussian_hover_policy(), normalize_observations=True)
 
 
-def test_every_hyperparameter_is_documented():
-    docs = optimizers._param_docs(TRPO)
-    for name in optimizers.hyperparameters(TRPO):
+@pytest.mark.parametrize("algorithm", [TRPO, VPG])
+def test_every_hyperparameter_is_documented(algorithm):
+    docs = optimizers._param_docs(algorithm)
+    names = optimizers.hyperparameters(algorithm)
+    assert {"batch_timesteps", "gae_lambda", "value_epochs"} <= set(names)  # the shared ones, from the base class
+    for name in names:
         assert docs.get(name), name
+
+
+def test_vpg_shares_trpos_hyperparameters_but_the_trust_region():
+    trpo, vpg = (set(optimizers.hyperparameters(c)) for c in (TRPO, VPG))
+    assert trpo - vpg == {"max_kl", "cg_iters", "cg_damping", "fvp_subsample", "backtrack_ratio", "max_backtracks"}
+    assert vpg - trpo == {"learning_rate", "policy_steps"}
+
+
+@pytest.mark.parametrize("sizes", [(64, 64), (5, 20), ()])
+def test_orthogonal_initialisation_has_orthonormal_rows_or_columns_times_the_gain(sizes):
+    policy = GaussianMLP(11, 3, sizes)
+    layers = policy.mean_function._layers(policy.mean_function.initial_params(np.random.default_rng(0)))
+    for n, (W, b) in enumerate(layers):
+        gain = 0.01 if n == len(layers) - 1 else np.sqrt(2.0)
+        small = min(W.shape)
+        gram = W @ W.T if W.shape[0] == small else W.T @ W
+        np.testing.assert_allclose(gram, gain ** 2 * np.eye(small), atol=1e-12)
+        assert not b.any()
+    glorot = GaussianMLP(11, 3, sizes, init="glorot").mean_function
+    W = glorot._layers(glorot.initial_params(np.random.default_rng(0)))[0][0]
+    assert np.abs(W).max() <= np.sqrt(6.0 / sum(W.shape))
+    with pytest.raises(ValueError, match="init"):
+        GaussianMLP(11, 3, sizes, init="xavier")
 
 
 @pytest.mark.slow
