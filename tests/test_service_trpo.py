@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import json
+import pathlib
 import random
+import subprocess
+import sys
 import time
 
 import httpx
@@ -16,6 +20,9 @@ from simulators.locomotion import get_env
 from simulators.trajectory_sources import mean_policy_from_metadata, trajectory_source
 from tests.conftest import make_database, start_server
 from tests.service_helpers import all_pages, curve_without_timing, wait_for
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+PRESETS = {"hopper": "Hopper-v5", "halfcheetah": "HalfCheetah-v5", "walker2d": "Walker2d-v5", "swimmer": "Swimmer-v5"}
 
 PENDULUM_JOB = {
     "name": "pendulum-trpo",
@@ -250,3 +257,23 @@ def test_evaluate_scores_a_trpo_jobs_best_as_the_job_did(client):
     got = client.post("/v1/evaluate", json={"job": job["id"], "scenarios": held_out}).json()
     assert [s["seed"] for s in got["scenarios"]] == held_out
     assert [s["return"] for s in got["scenarios"]] == pytest.approx(expected, rel=1e-9)
+
+
+def test_trpo_presets_as_jobs_give_the_learning_curve_of_the_bench(client, tmp_path):
+    """examples/trpo-<task>.json submitted to the service and run by bench/trpo.py: the same curve, seed for seed."""
+    budget, seed = 2 * 2048, 4
+    bench = subprocess.run(
+        [sys.executable, str(ROOT / "bench" / "trpo.py"), "--envs", *PRESETS.values(), "--seeds", str(seed),
+         "--timesteps", str(budget), "--workers", "2", "--eval-every", "100", "--eval-episodes", "1",
+         "--log-dir", str(tmp_path)], capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert bench.returncode == 0, bench.stderr
+    for task, env_id in PRESETS.items():
+        spec = json.loads((ROOT / "examples" / f"trpo-{task}.json").read_text())
+        assert spec["budget"] == {"max_timesteps": 1_000_000} and spec["objective"]["params"]["env_id"] == env_id
+        spec.update(seed=seed, budget={"max_timesteps": budget})
+        job = wait_for(client, client.post("/v1/jobs", json=spec).raise_for_status().json()["id"])
+        assert job["state"] == "succeeded", job["error"]
+        rows = all_pages(client, f"/v1/jobs/{job['id']}/iterations")
+        curve = json.loads((tmp_path / f"{task}-trpo-s{seed}.json").read_text())["curve"]
+        assert [r["timesteps"] for r in rows] == [c[0] for c in curve] == [2048, 4096]
+        assert [r["mean"] for r in rows] == pytest.approx([c[1] for c in curve], rel=1e-12, abs=1e-12), task
