@@ -297,6 +297,8 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2, help="runs at the same time (MuJoCo)")
     parser.add_argument("--log-dir", default="/tmp/trpo-bench")
     parser.add_argument("--summarize", metavar="DIR", help="only print the table of the runs saved in DIR")
+    parser.add_argument("--skip-existing", action="store_true",
+                        help="reuse the runs whose figures are already in --log-dir (resume a long benchmark)")
     parser.add_argument("--eval-every", type=int, default=10, help="iterations between deterministic evaluations")
     parser.add_argument("--eval-episodes", type=int, help="evaluation episodes (default: MuJoCo 10, hover 30)")
     parser.add_argument("--hover-duration", type=float, default=30.0, help="hover episode length (s)")
@@ -324,8 +326,12 @@ def main() -> None:
     overrides = parse_overrides(args.set)
     jobs = [(env_id, args.algorithm, seed, args.timesteps or 1_000_000, overrides, args.eval_every,
              args.eval_episodes or 10, args.log_dir) for env_id in mujoco for seed in args.seeds]
-    print(f"{len(jobs)} runs, {args.workers} at a time; curves in {args.log_dir}/<task>-{args.algorithm}-s<seed>.log")
     results = []
+    if args.skip_existing:
+        saved = [pathlib.Path(args.log_dir) / f"{PRESETS[job[0]]}-{args.algorithm}-s{job[2]}.json" for job in jobs]
+        results = [json.loads(path.read_text()) for path in saved if path.exists()]
+        jobs = [job for job, path in zip(jobs, saved) if not path.exists()]
+    print(f"{len(jobs)} runs, {args.workers} at a time; curves in {args.log_dir}/<task>-{args.algorithm}-s<seed>.log")
     with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
         for r in pool.imap_unordered(_run_preset, jobs):
             results.append(r)
