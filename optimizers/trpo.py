@@ -94,10 +94,10 @@ class TRPO(PolicyGradient):
         surr_old = surrogate(old)
         k = max(1, int(round(self.fvp_subsample * n)))
         sub = np.sort(self.rng.choice(n, size=k, replace=False)) if k < n else np.arange(n)
-        sub_obs = obs[sub]
+        fisher = policy.fisher_operator(old, obs[sub])
 
         def fvp(v: np.ndarray) -> np.ndarray:
-            return policy.fisher_vector_product(old, sub_obs, v) + self.cg_damping * v
+            return fisher(v) + self.cg_damping * v
 
         direction = conjugate_gradient(fvp, grad, self.cg_iters)
         curvature = float(direction @ fvp(direction))

@@ -313,12 +313,19 @@ class GaussianPolicy:
         Fisher of the Gaussian in those outputs: ``1/sigma^2`` for the mean,
         ``2`` for each log-std.
         """
+        return self.fisher_operator(params, obs)(v)
+
+    def fisher_operator(self, params: np.ndarray, obs: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+        """``v -> F v`` at ``params`` over ``obs`` (see :meth:`fisher_vector_product`), the forward pass done once."""
         theta, log_std = self.split(params)
-        v_mean, v_log_std = self.split(v)
-        mu, cache = self.mean_function.forward(theta, obs)
-        Jv = self.mean_function.jvp(theta, cache, v_mean)
-        f_mean = self.mean_function.backward(theta, cache, Jv * np.exp(-2.0 * log_std)) / obs.shape[0]
-        return np.concatenate([f_mean, 2.0 * v_log_std])
+        _, cache = self.mean_function.forward(theta, obs)
+        inv_var, n = np.exp(-2.0 * log_std), obs.shape[0]
+
+        def product(v: np.ndarray) -> np.ndarray:
+            v_mean, v_log_std = self.split(v)
+            Jv = self.mean_function.jvp(theta, cache, v_mean)
+            return np.concatenate([self.mean_function.backward(theta, cache, Jv * inv_var) / n, 2.0 * v_log_std])
+        return product
 
 
 class GaussianMLP(GaussianPolicy):
