@@ -35,8 +35,8 @@ import numpy as np
 sys.path[0] = str(pathlib.Path(__file__).resolve().parents[1])
 
 from service.config import Settings  # noqa: E402
-from service.evaluation import training_seeds, validation_seeds  # noqa: E402
-from service.objectives import ObjectiveRegistry  # noqa: E402
+from service.engine.seeds import training_seeds, validation_seeds  # noqa: E402
+from service.spec.registry import ObjectiveRegistry  # noqa: E402
 from service.spec import JobSpec, build  # noqa: E402
 from simulators.objective import mean_value  # noqa: E402
 

@@ -38,7 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import optimizers  # noqa: E402
-from service.client import Client  # noqa: E402
+from service.cli.client import Client  # noqa: E402
 
 DIMENSION = 12
 
@@ -56,7 +56,7 @@ def start_server(tmp: Path) -> tuple[subprocess.Popen, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("POLSEARCH_")}
     env.update(POLSEARCH_DATABASE_URL=f"sqlite:///{tmp / 'bench.db'}", PYTHONPATH=str(ROOT))
     log = open(tmp / "serve.log", "wb")
-    process = subprocess.Popen([sys.executable, "-c", "from service.server import serve; "
+    process = subprocess.Popen([sys.executable, "-c", "from service.launch import serve; "
                                 f"serve('127.0.0.1', {port}, 1, run_jobs=False)"], env=env, stdout=log,
                                stderr=subprocess.STDOUT, cwd=ROOT)
     url = f"http://127.0.0.1:{port}"

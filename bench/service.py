@@ -6,11 +6,11 @@ its budget set to ``--evaluations``):
 1. direct: the runner's own loop without service and database: the job's
    optimizer and objective built from the spec, each iteration's candidates
    (and the incumbent on training + validation scenarios, as the runner
-   does) evaluated by ``service.evaluation.evaluate_task`` on a
+   does) evaluated by ``service.engine.tasks.evaluate_task`` on a
    ``LocalPool(--workers)``;
 2. service: ``polsearch serve --workers N`` as a subprocess on a fresh
    database (temporary SQLite file, or ``--database-url``), the job submitted
-   and followed through ``service.client.Client``.
+   and followed through ``service.cli.client.Client``.
 
 The same seeds give the same candidates, so both runs do exactly the same
 evaluations (the script checks that the best values agree). Printed:
@@ -47,11 +47,12 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 import httpx  # noqa: E402
 import numpy as np  # noqa: E402
 
-from service.client import Client  # noqa: E402
+from service.cli.client import Client  # noqa: E402
 from service.config import Settings  # noqa: E402
-from service.evaluation import EvaluationTask, evaluate_task, training_seeds, validation_seeds  # noqa: E402
-from service.objectives import ObjectiveRegistry  # noqa: E402
-from service.pool import LocalPool  # noqa: E402
+from service.engine.tasks import EvaluationTask, evaluate_task  # noqa: E402
+from service.engine.seeds import training_seeds, validation_seeds  # noqa: E402
+from service.spec.registry import ObjectiveRegistry  # noqa: E402
+from service.pools import LocalPool  # noqa: E402
 from service.spec import JobSpec, build  # noqa: E402
 from simulators.objective import mean_value  # noqa: E402
 
@@ -113,7 +114,7 @@ def run_service(spec: dict[str, Any], workers: int, database_url: str | None) ->
         env = {k: v for k, v in os.environ.items() if not k.startswith("POLSEARCH_")}
         env.update(POLSEARCH_DATABASE_URL=url, POLSEARCH_AUTO_MIGRATE="true")
         script = Path(sys.executable).with_name("polsearch")
-        command = [str(script)] if script.exists() else [sys.executable, "-m", "service.cli"]
+        command = [str(script)] if script.exists() else [sys.executable, "-m", "service.cli.main"]
         log_path = Path(tmp) / "serve.log"
         with open(log_path, "wb") as log:
             server = subprocess.Popen([*command, "serve", "--port", str(port), "--workers", str(workers)],

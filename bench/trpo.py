@@ -72,7 +72,7 @@ sys.path[0] = str(pathlib.Path(__file__).resolve().parents[1])
 from optimizers.trpo import TRPO  # noqa: E402
 from policies.mlp import gaussian_hover_policy  # noqa: E402
 from service.config import Settings  # noqa: E402
-from service.objectives import ObjectiveRegistry  # noqa: E402
+from service.spec.registry import ObjectiveRegistry  # noqa: E402
 from service.spec import JobSpec, build  # noqa: E402
 from simulators.rollout import collect_trajectories  # noqa: E402
 from simulators.trajectory_sources import collect_chunk, score_mean_policy, trajectory_source  # noqa: E402

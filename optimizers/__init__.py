@@ -15,9 +15,10 @@ from __future__ import annotations
 import difflib
 import importlib
 import inspect
-import re
 from typing import Any
 
+from common.docstrings import parameter_docs
+from common.jsonable import jsonable
 from optimizers.base import NON_FINITE_POLICY, Optimizer
 
 # name -> "module:Class"; modules are imported on first use.
@@ -113,34 +114,6 @@ def make(name: str, dim: int, x0: Any = None, seed: int = 0, *, policy: Any = No
     return cls(policy, x0, seed, **params)
 
 
-_PARAM_LINE = re.compile(r"^\s{4}(\w+):\s*(.*)$")
-
-
-def _param_docs(cls: type) -> dict[str, str]:
-    """Parse ``name: text`` lines of the ``Parameters`` sections of a class and its bases."""
-    docs: dict[str, str] = {}
-    for klass in reversed(cls.__mro__):
-        text = inspect.getdoc(klass) or ""
-        if "Parameters\n" not in text:
-            continue
-        section = text.split("Parameters\n", 1)[1].split("\n\n", 1)[0]
-        current = None
-        for line in ("    " + l for l in section.splitlines()):
-            m = _PARAM_LINE.match(line)
-            if m:
-                current = m.group(1)
-                docs[current] = m.group(2).strip()
-            elif current and line.strip() and not line.strip().startswith("---"):
-                docs[current] += " " + line.strip()
-    return docs
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, tuple):
-        return list(value)
-    return value
-
-
 def describe() -> list[dict[str, Any]]:
     """Each algorithm with its summary, kind and hyperparameters (default and description).
 
@@ -150,16 +123,16 @@ def describe() -> list[dict[str, Any]]:
     out = []
     for name in names():
         cls = get_class(name)
-        docs = _param_docs(cls)
+        docs = parameter_docs(cls)
         params = [
             {
                 "name": pname,
-                "default": _jsonable(p.default),
+                "default": jsonable(p.default),
                 "description": docs.get(pname, ""),
             }
             for pname, p in hyperparameters(cls).items()
         ]
-        params += [{"name": pname, "default": _jsonable(default), "description": text}
+        params += [{"name": pname, "default": jsonable(default), "description": text}
                    for pname, (default, text) in getattr(cls, "policy_parameters", {}).items()]
         out.append({"name": name, "summary": cls.summary, "kind": kind(name), "parameters": params,
                     "non_finite_returns": NON_FINITE_POLICY if kind(name) == EPISODIC else TRAJECTORY_NON_FINITE})

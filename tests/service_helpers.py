@@ -8,8 +8,8 @@ from typing import Any
 import httpx
 from sqlalchemy import select
 
-from service.db import make_engine
-from service.models import Base
+from service.storage.db import make_engine
+from service.storage.models import Base
 
 FINISHED = ("succeeded", "failed", "cancelled")
 

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 import optimizers
-from service import store
+from service.storage import store
 from service.config import Settings
-from service.db import session_factory
-from service.evaluation import training_seeds
-from service.objectives import ObjectiveRegistry
+from service.storage.db import session_factory
+from service.engine.seeds import training_seeds
+from service.spec.registry import ObjectiveRegistry
 from service.spec import JobSpec, SpecError, build
 from tests.test_service_runner import runner, service, submit  # noqa: F401  (service is a fixture)
 

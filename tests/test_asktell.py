@@ -22,11 +22,12 @@ import httpx
 import numpy as np
 import pytest
 
-from service import external, store
-from service.client import Client, ClientError
+from service.engine import asktell
+from service.storage import store
+from service.cli.client import Client, ClientError
 from service.config import Settings
-from service.db import prepare, session_factory
-from service.runner import registry_for
+from service.storage.db import prepare, session_factory
+from service.launch import registry_for
 from service.spec import JobSpec
 from tests.conftest import ROOT
 from tests.service_helpers import all_pages, wait_for
@@ -196,7 +197,7 @@ def test_cancel_ends_an_external_job_at_once_and_wrong_jobs_are_refused(http):
 
 
 def polsearch(url: str, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "service.cli", "--url", url, *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "service.cli.main", "--url", url, *args], capture_output=True, text=True,
                           timeout=60, env=dict(os.environ, PYTHONPATH=str(ROOT)), cwd=ROOT)
 
 
@@ -223,7 +224,7 @@ def test_cli_asks_and_tells(live_server, http):
 CLIENT_SCRIPT = textwrap.dedent("""
     import sys, time
     import numpy as np
-    from service.client import Client
+    from service.cli.client import Client
 
     def fn(x):
         time.sleep(0.02)
@@ -285,17 +286,17 @@ def test_every_algorithm_resumes_from_its_checkpoint_between_asks(algorithm, tmp
             job_id = store.create_job(session, name=f"{algorithm}-{forget}", spec=spec.model_dump(mode="json")).id
         while True:
             if forget:
-                external._cache.clear()  # as if each request hit a freshly started server
+                asktell._cache.clear()  # as if each request hit a freshly started server
             with sessions() as session:
                 try:
-                    trials = external.ask(session, job_id=job_id, n=5, lease_s=60, registry=registry)["trials"]
+                    trials = asktell.ask(session, job_id=job_id, n=5, lease_s=60, registry=registry)["trials"]
                 except store.Conflict:
                     break
-                reports = [external.Report(t.id, -bowl(np.array(t.params))) for t in trials]
+                reports = [asktell.Report(t.id, -bowl(np.array(t.params))) for t in trials]
             if forget:
-                external._cache.clear()
+                asktell._cache.clear()
             with sessions() as session:
-                external.tell(session, job_id=job_id, reports=reports, registry=registry, settings=settings)
+                asktell.tell(session, job_id=job_id, reports=reports, registry=registry, settings=settings)
         with sessions() as session:
             rows, _ = store.list_evaluations(session, job_id=job_id, limit=1000)
             return [(r.iteration, r.index, tuple(r.params), r.value) for r in rows]

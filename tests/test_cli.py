@@ -19,11 +19,11 @@ from pathlib import Path
 import httpx
 import pytest
 
-from service.progress import ProgressBar
+from service.cli.progress_bar import ProgressBar
 from tests.conftest import ROOT, TEST_PLUGINS, free_port
 
 _SCRIPT = Path(sys.executable).with_name("polsearch")  # the installed console script
-POLSEARCH = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-m", "service.cli"]
+POLSEARCH = [str(_SCRIPT)] if _SCRIPT.exists() else [sys.executable, "-m", "service.cli.main"]
 TOKEN = "cli-test-token"
 SPHERE_JOB = {
     "name": "cli-sphere",

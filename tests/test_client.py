@@ -1,4 +1,4 @@
-"""``service.client.Client`` against a real polsearch server (uvicorn on 127.0.0.1)."""
+"""``service.cli.client.Client`` against a real polsearch server (uvicorn on 127.0.0.1)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import socket
 import pytest
 
 import optimizers
-from service.client import Client, ClientError, ServerUnreachable, error_message
+from service.cli.client import Client, ClientError, ServerUnreachable, error_message
 
 SPHERE_JOB = {
     "name": "client-sphere",

@@ -10,7 +10,7 @@ import pytest
 
 import optimizers
 from service.config import Settings
-from service.objectives import ObjectiveRegistry
+from service.spec.registry import ObjectiveRegistry
 from service.spec import JobSpec, build
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"

@@ -18,8 +18,8 @@ import pytest
 from sqlalchemy import text
 from sqlalchemy.exc import OperationalError
 
-from service import store
-from service.db import SQLITE_BUSY_TIMEOUT_MS, make_engine, session_factory, upgrade
+from service.storage import store
+from service.storage.db import SQLITE_BUSY_TIMEOUT_MS, make_engine, session_factory, upgrade
 from service.spec import JobSpec
 from tests.conftest import LiveServer, ServiceProcess, free_port, make_database
 from tests.service_helpers import all_pages, curve_without_timing, wait_for
@@ -45,7 +45,7 @@ class ApiServer(LiveServer):
     def __init__(self, database_url: str, tmp: Path) -> None:
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
-        code = ("from service.cli import main; "
+        code = ("from service.cli.main import main; "
                 f"raise SystemExit(main(['serve', '--no-runner', '--port', '{self.port}']))")
         ServiceProcess.__init__(self, code, database_url, tmp / f"api-{self.port}.log", RUNNER_ENV)
         self._wait_ready()
@@ -54,7 +54,7 @@ class ApiServer(LiveServer):
 def start_cli_worker(database_url: str, tmp: Path, name: str, host: str | None = None) -> ServiceProcess:
     """``polsearch worker --workers 1``; with ``host``, it believes it runs on that machine."""
     fake_host = f"import socket; socket.gethostname = lambda: {host!r}; " if host else ""
-    code = f"{fake_host}from service.cli import main; raise SystemExit(main(['worker', '--workers', '1']))"
+    code = f"{fake_host}from service.cli.main import main; raise SystemExit(main(['worker', '--workers', '1']))"
     return ServiceProcess(code, database_url, tmp / f"worker-{name}.log", RUNNER_ENV)
 
 

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from service.pool import LocalPool, SerialPool, TaskOutcome, WorkerPool
+from service.pools import LocalPool, SerialPool, TaskOutcome, WorkerPool
 from tests import pool_tasks
 
 

@@ -29,15 +29,16 @@ except ImportError:
         pytest.fail("ray is not installed but CI is set: install the 'ray' extra", pytrace=False)
     pytest.skip("ray is not installed (pip install polsearch[ray])", allow_module_level=True)
 
-from service import store
+from service.storage import store
 from service.config import Settings
-from service.db import prepare, session_factory
-from service.evaluation import EvaluationTask, evaluate_task
-from service.pool import LocalPool
+from service.storage.db import prepare, session_factory
+from service.engine.tasks import EvaluationTask, evaluate_task
+from service.pools import LocalPool
 from service.pools import make_pool, service_pool
-from service.ray_pool import RAY_MISSING, RayPool
-from service.runner import JobRunner, registry_for
-from service.schemas import evaluation_public, iteration_public, job_public
+from service.pools.ray import RAY_MISSING, RayPool
+from service.engine.runner import JobRunner
+from service.launch import registry_for
+from service.api.schemas import evaluation_public, iteration_public, job_public
 from service.spec import JobSpec, build
 from simulators.benchmarks import BenchmarkFunction
 from simulators.rollout import evaluate
@@ -277,7 +278,7 @@ SHIPPED = """
 import sys
 from pathlib import Path
 import ray
-from service.ray_pool import RayPool
+from service.pools.ray import RayPool
 package = Path(sys.argv[1])
 sys.path.insert(0, str(package.parent))
 from polsearch_ray_plugin import where
@@ -357,7 +358,7 @@ def test_without_ray_the_error_says_what_to_install(monkeypatch):
 
 
 def test_nothing_else_imports_ray_at_module_level():
-    code = "import sys, service.pools, service.ray_pool, service.runner, service.cli; print('ray' in sys.modules)"
+    code = "import sys, service.pools, service.pools.ray, service.engine.runner, service.cli.main; print('ray' in sys.modules)"
     result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "False"

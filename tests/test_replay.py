@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from policies.hover import LinearHoverController
-from service.db import make_engine, session_factory
-from service.models import JobModel, utcnow
+from service.storage.db import make_engine, session_factory
+from service.storage.models import JobModel, utcnow
 from simulators.flight_log import record_flight
 from simulators.hover_objective import HelicopterHover
 from tests.service_helpers import wait_for

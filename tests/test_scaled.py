@@ -10,7 +10,7 @@ import pytest
 import optimizers
 from optimizers.scaled import scaled
 from service.config import Settings
-from service.objectives import ObjectiveRegistry
+from service.spec.registry import ObjectiveRegistry
 from service.spec import JobSpec, build
 
 X0 = np.array([0.08, -4.0, 2.0])

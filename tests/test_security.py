@@ -8,13 +8,13 @@ import warnings
 import httpx
 import pytest
 
-import service.api.deps
-from service.app import create_app
-from service.cli import build_parser
+import service.api.dependencies
+from service.api.app import create_app
+from service.cli.main import build_parser
 from service.config import Settings
-from service.db import prepare
-from service.runner import registry_for
-from service.security import exposure_warning
+from service.storage.db import prepare
+from service.launch import registry_for
+from service.api.security import exposure_warning
 from tests.conftest import ServiceProcess, free_port, start_server
 
 with warnings.catch_warnings():  # starlette warns about its httpx dependency; nothing to act on here
@@ -44,8 +44,8 @@ def test_without_a_token_everything_is_open(tmp_path):
 
 def test_every_mutating_route_needs_the_token(tmp_path, monkeypatch):
     compared = []
-    real = service.api.deps.hmac.compare_digest
-    monkeypatch.setattr(service.api.deps.hmac, "compare_digest", lambda a, b: compared.append(1) or real(a, b))
+    real = service.api.dependencies.hmac.compare_digest
+    monkeypatch.setattr(service.api.dependencies.hmac, "compare_digest", lambda a, b: compared.append(1) or real(a, b))
     with local_client(tmp_path, api_token=TOKEN) as client:
         routes = [(method.upper(), path) for path, operations in client.app.openapi()["paths"].items()
                   for method in operations if method.upper() not in ("GET", "HEAD", "OPTIONS")]
@@ -157,7 +157,7 @@ def test_binding_beyond_loopback_without_a_token_warns(tmp_path):
     assert "POLSEARCH_API_TOKEN is not set" in exposure_warning("0.0.0.0", Settings())
 
     port = free_port()
-    exposed = ServiceProcess(f"from service.server import serve; serve('0.0.0.0', {port}, 1)",
+    exposed = ServiceProcess(f"from service.launch import serve; serve('0.0.0.0', {port}, 1)",
                              f"sqlite:///{tmp_path / 'exposed.db'}", tmp_path / "exposed.log", {})
     try:
         deadline = time.monotonic() + 60

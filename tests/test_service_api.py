@@ -272,7 +272,7 @@ ARS_SWIMMER = {"algorithm": {"name": "ars", "params": {"num_directions": 2, "ver
 
 
 def test_evaluate_scores_a_jobs_best_with_its_frozen_normalization(client):
-    from service.evaluation import training_seeds
+    from service.engine.seeds import training_seeds
     from simulators.gym_objective import GymnasiumObjective
 
     job = wait_for(client, client.post("/v1/jobs", json=ARS_SWIMMER).raise_for_status().json()["id"])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from service.config import Settings
-from service.objectives import BUILTIN, ObjectiveRegistry, PluginObjective
+from service.spec.registry import BUILTIN, ObjectiveRegistry, PluginObjective
 from service.spec import JobSpec, SpecError, build
 
 

@@ -8,8 +8,8 @@ import time
 import httpx
 import pytest
 
-from service import store
-from service.db import make_engine, session_factory, upgrade
+from service.storage import store
+from service.storage.db import make_engine, session_factory, upgrade
 from service.spec import JobSpec
 from tests.conftest import DATABASES, make_database, start_server, start_worker
 from tests.service_helpers import all_pages, curve_without_timing, wait_for
@@ -72,7 +72,7 @@ def test_kill_minus_nine_mid_job_resumes_to_the_uninterrupted_result(kind, tmp_p
 
 
 def test_kill_minus_nine_of_a_worker_process_then_serve_finishes_its_job(tmp_path):
-    """``service.runner.work`` (runner + pool, no API) dies mid-job; a server's runner takes over at once."""
+    """``service.engine.runner.work`` (runner + pool, no API) dies mid-job; a server's runner takes over at once."""
     spec = JobSpec.model_validate({**SPEC, "name": "worker-resume"})
     with make_database("postgresql", tmp_path) as url:
         upgrade(url)

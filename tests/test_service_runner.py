@@ -10,13 +10,14 @@ import time
 
 import pytest
 
-from service import store
+from service.storage import store
 from service.config import Settings
-from service.db import prepare, session_factory
-from service.evaluation import training_seeds, validation_seeds
-from service.pool import SerialPool
-from service.runner import JobRunner, registry_for, run_inline
-from service.schemas import evaluation_public, iteration_public, job_public
+from service.storage.db import prepare, session_factory
+from service.engine.seeds import training_seeds, validation_seeds
+from service.pools import SerialPool
+from service.engine.runner import JobRunner
+from service.launch import registry_for, run_inline
+from service.api.schemas import evaluation_public, iteration_public, job_public
 from service.spec import JobSpec, SpecError, build
 from tests.conftest import TEST_PLUGINS
 

@@ -13,7 +13,7 @@ import httpx
 import numpy as np
 import pytest
 
-from service.evaluation import training_seeds
+from service.engine.seeds import training_seeds
 from simulators.benchmarks import BenchmarkFunction
 from simulators.hover_objective import HelicopterHover
 from simulators.locomotion import get_env

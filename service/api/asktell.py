@@ -1,7 +1,7 @@
 """``POST /v1/jobs/{id}/ask`` and ``/tell``: the external objective's candidates, evaluated by the client.
 
 A job of the ``external`` objective is driven by these two calls (see
-:mod:`service.external`): ask leases trials of the optimizer's current
+:mod:`service.engine.asktell`): ask leases trials of the optimizer's current
 population, tell reports their values; the optimizer advances when the
 population is complete. Both need the API token when one is set.
 """
@@ -15,8 +15,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from fastapi import APIRouter, Response
 
-from service import external
-from service.api.deps import JobIdDep, RegistryDep, SessionsDep, SettingsDep, WriteAccess
+from service.engine import asktell
+from service.api.dependencies import JobIdDep, RegistryDep, SessionsDep, SettingsDep, WriteAccess
 from service.spec import SpecError
 
 router = APIRouter(prefix="/v1/jobs", tags=["ask/tell"])
@@ -106,7 +106,7 @@ def ask(job_id: JobIdDep, body: AskRequest, sessions: SessionsDep, settings: Set
     if body.n > settings.max_population:
         raise SpecError(("n",), f"must be at most {settings.max_population} (POLSEARCH_MAX_POPULATION)")
     with sessions() as session:
-        leased = external.ask(session, job_id=job_id, n=body.n, lease_s=body.lease_s or settings.trial_lease_s,
+        leased = asktell.ask(session, job_id=job_id, n=body.n, lease_s=body.lease_s or settings.trial_lease_s,
                               registry=registry)
     trials = [TrialPublic(trial_id=t.id, iteration=t.iteration, index=t.index, params=t.params, seed=t.seed,
                           lease=t.leases, lease_expires_at=_utc(t.lease_expires_at)) for t in leased["trials"]]
@@ -124,7 +124,7 @@ def tell(job_id: JobIdDep, body: TellRequest, sessions: SessionsDep, settings: S
         if result.trial_id in seen:
             raise SpecError(("results", i, "trial_id"), f"trial {result.trial_id} appears twice in one tell")
         seen.add(result.trial_id)
-    reports = [external.Report(r.trial_id, r.value, r.error, r.steps, r.metrics, r.lease) for r in body.results]
+    reports = [asktell.Report(r.trial_id, r.value, r.error, r.steps, r.metrics, r.lease) for r in body.results]
     with sessions() as session:
-        told = external.tell(session, job_id=job_id, reports=reports, registry=registry, settings=settings)
+        told = asktell.tell(session, job_id=job_id, reports=reports, registry=registry, settings=settings)
     return _json(TellResponse(**told))

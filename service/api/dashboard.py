@@ -1,6 +1,6 @@
 """The dashboard: HTML pages at ``/``, their bundled assets, and the read-only data they poll.
 
-Pages (plain HTML, CSS and JavaScript from ``service/static``; no CDN, no build step):
+Pages (plain HTML, CSS and JavaScript from ``service/api/static``; no CDN, no build step):
 
 - ``/``                   jobs table, filter by state, live update
 - ``/jobs/{id}``          learning curve, progress, spec, best parameters, iterations, cancel
@@ -20,10 +20,10 @@ from fastapi import APIRouter, Query
 from fastapi.responses import FileResponse
 from pydantic import BaseModel
 
-from service import dashboard_queries, store
-from service.api.deps import JobIdDep, SessionDep
+from service.storage import dashboard as dashboard_queries, store
+from service.api.dependencies import JobIdDep, SessionDep
 
-STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
+STATIC_DIR = Path(__file__).resolve().parent / "static"
 DEFAULT_CURVE_POINTS = 1000
 MAX_CURVE_POINTS = 20_000
 _NO_CACHE = {"Cache-Control": "no-cache"}
@@ -101,7 +101,7 @@ def compare_page() -> FileResponse:
 
 @router.get("/static/{path:path}", include_in_schema=False)
 def static_file(path: str) -> FileResponse:
-    """A bundled asset; nothing outside ``service/static`` is ever served."""
+    """A bundled asset; nothing outside ``service/api/static`` is ever served."""
     target = (STATIC_DIR / path).resolve()
     if not target.is_relative_to(STATIC_DIR) or not target.is_file():
         raise store.NotFound(f"no asset {path!r}")

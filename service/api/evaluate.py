@@ -10,14 +10,14 @@ import numpy as np
 from fastapi import APIRouter, Request
 
 import optimizers
-from service import store
-from service.api.deps import RegistryDep, SettingsDep, WriteAccess
-from service.evaluation import EvaluationTask, evaluate_task
-from service.objectives import ObjectiveRegistry
-from service.pool import SerialPool
-from service.schemas import EvaluateRequest, EvaluateResponse, ScenarioPublic
+from service.storage import store
+from service.api.dependencies import RegistryDep, SettingsDep, WriteAccess
+from service.engine.tasks import EvaluationTask, evaluate_task
+from service.spec.registry import ObjectiveRegistry
+from service.pools import SerialPool
+from service.api.schemas import EvaluateRequest, EvaluateResponse, ScenarioPublic
 from service.spec import SEED_MAX, JobSpec, SpecError, build_objective, build_optimizer
-from service.store import finite_or_none, jsonable
+from common.jsonable import finite_or_none, jsonable
 from simulators.objective import mean_value
 from simulators.rollout import evaluate
 from simulators.trajectory_sources import score_mean_policy, trajectory_source

@@ -3,8 +3,8 @@
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 
-from service.db import current_revision
-from service.schemas import Health
+from service.storage.db import current_revision
+from service.api.schemas import Health
 
 router = APIRouter(tags=["health"])
 

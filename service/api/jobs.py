@@ -6,10 +6,10 @@ from typing import Literal
 
 from fastapi import APIRouter, Query, Response
 
-from service import store
-from service.api.deps import JobIdDep, RegistryDep, SessionDep, SettingsDep, WriteAccess
-from service.models import JOB_STATES
-from service.schemas import (Best, EvaluationPublic, IterationPublic, JobPublic, Page, best_public,
+from service.storage import store
+from service.api.dependencies import JobIdDep, RegistryDep, SessionDep, SettingsDep, WriteAccess
+from service.storage.models import JOB_STATES
+from service.api.schemas import (Best, EvaluationPublic, IterationPublic, JobPublic, Page, best_public,
                              evaluation_public, iteration_public, job_public)
 from service.spec import JobSpec, build
 

@@ -4,7 +4,7 @@ from typing import Any
 
 from fastapi import APIRouter
 
-from service.api.deps import RegistryDep
+from service.api.dependencies import RegistryDep
 
 router = APIRouter(prefix="/v1/objectives", tags=["objectives"])
 

@@ -18,11 +18,11 @@ from typing import Any
 from fastapi import APIRouter, HTTPException, Query, Request
 from pydantic import BaseModel
 
-from service import store
-from service.objectives import ObjectiveRegistry
-from service.api.deps import JobIdDep, RegistryDep, SessionDep
-from service.pool import SerialPool
-from service.schemas import best_public
+from service.storage import store
+from service.spec.registry import ObjectiveRegistry
+from service.api.dependencies import JobIdDep, RegistryDep, SessionDep
+from service.pools import SerialPool
+from service.api.schemas import best_public
 from service.spec import SEED_MAX, ObjectiveSpec, SpecError, build_objective
 from simulators.flight_log import record_flight
 from simulators.hover_objective import HelicopterHover

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Query
 
-from service import store
-from service.api.deps import SessionDep, SettingsDep
-from service.schemas import Page, WorkerPublic, worker_public
+from service.storage import store
+from service.api.dependencies import SessionDep, SettingsDep
+from service.api.schemas import Page, WorkerPublic, worker_public
 
 router = APIRouter(prefix="/v1/workers", tags=["workers"])
 

@@ -22,9 +22,9 @@ from typing import Any, Awaitable, Callable
 from fastapi import HTTPException, Request
 from sqlalchemy import func, select
 
-from service.api.deps import require_write_access
+from service.api.dependencies import require_write_access
 from service.config import Settings
-from service.models import FINISHED_STATES, JobModel
+from service.storage.models import FINISHED_STATES, JobModel
 
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 # Open even with POLSEARCH_PROTECT_READS: liveness probes and the dashboard's static pages.

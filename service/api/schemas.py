@@ -7,7 +7,7 @@ from typing import Any, Generic, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from service.models import EvaluationModel, IterationModel, JobModel, RunnerModel
+from service.storage.models import EvaluationModel, IterationModel, JobModel, RunnerModel
 from service.spec import ObjectiveSpec
 
 T = TypeVar("T")

@@ -1,9 +1,13 @@
-"""Choose a worker pool by backend name: ``local`` (processes on this machine) or ``ray`` (Ray actors)."""
+"""Worker pools (``base``: the interface; ``local``: processes; ``ray``: Ray actors) and choosing one by backend name."""
 
 from __future__ import annotations
 
 from service.config import Settings
-from service.pool import LocalPool, WorkerPool
+from service.pools.base import DispatchingPool, SerialPool, TaskOutcome, WorkerPool
+from service.pools.local import LocalPool
+
+__all__ = ["BACKENDS", "DispatchingPool", "LocalPool", "SerialPool", "TaskOutcome", "WorkerPool", "make_pool",
+           "service_pool"]
 
 BACKENDS = ("local", "ray")
 
@@ -27,7 +31,7 @@ def make_pool(backend: str, workers: int | None, *, timeout_s: float | None = No
                 raise ValueError(f"{name} needs backend 'ray', got backend {backend!r}")
         return LocalPool(workers, timeout_s=timeout_s)
     if backend == "ray":
-        from service.ray_pool import RayPool
+        from service.pools.ray import RayPool
         try:
             return RayPool(workers, timeout_s=timeout_s, address=ray_address, runtime_env=ray_runtime_env)
         except ImportError as exc:

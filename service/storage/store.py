@@ -8,17 +8,17 @@ Functions that change data commit their own transaction unless noted.
 from __future__ import annotations
 
 import datetime as dt
-import math
 from typing import Any, Sequence
 
+from common.jsonable import jsonable
 from sqlalchemy import ColumnElement, delete, func, insert, or_, select, update
 from sqlalchemy.orm import Session
 
-from service.models import (FINISHED_STATES, CheckpointModel, EvaluationModel, IterationModel, JobModel,
+from service.storage.models import (FINISHED_STATES, CheckpointModel, EvaluationModel, IterationModel, JobModel,
                             RunnerModel, utcnow)
 
 
-# Jobs of this objective are driven by the API's ask/tell (service.external), never by a runner.
+# Jobs of this objective are driven by the API's ask/tell (service.engine.asktell), never by a runner.
 EXTERNAL_OBJECTIVE = "external"
 
 
@@ -28,29 +28,6 @@ class NotFound(LookupError):
 
 class Conflict(RuntimeError):
     """The operation does not fit the job's current state."""
-
-
-def finite_or_none(value: Any) -> float | None:
-    """``value`` as a float, or None when it is missing or not finite (JSON and SQL have no NaN)."""
-    if value is None:
-        return None
-    value = float(value)
-    return value if math.isfinite(value) else None
-
-
-def jsonable(value: Any) -> Any:
-    """A copy of ``value`` that JSON columns accept on every database: non-finite floats become None."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {str(k): jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [jsonable(v) for v in value]
-    if hasattr(value, "tolist"):  # numpy scalars and arrays
-        return jsonable(value.tolist())
-    if value is None or isinstance(value, (bool, int, str)):
-        return value
-    return str(value)  # an objective's odd metric must not break the iteration's transaction
 
 
 # -- jobs ------------------------------------------------------------------------------
@@ -230,7 +207,7 @@ def _owned_job(session: Session, *, job_id: int, runner_id: str) -> JobModel | N
 def record_iteration(session: Session, *, job_id: int, runner_id: str, iteration: dict[str, Any],
                      evaluations: Sequence[dict[str, Any]], optimizer_state: Any, objective_state: dict[str, Any],
                      job_updates: dict[str, Any], keep_checkpoints: int, lease_s: float) -> bool:
-    """Write one iteration, its evaluations, the checkpoint and the job's counters in ONE transaction.
+    """A runner's iteration: :func:`write_iteration` and the renewed lease in ONE transaction; commits.
 
     Returns False (and writes nothing) when this runner no longer holds the job.
     """
@@ -238,23 +215,45 @@ def record_iteration(session: Session, *, job_id: int, runner_id: str, iteration
     if job is None:
         session.rollback()
         return False
+    write_iteration(session, job, iteration=iteration, evaluations=evaluations, optimizer_state=optimizer_state,
+                    objective_state=objective_state, job_updates=job_updates, keep_checkpoints=keep_checkpoints)
+    job.lease_expires_at = db_now(session) + dt.timedelta(seconds=lease_s)
+    session.commit()
+    return True
+
+
+def write_iteration(session: Session, job: JobModel, *, iteration: dict[str, Any],
+                    evaluations: Sequence[dict[str, Any]], optimizer_state: Any, objective_state: dict[str, Any],
+                    job_updates: dict[str, Any], keep_checkpoints: int, now: dt.datetime | None = None) -> None:
+    """Write one iteration of a job the caller has locked: its row, evaluation rows, checkpoint, job counters.
+
+    The only writer of iterations, evaluations and checkpoints: the runner
+    (through :func:`record_iteration`) and ask/tell (inside its locked
+    transaction) both call it. Keeps the newest ``keep_checkpoints``
+    checkpoints; does not commit.
+    """
+    now = now or utcnow()
     index = iteration["index"]
-    session.add(IterationModel(job_id=job_id, created_at=utcnow(), **jsonable(iteration)))
+    connection = session.connection()
+    connection.execute(insert(IterationModel.__table__), {"job_id": job.id, "created_at": now, **jsonable(iteration)})
     if evaluations:  # one multi-row INSERT, not an ORM object per row
-        session.execute(insert(EvaluationModel), [{"job_id": job_id, "iteration": index, **jsonable(row)}
-                                                  for row in evaluations])
-    session.add(CheckpointModel(job_id=job_id, iteration=index, optimizer_state=jsonable(optimizer_state),
-                                objective_state=jsonable(objective_state), created_at=utcnow()))
-    session.flush()
-    stale = session.scalars(select(CheckpointModel.id).where(CheckpointModel.job_id == job_id)
+        connection.execute(insert(EvaluationModel.__table__), [{"job_id": job.id, "iteration": index, **jsonable(row)}
+                                                               for row in evaluations])
+    connection.execute(insert(CheckpointModel.__table__), {
+        "job_id": job.id, "iteration": index, "optimizer_state": jsonable(optimizer_state),
+        "objective_state": jsonable(objective_state), "created_at": now})
+    stale = session.scalars(select(CheckpointModel.id).where(CheckpointModel.job_id == job.id)
                             .order_by(CheckpointModel.iteration.desc()).offset(keep_checkpoints)).all()
     if stale:
         session.execute(delete(CheckpointModel).where(CheckpointModel.id.in_(stale)))
     for key, value in jsonable(job_updates).items():
         setattr(job, key, value)
-    job.lease_expires_at = db_now(session) + dt.timedelta(seconds=lease_s)
-    session.commit()
-    return True
+
+
+def end_job(job: JobModel, state: str, *, error: str | None = None, stop_reason: dict[str, Any] | None = None) -> None:
+    """Mark a job the caller has locked as ended (succeeded, failed or cancelled); does not commit."""
+    job.state, job.error, job.stop_reason = state, error, jsonable(stop_reason)
+    job.finished_at, job.runner_id, job.lease_expires_at = utcnow(), None, None
 
 
 def finish_job(session: Session, *, job_id: int, runner_id: str, state: str, error: str | None = None,
@@ -264,8 +263,7 @@ def finish_job(session: Session, *, job_id: int, runner_id: str, state: str, err
     if job is None:
         session.rollback()
         return False
-    job.state, job.error, job.stop_reason = state, error, jsonable(stop_reason)
-    job.finished_at, job.runner_id, job.lease_expires_at = utcnow(), None, None
+    end_job(job, state, error=error, stop_reason=stop_reason)
     session.commit()
     return True
 

@@ -24,13 +24,13 @@ from __future__ import annotations
 import importlib
 import importlib.metadata
 import inspect
-import math
-import re
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
 
+from common.docstrings import parameter_docs, summary
+from common.jsonable import jsonable
 from optimizers import unknown_name_message
 from simulators.objective import Objective, ScenarioResult, to_result
 
@@ -44,11 +44,9 @@ BUILTIN: dict[str, tuple[str, dict[str, Any]]] = {
     "ellipsoid": (_BENCHMARK, {"function": "ellipsoid"}),
     "rosenbrock": (_BENCHMARK, {"function": "rosenbrock"}),
     "rastrigin": (_BENCHMARK, {"function": "rastrigin"}),
-    "external": ("service.external_objective:ExternalObjective", {}),
+    "external": ("service.spec.external:ExternalObjective", {}),
 }
 DIRECTIONS = ("maximize", "minimize")
-
-_PARAM_LINE = re.compile(r"^(\w+):\s*(.*)$")
 
 
 class ParameterError(ValueError):
@@ -176,11 +174,11 @@ class ObjectiveEntry:
                                "search_scale": None, "available": True, "error": None}
         try:
             factory = self.factory()
-            docs = _param_docs(factory)
-            out["summary"] = _summary(factory)
+            docs = parameter_docs(factory)
+            out["summary"] = summary(factory)
             out["search_scale"] = getattr(factory, "scale_description", None)
             out["parameters"] = [
-                {"name": n, "default": None if p.default is inspect.Parameter.empty else _jsonable(p.default),
+                {"name": n, "default": None if p.default is inspect.Parameter.empty else jsonable(p.default),
                  "required": p.default is inspect.Parameter.empty, "description": docs.get(n, "")}
                 for n, p in self.parameters().items()
             ]
@@ -188,41 +186,6 @@ class ObjectiveEntry:
             out["available"] = False
             out["error"] = f"{type(exc).__name__}: {exc}"
         return out
-
-
-def _summary(factory: Any) -> str:
-    doc = inspect.getdoc(factory) or ""
-    return doc.split("\n\n", 1)[0].replace("\n", " ").strip()
-
-
-def _param_docs(factory: Any) -> dict[str, str]:
-    """``name: text`` lines of the ``Parameters`` section of a factory's docstring."""
-    doc = inspect.getdoc(factory) or ""
-    if "Parameters\n" not in doc:
-        return {}
-    docs: dict[str, str] = {}
-    current = None
-    for line in doc.split("Parameters\n", 1)[1].split("\n\n", 1)[0].splitlines():
-        stripped = line.strip()
-        match = _PARAM_LINE.match(stripped)
-        if match:
-            current = match.group(1)
-            docs[current] = match.group(2).strip()
-        elif current and stripped and not stripped.startswith("---"):
-            docs[current] += " " + stripped
-    return docs
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, (tuple, list)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if value is None or isinstance(value, (bool, int, float, str, dict)):
-        return value
-    return repr(value)
 
 
 class ObjectiveRegistry:

@@ -14,8 +14,8 @@ import numpy as np
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from service import store
-from service.models import JOB_STATES, IterationModel, JobModel
+from service.storage import store
+from service.storage.models import JOB_STATES, IterationModel, JobModel
 
 # The learning-curve columns the dashboard plots, plus the running maximum of ``best``.
 CURVE_SERIES = ("best", "mean", "incumbent", "validation")
@@ -62,7 +62,7 @@ def learning_curve(session: Session, *, job_id: int, max_points: int) -> dict[st
     parallel lists ``index``, ``evaluations``, ``elapsed_s`` (cumulative wall time of
     the iterations) and ``value``, for the iterations where the value is known.
     Series: ``best``, ``mean``, ``incumbent``, ``validation`` and ``best_so_far``.
-    :class:`~service.store.NotFound` when there is no such job.
+    :class:`~service.storage.store.NotFound` when there is no such job.
     """
     store.get_job(session, job_id=job_id)
     columns = [IterationModel.index, IterationModel.evaluations, IterationModel.wall_s,

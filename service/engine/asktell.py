@@ -25,23 +25,24 @@ from __future__ import annotations
 
 import datetime as dt
 import functools
-import math
 import threading
 from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
-from sqlalchemy import Row, Update, and_, bindparam, delete, func, insert, or_, select, update
+from sqlalchemy import Row, Update, and_, bindparam, func, insert, or_, select, update
 from sqlalchemy.orm import Session
 
-from service import store
+from common.jsonable import jsonable
 from service.config import Settings
-from service.evaluation import scenario_summary, training_seeds
-from service.external_objective import ExternalObjective
-from service.models import (FINISHED_STATES, CheckpointModel, EvaluationModel, IterationModel, JobModel, TrialModel,
-                            utcnow)
-from service.objectives import Maximized, ObjectiveRegistry
+from service.engine.progress import IterationOutcome, JobProgress
+from service.engine.rows import evaluation_row, row_values
+from service.engine.seeds import training_seeds
 from service.spec import JobSpec, build_objective, build_optimizer
+from service.spec.external import ExternalObjective
+from service.spec.registry import Maximized, ObjectiveRegistry
+from service.storage import store
+from service.storage.models import FINISHED_STATES, JobModel, TrialModel, utcnow
 from simulators.objective import ScenarioResult
 
 OPEN_STATES = ("pending", "leased")
@@ -71,6 +72,7 @@ class _Built:
     optimizer: Any
     sign: float  # -1 when the objective minimizes: told values are negated for the optimizer
     population: np.ndarray | None = None  # what the optimizer's last ask returned, until it is told
+    incumbent: np.ndarray | None = None  # the optimizer's mean when it drew that population
 
     @property
     def pegasus(self) -> bool:
@@ -179,7 +181,7 @@ def _refuse_finished(session: Session, head: JobHead) -> None:
     """Conflict when the job has ended (a cancel request ends an external job at once)."""
     state = head.state
     if state not in FINISHED_STATES and head.cancel_requested:
-        _finish(session.get(JobModel, head.id), "cancelled")
+        store.end_job(session.get(JobModel, head.id), "cancelled")
         session.commit()
         state = "cancelled"
     if state in FINISHED_STATES:
@@ -259,7 +261,7 @@ def tell(session: Session, *, job_id: int, reports: Sequence[Report], registry: 
         records.append({"b_id": trial.id, "b_state": "failed" if failed else "done", "b_error": report.error,
                         "b_value": None if failed else float(report.value),
                         "b_steps": 0 if failed else int(report.steps),
-                        "b_metrics": {} if failed else store.jsonable(report.metrics or {}), "b_now": now})
+                        "b_metrics": {} if failed else jsonable(report.metrics or {}), "b_now": now})
     if records:
         connection.execute(_RECORD, records)
     # Every reported trial was open (leased); those of the current iteration close now.
@@ -343,15 +345,33 @@ def _build(session: Session, job: JobModel, registry: ObjectiveRegistry) -> _Bui
     return _Built(spec, objective, optimizer, -1.0 if isinstance(objective, Maximized) else 1.0)
 
 
+def _ask_population(built: _Built) -> np.ndarray:
+    """The optimizer's population, remembering the mean it was drawn around (the iteration's incumbent)."""
+    built.incumbent = built.optimizer.mean.copy()
+    built.population = built.optimizer.ask()
+    return built.population
+
+
+def _scores_incumbent_apart(built: _Built, X: np.ndarray) -> bool:
+    """Whether the population gets extra trials of the incumbent: a ``target`` needs its value, and no candidate is it."""
+    return built.spec.budget.target is not None and not any(np.array_equal(x, built.incumbent) for x in X)
+
+
 def _create_population(session: Session, job: JobModel, built: _Built, index: int, now: dt.datetime) -> _Built:
-    """Insert the trials of iteration ``index``: every candidate on every scenario seed; ``built``, asked."""
-    X = built.population = built.optimizer.ask()
+    """Insert the trials of iteration ``index``: every candidate on every scenario seed; ``built``, asked.
+
+    With a budget ``target`` and a population that does not hold the
+    incumbent, the incumbent follows as one more candidate (``index`` = the
+    population size), so that the target is judged as the runner judges it.
+    """
+    X = _ask_population(built)
+    candidates = list(X) + ([built.incumbent] if _scores_incumbent_apart(built, X) else [])
     seeds = built.seeds(index)
     session.connection().execute(insert(_TRIALS), [
         {"job_id": job.id, "iteration": index, "index": i, "scenario": k, "seed": seed,
          "params": [float(v) for v in x], "state": "pending", "leases": 0, "steps": 0, "metrics": {},
          "created_at": now}
-        for i, x in enumerate(X) for k, seed in enumerate(seeds)])
+        for i, x in enumerate(candidates) for k, seed in enumerate(seeds)])
     if job.started_at is None:
         job.started_at = now
     return built
@@ -359,100 +379,56 @@ def _create_population(session: Session, job: JobModel, built: _Built, index: in
 
 def _complete_population(session: Session, job: JobModel, built: _Built, index: int, settings: Settings,
                          now: dt.datetime) -> None:
-    """Tell the optimizer the population's values and write iteration, evaluations, checkpoint, counters."""
-    connection = session.connection()
-    trials = connection.execute(_POPULATION, {"b_job": job.id, "b_iteration": index}).all()
-    X = built.population if built.population is not None else built.optimizer.ask()
-    stored = np.array([t.params for t in trials if t.scenario == 0], dtype=float)
+    """Tell the optimizer the population's values, then count, write and judge the iteration as the runner does."""
+    trials = session.connection().execute(_POPULATION, {"b_job": job.id, "b_iteration": index}).all()
+    X = built.population if built.population is not None else _ask_population(built)
+    n = len(X)
+    stored = np.array([t.params for t in trials if t.scenario == 0 and t.index < n], dtype=float)
     if stored.shape != X.shape or not np.allclose(stored, X, rtol=0, atol=_SAME_POPULATION_ATOL):
         raise RuntimeError(f"job {job.id}: the optimizer restored from its checkpoint proposes another population "
                            f"than the trials of iteration {index}")
     rows = [_evaluation_row(i, x, [t for t in trials if t.index == i], built.sign) for i, x in enumerate(X)]
-    values = np.array([math.nan if r["value"] is None else r["value"] for r in rows], dtype=float)
-    built.optimizer.tell(X, values)
+    if _scores_incumbent_apart(built, X):
+        incumbent = _evaluation_row(n, built.incumbent, [t for t in trials if t.index == n], built.sign)["value"]
+    else:  # the population holds the incumbent itself (fd's centre point), or no target asks for it
+        incumbent = next((r["value"] for r, x in zip(rows, X) if np.array_equal(x, built.incumbent)), None)
+    metadata = built.objective.metadata()
+    built.optimizer.tell(X, row_values(rows))
 
-    wall_s = max(0.0, (now - min(t.created_at for t in trials)).total_seconds())
-    finite = values[np.isfinite(values)]
-    failed = sum(r["status"] == "failed" for r in rows)
-    stats: dict[str, Any] = {"popsize": len(rows), "failed": failed, "trials": len(trials),
-                             "reissued": sum(max(0, t.leases - 1) for t in trials)}
+    stats: dict[str, Any] = {"popsize": n, "failed": sum(r["status"] == "failed" for r in rows),
+                             "trials": len(trials), "reissued": sum(max(0, t.leases - 1) for t in trials)}
     stats.update(dict(getattr(built.optimizer, "stats", None) or {}))
-    job.iterations, job.evaluations = index + 1, job.evaluations + len(rows)
-    job.failed_evaluations += failed
-    job.timesteps += sum(int(r["steps"]) for r in rows if r["status"] == "ok")
-    job.elapsed_s += wall_s
-    params, value = built.optimizer.best
-    if params is not None and math.isfinite(value) and (job.best_value is None or value > job.best_value):
-        job.best_params, job.best_value, job.best_iteration = [float(v) for v in params], float(value), index
-        job.best_metadata = store.jsonable(built.objective.metadata())
-    connection.execute(insert(IterationModel.__table__), {
-        "job_id": job.id, "index": index, "evaluations": job.evaluations, "timesteps": job.timesteps,
-        "best": float(finite.max()) if finite.size else None, "mean": float(finite.mean()) if finite.size else None,
-        "std": float(finite.std()) if finite.size else None, "incumbent": None, "validation": None,
-        "wall_s": wall_s, "stats": store.jsonable(stats), "created_at": now})
-    connection.execute(insert(EvaluationModel.__table__), [{"job_id": job.id, "iteration": index,
-                                                            **store.jsonable(r)} for r in rows])
-    connection.execute(insert(CheckpointModel.__table__), {
-        "job_id": job.id, "iteration": index, "optimizer_state": store.jsonable(built.optimizer.state_dict()),
-        "objective_state": store.jsonable(built.objective.state_dict()), "created_at": now})
-    stale = session.scalars(select(CheckpointModel.id).where(CheckpointModel.job_id == job.id)
-                            .order_by(CheckpointModel.iteration.desc()).offset(settings.keep_checkpoints)).all()
-    if stale:
-        session.execute(delete(CheckpointModel).where(CheckpointModel.id.in_(stale)))
-    error = settings.failure_error(job.failed_evaluations, job.evaluations,
-                                   next((r["error"] for r in reversed(rows) if r["error"]), None), "candidates")
-    reason = None if error else _stop_reason(built, job, settings)
-    if error:
-        _finish(job, "failed", error=error)
-    elif reason:
-        _finish(job, "succeeded", stop_reason=reason)
+    outcome = IterationOutcome(rows, stats, incumbent=incumbent, metadata=metadata)
+    progress = JobProgress.of(job)
+    wall_s = max(0.0, (now - min(t.created_at for t in trials)).total_seconds())
+    iteration, updates = progress.record(index, outcome, wall_s)
+    store.write_iteration(session, job, iteration=iteration, evaluations=rows,
+                          optimizer_state=built.optimizer.state_dict(), objective_state=built.objective.state_dict(),
+                          job_updates=updates, keep_checkpoints=settings.keep_checkpoints, now=now)
+    progress.apply(updates, outcome)
+    end = progress.verdict(built.spec.budget, built.optimizer, settings)
+    if end is not None:
+        store.end_job(job, end.state, error=end.error, stop_reason=end.stop_reason)
 
 
 def _evaluation_row(index: int, x: np.ndarray, trials: list[Row], sign: float) -> dict[str, Any]:
     """The evaluation row of one candidate from its told trials (failed if any trial failed)."""
-    row: dict[str, Any] = {"index": index, "params": [float(v) for v in x], "value": None, "returns": [],
-                           "steps": 0, "metrics": {}, "status": "failed", "error": None,
-                           "wall_s": sum(_trial_wall_s(t) for t in trials)}
+    wall_s = sum(_trial_wall_s(t) for t in trials)
     failed = [t for t in trials if t.state == "failed"]
     if failed:
-        row["error"] = "; ".join(f"trial {t.id}" + (f" (seed {t.seed})" if t.seed is not None else "") +
-                                 f": {t.error}" for t in failed)
-        return row
+        error = "; ".join(f"trial {t.id}" + (f" (seed {t.seed})" if t.seed is not None else "") + f": {t.error}"
+                          for t in failed)
+        return evaluation_row(index, x, None, seeds=[t.seed for t in trials], wall_s=wall_s, error=error)
     results = []
     for t in trials:
         metrics = dict(t.metrics or {})
         if sign < 0:
             metrics["objective_value"] = t.value
         results.append(ScenarioResult(sign * float(t.value), int(t.steps), metrics))
-    summary = scenario_summary(results)
-    row.update(value=float(np.mean([r.value for r in results])), returns=summary["returns"],
-               steps=summary["steps"], metrics=summary["metrics"], status="ok")
-    return row
+    return evaluation_row(index, x, results, seeds=[t.seed for t in trials], wall_s=wall_s)
 
 
 def _trial_wall_s(trial: Row) -> float:
     if trial.leased_at is None or trial.told_at is None:
         return 0.0
     return max(0.0, (trial.told_at - trial.leased_at).total_seconds())
-
-
-def _stop_reason(built: _Built, job: JobModel, settings: Settings) -> dict[str, Any] | None:
-    """Which budget limit the job reached (``target``: against the best told value), else None."""
-    budget, reached = built.spec.budget, {}
-    for key, done in (("max_evaluations", job.evaluations), ("max_iterations", job.iterations),
-                      ("max_timesteps", job.timesteps), ("max_seconds", job.elapsed_s)):
-        limit = getattr(budget, key)
-        if limit is not None and done >= limit:
-            reached[key] = limit
-    if budget.target is not None and job.best_value is not None and job.best_value >= budget.target:
-        reached["target"] = budget.target
-    if job.evaluations >= settings.max_evaluations:
-        reached["stored_evaluations_cap"] = settings.max_evaluations
-    if not reached:
-        reached.update({f"optimizer:{k}": v for k, v in built.optimizer.stop_reasons().items()})
-    return store.jsonable(reached) or None
-
-
-def _finish(job: JobModel, state: str, *, error: str | None = None,
-            stop_reason: dict[str, Any] | None = None) -> None:
-    job.state, job.error, job.stop_reason, job.finished_at = state, error, stop_reason, utcnow()

@@ -2,7 +2,7 @@
 
 The service never evaluates it: ``POST /v1/jobs/{id}/ask`` hands candidates
 out and ``POST /v1/jobs/{id}/tell`` takes their values back (see
-:mod:`service.external`). This object only declares the search space, so that
+:mod:`service.engine.asktell`). This object only declares the search space, so that
 the job spec is validated and the optimizer built like any other.
 """
 

@@ -12,7 +12,7 @@ from typing import Any
 
 import httpx
 
-from service.client import Client, ClientError, ServerUnreachable, error_message
+from service.cli.client import Client, ClientError, ServerUnreachable, error_message
 
 CURVE_SERIES = (("best", "best of population", "-"), ("mean", "population mean", "-"),
                 ("incumbent", "incumbent", "-"), ("validation", "validation (held out)", "-"),
@@ -30,10 +30,10 @@ def plot_job(client_or_url: Client | str, job_id: int | str, out: str | Path,
              replay_seed: int | None = None) -> Path:
     """Save job ``job_id``'s learning curve, or with ``replay_seed`` its hover flight on that scenario, to ``out``.
 
-    ``client_or_url`` is a :class:`service.client.Client` or the server's base URL.
+    ``client_or_url`` is a :class:`service.cli.client.Client` or the server's base URL.
     The file type follows the extension of ``out`` (``.png``, ``.pdf``, ``.svg``, ...).
     Raises :class:`PlotError` (no matplotlib, unknown file type) and
-    :class:`~service.client.ClientError` (the server's answer, e.g. 404 or 409).
+    :class:`~service.cli.client.ClientError` (the server's answer, e.g. 404 or 409).
     """
     out = Path(out)
     _check_file_type(out)

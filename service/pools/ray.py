@@ -1,4 +1,4 @@
-"""A worker pool of Ray actors: the same outcomes as :class:`service.pool.LocalPool`, on a cluster.
+"""A worker pool of Ray actors: the same outcomes as :class:`service.pools.LocalPool`, on a cluster.
 
 :class:`RayPool` keeps one long-lived Ray actor per worker (by default one
 per CPU of the cluster). Each actor is a Python process that runs one task at
@@ -14,7 +14,7 @@ killer, a lost node) gives ``"worker process died (...)"`` and is replaced.
 ``map`` never raises because of a task.
 
 Tasks and their results travel as the same pickles as in the local pool and
-run through the same function (``service._pool_worker.run_task``), so for the
+run through the same function (``service.pools.worker.run_task``), so for the
 same tasks both pools return the same values, bit for bit, as long as the
 worker processes import the same code and numerical libraries (see below).
 
@@ -24,7 +24,7 @@ when a pool is created.
 Getting objectives and plugins to the workers
 ---------------------------------------------
 A task is pickled by reference: an actor unpickles ``evaluate_task`` and the
-objective object by importing their modules (``service.evaluation``,
+objective object by importing their modules (``service.engine.tasks``,
 ``simulators.hover_objective``, a plugin module named in
 ``POLSEARCH_PLUGINS``, ...). Every module a task needs must therefore be
 importable inside each Ray worker process, on every node:
@@ -81,8 +81,8 @@ import time
 from collections import deque
 from typing import Any, Callable, Iterable
 
-from service import _pool_worker
-from service.pool import DispatchingPool, TaskOutcome, _failed, _PoolClosed, _positive_seconds
+from service.pools import worker as pool_worker
+from service.pools.base import DispatchingPool, PoolClosed, TaskOutcome, failed_outcome, positive_seconds
 
 __all__ = ["RayPool", "RAY_MISSING"]
 
@@ -116,7 +116,7 @@ class _Executor:
 
     def run(self, payload: bytes) -> bytes:
         """One pickled ``(fn, item)`` -> pickled ``(ok, value, error, wall_s)``, as in a local worker."""
-        return _pool_worker.run_task(payload)
+        return pool_worker.run_task(payload)
 
 
 class _Slot:
@@ -138,7 +138,7 @@ class _Slot:
 class RayPool(DispatchingPool):
     """``workers`` Ray actors, each a long-lived process running one task at a time.
 
-    Same interface and outcomes as :class:`~service.pool.LocalPool` (see the
+    Same interface and outcomes as :class:`~service.pools.LocalPool` (see the
     module docstring for the cluster set-up). Before each batch every actor is
     pinged, so one that died while idle is replaced without costing a task.
     A replacement that cannot be placed (the cluster lost the node's CPUs)
@@ -179,8 +179,8 @@ class RayPool(DispatchingPool):
                  runtime_env: dict | None = None, start_timeout_s: float = 120.0) -> None:
         if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
             raise ValueError(f"workers must be a positive integer or None, got {workers!r}")
-        self._timeout_s = _positive_seconds("timeout_s", timeout_s, allow_none=True)
-        self._start_timeout_s = _positive_seconds("start_timeout_s", start_timeout_s, allow_none=False)
+        self._timeout_s = positive_seconds("timeout_s", timeout_s, allow_none=True)
+        self._start_timeout_s = positive_seconds("start_timeout_s", start_timeout_s, allow_none=False)
         if isinstance(cpus_per_worker, bool) or not isinstance(cpus_per_worker, (int, float)) \
                 or not math.isfinite(cpus_per_worker) or cpus_per_worker <= 0 \
                 or (cpus_per_worker > 1 and not float(cpus_per_worker).is_integer()):
@@ -275,7 +275,7 @@ class RayPool(DispatchingPool):
                 try:
                     payload = pickle.dumps((fn, items[index]))
                 except Exception as exc:  # noqa: BLE001 - an unpicklable task is its own failure
-                    outcomes[index] = _failed(f"task could not be pickled: {_pool_worker.describe_exception(exc)}")
+                    outcomes[index] = failed_outcome(f"task could not be pickled: {pool_worker.describe_exception(exc)}")
                     continue
                 slot.ref, slot.task, slot.since = slot.handle.run.remote(payload), index, time.perf_counter()
 
@@ -290,7 +290,7 @@ class RayPool(DispatchingPool):
         if ready and len(refs) > 1:  # take every answer that is in, not one per wait
             ready, _ = self._ray.wait(refs, num_returns=len(refs), timeout=0)
         if self._closed:
-            raise _PoolClosed
+            raise PoolClosed
         for ref in ready:
             self._answer(waiting[ref], outcomes)
         now = time.perf_counter()
@@ -299,7 +299,7 @@ class RayPool(DispatchingPool):
             if slot.ref is None or limit is None or now - slot.since < limit:
                 continue
             if slot.task is not None:
-                outcomes[slot.task] = _failed(f"timed out after {self._timeout_s:g} s", now - slot.since, slot.pid)
+                outcomes[slot.task] = failed_outcome(f"timed out after {self._timeout_s:g} s", now - slot.since, slot.pid)
             elif slot.fresh and any(not other.fresh for other in self._slots):
                 # Most likely waiting for a CPU the cluster lost: the others go on, it starts when one frees.
                 slot.since = now
@@ -317,7 +317,7 @@ class RayPool(DispatchingPool):
         except ray.exceptions.RayError as exc:
             message = _death_message(exc)
             if slot.task is not None:
-                outcomes[slot.task] = _failed(message, time.perf_counter() - slot.since, slot.pid)
+                outcomes[slot.task] = failed_outcome(message, time.perf_counter() - slot.since, slot.pid)
             elif slot.fresh:
                 self._count_start_failure(message)
             self._replace(index)
@@ -331,7 +331,7 @@ class RayPool(DispatchingPool):
             ok, value, error, wall_s = pickle.loads(answer)
             outcome = TaskOutcome(ok, value, error, wall_s, slot.pid)
         except Exception as exc:  # noqa: BLE001 - e.g. the value's class is unknown here
-            outcome = _failed(f"result could not be unpickled: {_pool_worker.describe_exception(exc)}",
+            outcome = failed_outcome(f"result could not be unpickled: {pool_worker.describe_exception(exc)}",
                               time.perf_counter() - slot.since, slot.pid)
         outcomes[slot.task] = outcome
         slot.ref = slot.task = None
@@ -345,7 +345,7 @@ class RayPool(DispatchingPool):
         """Kill the actor in slot ``index`` and start a fresh one there."""
         with self._slots_lock:
             if self._closed:
-                raise _PoolClosed
+                raise PoolClosed
             self._kill(self._slots[index].handle)
             self._slots[index] = self._new_slot()
 
@@ -374,7 +374,7 @@ class RayPool(DispatchingPool):
             if slot.task is not None:
                 try:
                     self._replace(index)
-                except _PoolClosed:
+                except PoolClosed:
                     return
 
     def _await_ready(self) -> None:

@@ -1,24 +1,7 @@
-"""Worker pools: run picklable tasks and turn every failure into a :class:`TaskOutcome`.
-
-``pool.map(fn, items)`` calls ``fn(item)`` for every item and returns one
-:class:`TaskOutcome` per item, in the order of ``items``. A task that raises,
-times out or kills its worker process yields a failed outcome; ``map`` never
-raises because of a task. The pool does not look at the values: a task that
-returns NaN is ``ok`` here, and deciding what a NaN return means is the
-caller's business (the job runner's).
-
-Backends share the :class:`WorkerPool` interface:
-
-- :class:`LocalPool`: worker processes on this machine, kept alive between
-  calls so that objectives can cache environments per process;
-- :class:`SerialPool`: the same calls in the calling process (tests, debugging).
-"""
+"""The local pool: worker processes on this machine, kept alive between calls."""
 
 from __future__ import annotations
 
-import abc
-import functools
-import math
 import multiprocessing
 import os
 import pickle
@@ -27,13 +10,11 @@ import threading
 import time
 import weakref
 from collections import deque
-from dataclasses import dataclass
 from multiprocessing.connection import wait
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Sequence
 
-from service import _pool_worker
-
-__all__ = ["TaskOutcome", "WorkerPool", "LocalPool", "SerialPool"]
+from service.pools import worker as pool_worker
+from service.pools.base import DispatchingPool, PoolClosed, TaskOutcome, failed_outcome, positive_seconds
 
 # A restarted worker that dies before it is ready this many times in a row
 # means the workers cannot start at all: map raises instead of looping.
@@ -42,188 +23,12 @@ _MAX_START_FAILURES = 3
 _STOP_GRACE_S = 1.0
 
 
-@dataclass(frozen=True)
-class TaskOutcome:
-    """What became of one task.
-
-    Attributes:
-        ok: True when the function returned.
-        value: the function's return value (None when not ok).
-        error: None when ok; otherwise one line: ``"Type: message (at file:line
-            in function)"`` for an exception, ``"timed out after X s"``, or
-            ``"worker process died (signal SIGSEGV)"`` / ``"(exit code N)"``.
-        wall_s: seconds the task ran (in the worker; measured by the pool for
-            timeouts and deaths).
-        pid: process id of the worker that ran it (None if it never reached one).
-    """
-
-    ok: bool
-    value: Any
-    error: str | None
-    wall_s: float
-    pid: int | None
-
-
-def _failed(error: str, wall_s: float = 0.0, pid: int | None = None) -> TaskOutcome:
-    return TaskOutcome(ok=False, value=None, error=error, wall_s=wall_s, pid=pid)
-
-
-class WorkerPool(abc.ABC):
-    """A set of workers that evaluates picklable tasks.
-
-    ``map`` is called by the job runner once per batch (one optimizer
-    iteration); it blocks until every task has an outcome. ``close`` ends the
-    workers; a closed pool refuses ``map`` with RuntimeError. Pools are
-    context managers that close on exit.
-    """
-
-    @property
-    @abc.abstractmethod
-    def size(self) -> int:
-        """Number of tasks the pool runs at the same time."""
-
-    @abc.abstractmethod
-    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[TaskOutcome]:
-        """``fn(item)`` for every item; outcomes in the order of ``items``.
-
-        ``fn`` must be a module-level function (picklable by reference) and
-        every item picklable.
-        """
-
-    @abc.abstractmethod
-    def close(self) -> None:
-        """End the workers, killing any that are still busy; calling it again does nothing."""
-
-    def starmap(self, fn: Callable[..., Any], items: Iterable[Sequence[Any]]) -> list[TaskOutcome]:
-        """``fn(*args)`` for every tuple ``args`` in ``items``, e.g. ``(objective, theta, seeds)``."""
-        return self.map(functools.partial(_pool_worker.call_with_args, fn), items)
-
-    def __enter__(self) -> WorkerPool:
-        return self
-
-    def __exit__(self, *exc_info: object) -> None:
-        self.close()
-
-
-class SerialPool(WorkerPool):
-    """Runs each task in the calling process, one after another.
-
-    Same outcomes as :class:`LocalPool` for returns and exceptions; there is
-    no timeout and nothing protects the caller from a task that crashes the
-    process. Meant for tests and debugging (``polsearch run``).
-    """
-
-    def __init__(self) -> None:
-        self._closed = False
-
-    @property
-    def size(self) -> int:
-        return 1
-
-    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[TaskOutcome]:
-        if self._closed:
-            raise RuntimeError("pool is closed")
-        return [self._run(fn, item) for item in items]
-
-    @staticmethod
-    def _run(fn: Callable[[Any], Any], item: Any) -> TaskOutcome:
-        start = time.perf_counter()
-        try:
-            value = fn(item)
-        except Exception as exc:  # noqa: BLE001 - a task's exception is its outcome
-            return _failed(_pool_worker.describe_exception(exc), time.perf_counter() - start, os.getpid())
-        return TaskOutcome(True, value, None, time.perf_counter() - start, os.getpid())
-
-    def close(self) -> None:
-        self._closed = True
-
-
-class DispatchingPool(WorkerPool):
-    """The batch loop shared by the pools that hand one task at a time to each of their slots.
-
-    ``map`` revives dead slots, then alternates ``_dispatch`` (queued tasks to
-    free slots) and ``_collect`` (answers, deaths, timeouts) until every task
-    has an outcome; ``close`` kills busy slots when a map runs in another
-    thread, then shuts the pool down. Subclasses set ``_map_lock``,
-    ``_slots_lock`` and ``_closed`` and implement the slot operations.
-    """
-
-    _map_lock: threading.Lock
-    _slots_lock: threading.Lock
-    _closed: bool
-
-    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[TaskOutcome]:
-        items = list(items)
-        with self._map_lock:
-            if self._closed:
-                raise RuntimeError("pool is closed")
-            outcomes: list[TaskOutcome | None] = [None] * len(items)
-            queue = deque(range(len(items)))
-            try:
-                self._revive()
-                while queue or self._busy():
-                    self._dispatch(fn, items, queue, outcomes)
-                    self._collect(outcomes)
-            except _PoolClosed:
-                pass
-            finally:
-                self._after_map()
-            return [o if o is not None else _failed("pool was closed") for o in outcomes]
-
-    def close(self) -> None:
-        with self._slots_lock:
-            if self._closed:
-                return
-            self._closed = True
-        if not self._map_lock.acquire(blocking=False):
-            # A map runs in another thread: its tasks fail as their slots die, then it returns.
-            self._kill_all()
-            self._map_lock.acquire()
-        try:
-            self._shut_down()
-        finally:
-            self._map_lock.release()
-
-    @abc.abstractmethod
-    def _revive(self) -> None:
-        """Replace the slots that died while idle, before a batch."""
-
-    @abc.abstractmethod
-    def _busy(self) -> bool:
-        """Whether a slot still runs a task of this batch."""
-
-    @abc.abstractmethod
-    def _dispatch(self, fn: Callable[[Any], Any], items: list[Any], queue: deque[int],
-                  outcomes: list[TaskOutcome | None]) -> None:
-        """Hand queued tasks to free slots (a task that cannot be sent gets its failed outcome)."""
-
-    @abc.abstractmethod
-    def _collect(self, outcomes: list[TaskOutcome | None]) -> None:
-        """Wait for the next answers, deaths or timeouts and record their outcomes."""
-
-    @abc.abstractmethod
-    def _after_map(self) -> None:
-        """Leave no task running after the batch (an interruption replaces busy slots)."""
-
-    @abc.abstractmethod
-    def _kill_all(self) -> None:
-        """Kill every slot at once (``close`` during a map in another thread)."""
-
-    @abc.abstractmethod
-    def _shut_down(self) -> None:
-        """End every slot and release what the pool holds; ``close`` calls it once."""
-
-
-class _PoolClosed(Exception):
-    """Raised inside a DispatchingPool's map when close() was called from another thread."""
-
-
 class _Worker:
     """One worker process, the parent's end of its pipe and what it is doing."""
 
     def __init__(self, ctx: Any, slot: int, preload: Sequence[str]) -> None:
         self.conn, child_conn = ctx.Pipe(duplex=True)
-        self.process = ctx.Process(target=_pool_worker.worker_main, args=(child_conn, tuple(preload)),
+        self.process = ctx.Process(target=pool_worker.worker_main, args=(child_conn, tuple(preload)),
                                    name=f"polsearch-pool-{slot}", daemon=True)
         self.process.start()
         child_conn.close()
@@ -301,8 +106,8 @@ class LocalPool(DispatchingPool):
             workers = os.cpu_count() or 1
         if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
             raise ValueError(f"workers must be a positive integer or None, got {workers!r}")
-        self._timeout_s = _positive_seconds("timeout_s", timeout_s, allow_none=True)
-        self._start_timeout_s = _positive_seconds("start_timeout_s", start_timeout_s, allow_none=False)
+        self._timeout_s = positive_seconds("timeout_s", timeout_s, allow_none=True)
+        self._start_timeout_s = positive_seconds("start_timeout_s", start_timeout_s, allow_none=False)
         if isinstance(preload, str) or not all(isinstance(name, str) for name in preload):
             raise ValueError(f"preload must be a sequence of module names, got {preload!r}")
         self._preload = tuple(preload)
@@ -356,8 +161,8 @@ class LocalPool(DispatchingPool):
                 try:
                     payload = pickle.dumps((fn, items[index]))
                 except Exception as exc:  # noqa: BLE001 - an unpicklable task is its own failure
-                    outcomes[index] = _failed(
-                        f"task could not be pickled: {_pool_worker.describe_exception(exc)}")
+                    outcomes[index] = failed_outcome(
+                        f"task could not be pickled: {pool_worker.describe_exception(exc)}")
                     continue
                 try:
                     worker.conn.send_bytes(payload)
@@ -385,7 +190,7 @@ class LocalPool(DispatchingPool):
             limit = self._limit(worker)
             if limit is not None and now - worker.since >= limit:
                 if worker.task is not None:
-                    outcomes[worker.task] = _failed(f"timed out after {self._timeout_s:g} s",
+                    outcomes[worker.task] = failed_outcome(f"timed out after {self._timeout_s:g} s",
                                                     now - worker.since, worker.pid)
                 else:
                     self._count_start_failure(f"worker did not start within {self._start_timeout_s:g} s")
@@ -407,17 +212,17 @@ class LocalPool(DispatchingPool):
             ok, value, error, wall_s = pickle.loads(message)
             outcome = TaskOutcome(ok, value, error, wall_s, worker.pid)
         except Exception as exc:  # noqa: BLE001 - e.g. the value's class is unknown here
-            outcome = _failed(f"result could not be unpickled: {_pool_worker.describe_exception(exc)}",
+            outcome = failed_outcome(f"result could not be unpickled: {pool_worker.describe_exception(exc)}",
                               time.perf_counter() - worker.since, worker.pid)
         outcomes[worker.task] = outcome
         worker.task = None
 
     def _on_death(self, slot: int, worker: _Worker, outcomes: list[TaskOutcome | None]) -> None:
         if self._closed:
-            raise _PoolClosed
+            raise PoolClosed
         message = worker.death_message()
         if worker.task is not None:
-            outcomes[worker.task] = _failed(message, time.perf_counter() - worker.since, worker.pid)
+            outcomes[worker.task] = failed_outcome(message, time.perf_counter() - worker.since, worker.pid)
         elif not worker.ready:
             self._count_start_failure(message)
         self._restart(slot)
@@ -431,7 +236,7 @@ class LocalPool(DispatchingPool):
         """Replace the worker in ``slot`` by a fresh process (not yet ready)."""
         with self._slots_lock:
             if self._closed:
-                raise _PoolClosed
+                raise PoolClosed
             self._workers[slot].release()
             self._workers[slot] = _Worker(self._ctx, slot, self._preload)
             return self._workers[slot]
@@ -455,7 +260,7 @@ class LocalPool(DispatchingPool):
             if worker.task is not None:
                 try:
                     self._restart(slot)
-                except _PoolClosed:
+                except PoolClosed:
                     self._finalizer()
                     return
 
@@ -487,7 +292,7 @@ class LocalPool(DispatchingPool):
         for worker in self._workers:
             if worker.ready and worker.task is None:
                 try:
-                    worker.conn.send_bytes(_pool_worker.STOP)
+                    worker.conn.send_bytes(pool_worker.STOP)
                     asked.append(worker)
                 except OSError:
                     pass
@@ -496,10 +301,3 @@ class LocalPool(DispatchingPool):
             worker.process.join(timeout=max(0.0, deadline - time.perf_counter()))
 
 
-def _positive_seconds(name: str, value: float | None, *, allow_none: bool) -> float | None:
-    if value is None and allow_none:
-        return None
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        allowed = "a positive number of seconds or None" if allow_none else "a positive number of seconds"
-        raise ValueError(f"{name} must be {allowed}, got {value!r}")
-    return float(value)

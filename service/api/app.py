@@ -1,4 +1,4 @@
-"""The FastAPI application: routers, error handlers and the state they share.
+"""The FastAPI application: one router per resource, error handlers and the state they share.
 
 Error contract: bad input is a 422 whose ``detail`` is a list of
 ``{loc, msg, type}`` naming the field (the same shape FastAPI uses for
@@ -8,7 +8,6 @@ the job's state a 409. None of them changes stored data.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 from fastapi import Depends, FastAPI, Request
@@ -16,31 +15,20 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from sqlalchemy import Engine
 
-from service.api import router
+from common.jsonable import jsonable
+
+from service.api import algorithms, asktell, dashboard, evaluate, health, jobs, objectives, replay, workers
 from service.config import Settings
-from service.db import session_factory
-from service.objectives import ObjectiveRegistry
-from service.security import BodySizeLimit, require_token
+from service.storage.db import session_factory
+from service.spec.registry import ObjectiveRegistry
+from service.api.security import BodySizeLimit, limit_active_jobs, require_token
 from service.spec import SpecError
-from service.store import Conflict, NotFound
-
-
-def _json_safe(value: Any) -> Any:
-    """Echoed input made JSON-safe (a NaN the client sent is shown as the string 'NaN')."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return str(value)
-    if isinstance(value, dict):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if value is None or isinstance(value, (bool, int, float, str)):
-        return value
-    return str(value)
+from service.storage.store import Conflict, NotFound
 
 
 async def _schema_error(_request: Request, exc: RequestValidationError) -> JSONResponse:
     detail = [{"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", ""),
-               "input": _json_safe(e.get("input"))} for e in exc.errors()]
+               "input": jsonable(e.get("input"), non_finite=str)} for e in exc.errors()]
     return JSONResponse(status_code=422, content={"detail": detail})
 
 
@@ -65,14 +53,22 @@ def create_app(*, settings: Settings, engine: Engine, registry: ObjectiveRegistr
     """
     app = FastAPI(title="polsearch", version="0.1.0",
                   description="Derivative-free optimization and policy search as a service.",
-                  dependencies=[Depends(require_token)])  # the API token, for every route (service.security)
+                  dependencies=[Depends(require_token)])  # the API token, for every route (service.api.security)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_request_bytes)
     app.state.settings = settings
     app.state.engine = engine
     app.state.sessions = session_factory(engine)
     app.state.registry = registry
     app.state.evaluate_pool = evaluate_pool
-    app.include_router(router)
+    app.include_router(health.router)
+    app.include_router(algorithms.router)
+    app.include_router(objectives.router)
+    app.include_router(jobs.router, dependencies=[Depends(limit_active_jobs)])  # 429 on POST /v1/jobs at the cap
+    app.include_router(asktell.router)
+    app.include_router(evaluate.router)
+    app.include_router(replay.router)
+    app.include_router(dashboard.router)
+    app.include_router(workers.router)
     app.add_exception_handler(RequestValidationError, _schema_error)
     app.add_exception_handler(SpecError, _spec_error)
     app.add_exception_handler(NotFound, _not_found)

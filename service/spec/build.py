@@ -1,10 +1,9 @@
-"""The job spec: its pydantic schema and the validation that builds objective and optimizer.
+"""Building a job spec: the objective, the optimizer (episodic or trajectory) and the operator's caps.
 
-:class:`JobSpec` checks shapes and types (strict: no silent coercion of
-"5" to 5, no NaN or inf). :func:`build` then does what only building can
-check: it builds the objective and the optimizer exactly as the runner will,
-so an unknown parameter, a wrong ``x0`` dimension or an absurd population is
-refused at submission with a :class:`SpecError` that names the field.
+:func:`build` does what only building can check: it builds the objective and
+the optimizer exactly as the runner will, so an unknown parameter, a wrong
+``x0`` dimension or an absurd population is refused at submission with a
+:class:`~service.spec.schema.SpecError` that names the field.
 """
 
 from __future__ import annotations
@@ -14,88 +13,19 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 import optimizers
 from optimizers.base import Optimizer
 from optimizers.scaled import scaled
 from service.config import Settings
-from service.objectives import ObjectiveRegistry, ParameterError
+from service.spec.registry import ObjectiveRegistry, ParameterError
+from service.spec.schema import JobSpec, ObjectiveSpec, SpecError
 from simulators.objective import Objective
+from simulators.trajectory_sources import trajectory_source
 
-NAME_MAX_LENGTH = 200
-SEED_MAX = 2**32 - 1
-# Static upper limits that no setting can raise (the operator's caps are in Settings).
-_ABSURD = 10**12
-
-
-class SpecError(ValueError):
-    """A job spec field is invalid; ``loc`` is the field's path, e.g. ``("algorithm", "params", "popsize")``."""
-
-    def __init__(self, loc: tuple[str | int, ...], message: str) -> None:
-        super().__init__(f"{'.'.join(map(str, loc))}: {message}")
-        self.loc = loc
-        self.message = message
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
-
-
-class AlgorithmSpec(_Strict):
-    """Which optimizer to run, with its hyperparameters (see ``GET /v1/algorithms``)."""
-
-    name: str = Field(min_length=1, max_length=100)
-    params: dict[str, Any] = Field(default_factory=dict)
-
-
-class ObjectiveSpec(_Strict):
-    """Which registered objective to optimize, with its parameters (see ``GET /v1/objectives``)."""
-
-    name: str = Field(min_length=1, max_length=100)
-    params: dict[str, Any] = Field(default_factory=dict)
-
-
-class PegasusSpec(_Strict):
-    """PEGASUS scenarios: training seeds per candidate, held-out validation seeds, resampling."""
-
-    scenarios: int = Field(8, ge=1, le=_ABSURD, description="training scenario seeds every candidate is evaluated on")
-    validation: int = Field(0, ge=0, le=_ABSURD, description="held-out scenario seeds that score the incumbent")
-    resample: bool = Field(False, description="draw a fresh training set each iteration instead of a fixed one")
-
-
-class BudgetSpec(_Strict):
-    """When a job stops: the first limit reached (at least one is required)."""
-
-    max_evaluations: int | None = Field(None, ge=1, le=_ABSURD, description="candidate evaluations")
-    max_iterations: int | None = Field(None, ge=1, le=_ABSURD, description="optimizer iterations")
-    max_timesteps: int | None = Field(None, ge=1, le=10**18, description="simulator steps of the candidates")
-    max_seconds: float | None = Field(None, gt=0, le=_ABSURD, description="running time in seconds")
-    target: float | None = Field(None, description="stop once the incumbent's training value reaches it")
-
-    @model_validator(mode="after")
-    def _at_least_one(self) -> BudgetSpec:
-        if all(v is None for v in self.model_dump().values()):
-            raise ValueError("at least one of max_evaluations, max_iterations, max_timesteps, max_seconds, "
-                             "target is required")
-        return self
-
-
-class JobSpec(_Strict):
-    """A job as submitted to ``POST /v1/jobs`` (and ``polsearch run``)."""
-
-    name: str | None = Field(None, min_length=1, max_length=NAME_MAX_LENGTH)
-    algorithm: AlgorithmSpec
-    objective: ObjectiveSpec
-    pegasus: PegasusSpec = Field(default_factory=PegasusSpec)
-    budget: BudgetSpec
-    seed: int = Field(0, ge=0, le=SEED_MAX)
-    x0: list[float] | None = Field(None, min_length=1, description="starting point (default: the objective's)")
-
-    @property
-    def display_name(self) -> str:
-        """The job's name, or ``<objective>-<algorithm>`` when none was given."""
-        return self.name or f"{self.objective.name}-{self.algorithm.name}"
+# Static limits on a trajectory job's sizes (memory of one batch and of the policy).
+MAX_POLICY_PARAMETERS = 1_000_000
+MAX_BATCH_TIMESTEPS = 1_000_000
 
 
 @dataclass
@@ -210,8 +140,6 @@ def build_optimizer(spec: JobSpec, objective: Objective) -> Optimizer:
         raise SpecError(("algorithm", "name"), f"algorithm {spec.algorithm.name!r} is registered but cannot be "
                                                f"loaded: {type(exc).__name__}: {exc}") from None
     if optimizers.kind(spec.algorithm.name) == optimizers.TRAJECTORY:
-        from service.trajectory_runner import build_trajectory_optimizer  # it imports this module
-
         return build_trajectory_optimizer(spec, objective)
     if "bounds" not in params and objective.bounds is not None and "bounds" in optimizers.hyperparameters(cls):
         lower, upper = objective.bounds
@@ -238,3 +166,44 @@ def build_optimizer(spec: JobSpec, objective: Objective) -> Optimizer:
     except ValueError as exc:
         raise SpecError(_param_loc(("objective", "params"), spec.objective.params, str(exc)), str(exc)) from None
     return optimizer
+
+
+def build_trajectory_optimizer(spec: JobSpec, objective: Any) -> Any:
+    """The trajectory optimizer of ``spec`` with the policy its objective gives; :class:`SpecError` naming the field."""
+    name = spec.algorithm.name
+    cls = optimizers.get_class(name)
+    try:
+        source = trajectory_source(objective)
+    except ValueError as exc:
+        raise SpecError(("objective", "name"), f"{name} learns from trajectories; {exc}") from None
+    params = dict(spec.algorithm.params)
+    policy_params = {key: params.pop(key) for key in cls.policy_parameters if key in params}
+    hyper = optimizers.hyperparameters(cls)
+    for key in params:
+        if key not in hyper:
+            raise SpecError(("algorithm", "params", key), optimizers.unknown_name_message(
+                f"parameter for {name}:", key, [*hyper, *cls.policy_parameters]))
+    batch = params.get("batch_timesteps", hyper["batch_timesteps"].default)
+    if isinstance(batch, int) and not isinstance(batch, bool):
+        if batch > MAX_BATCH_TIMESTEPS:
+            raise SpecError(("algorithm", "params", "batch_timesteps"), f"must be at most {MAX_BATCH_TIMESTEPS}")
+        if spec.budget.max_timesteps is not None and spec.budget.max_timesteps < batch:
+            raise SpecError(("budget", "max_timesteps"), f"must be at least one batch ({name} batch_timesteps "
+                                                         f"= {batch}), got {spec.budget.max_timesteps}")
+    try:
+        policy = source.policy(**policy_params)
+    except (ValueError, TypeError) as exc:
+        raise SpecError(_param_loc(("algorithm", "params"), policy_params, str(exc)), str(exc)) from None
+    if policy.n_params > MAX_POLICY_PARAMETERS:
+        raise SpecError(("algorithm", "params", "hidden_sizes"), f"the policy would have {policy.n_params} "
+                                                                 f"parameters; at most {MAX_POLICY_PARAMETERS}")
+    x0 = spec.x0 if spec.x0 is not None else source.x0
+    if spec.x0 is not None and len(spec.x0) != policy.n_mean_params:
+        raise SpecError(("x0",), f"must have {policy.n_mean_params} entries (the policy's mean parameters), "
+                                 f"got {len(spec.x0)}")
+    try:
+        return optimizers.make(name, policy.n_mean_params, x0, spec.seed, policy=policy, **params)
+    except (ValueError, TypeError) as exc:
+        message = str(exc)
+        loc = ("x0",) if message.startswith("x0") else _param_loc(("algorithm", "params"), params, message)
+        raise SpecError(loc, message) from None

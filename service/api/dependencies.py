@@ -14,8 +14,8 @@ from fastapi import Depends, HTTPException, Request
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.config import Settings
-from service.objectives import ObjectiveRegistry
-from service.store import NotFound
+from service.spec.registry import ObjectiveRegistry
+from service.storage.store import NotFound
 
 
 def get_session(request: Request) -> Iterator[Session]:

@@ -16,8 +16,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from service.client import DEFAULT_URL, Client, ClientError, ServerUnreachable
-from service.progress import ProgressBar
+from service.cli.client import DEFAULT_URL, Client, ClientError, ServerUnreachable
+from service.cli.progress_bar import ProgressBar
 
 BACKENDS = ("local", "ray")
 JOB_STATES = ("queued", "running", "succeeded", "failed", "cancelled")
@@ -174,7 +174,7 @@ def _run_service(call: Callable[[], Any]) -> int:
     """Run a blocking service entry point (or a database command); configuration errors become one line."""
     from sqlalchemy.exc import OperationalError
 
-    from service.db import SchemaOutOfDate
+    from service.storage.db import SchemaOutOfDate
 
     try:
         call()
@@ -195,10 +195,10 @@ def _run_service(call: Callable[[], Any]) -> int:
 def cmd_serve(args: argparse.Namespace) -> int:
     """API + job runner + local pool, until interrupted."""
     _check_backend(args.backend)
-    from service import server
+    from service import launch
 
     _check_ray_address(args)
-    return _run_service(lambda: server.serve(args.host, args.port, args.workers, args.backend,
+    return _run_service(lambda: launch.serve(args.host, args.port, args.workers, args.backend,
                                              run_jobs=not args.no_runner, ray_address=args.ray_address))
 
 
@@ -206,9 +206,9 @@ def cmd_worker(args: argparse.Namespace) -> int:
     """A job runner with its pool (no API), until interrupted."""
     _check_backend(args.backend)
     _check_ray_address(args)
-    from service import runner
+    from service import launch
 
-    return _run_service(lambda: runner.work(args.workers, args.backend, ray_address=args.ray_address))
+    return _run_service(lambda: launch.work(args.workers, args.backend, ray_address=args.ray_address))
 
 
 def cmd_submit(args: argparse.Namespace) -> int:
@@ -301,7 +301,7 @@ def cmd_tell(args: argparse.Namespace) -> int:
 
 def cmd_plot(args: argparse.Namespace) -> int:
     """Save a job's learning curve, or with --replay its hover flight, as an image (needs matplotlib)."""
-    from service.plotting import PlotError, plot_job
+    from service.cli.plotting import PlotError, plot_job
 
     try:
         out = plot_job(args.url, args.id, args.output, replay_seed=args.replay)
@@ -325,7 +325,7 @@ def finite_float(text: str) -> float:
 def cmd_run(args: argparse.Namespace) -> int:
     """Run one job in this process (no server, no database) with a progress bar."""
     spec = load_spec(args.job)
-    from service import runner
+    from service import launch
 
     bar = ProgressBar(spec.get("budget"))
 
@@ -333,7 +333,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         bar.update(event.get("progress") or {}, (event.get("best") or {}).get("value"), "running")
 
     try:
-        job = runner.run_inline(spec, workers=args.workers, on_iteration=on_iteration)
+        job = launch.run_inline(spec, workers=args.workers, on_iteration=on_iteration)
     except ValueError as exc:
         raise CLIError(f"{args.job}: {_validation_message(exc)}") from None
     except KeyboardInterrupt:
@@ -345,7 +345,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_db_upgrade(args: argparse.Namespace) -> int:
     """Migrate the database schema to the latest revision."""
-    from service import db
+    from service.storage import db
 
     code = _run_service(lambda: db.upgrade(args.database_url))
     info("database schema is up to date")

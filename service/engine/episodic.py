@@ -1,0 +1,76 @@
+"""One iteration of an episodic job (every algorithm told one return per candidate)::
+
+    X = opt.ask() -> pool: every candidate on the training scenarios, and the
+    incumbent (the optimizer's mean) on training and validation scenarios
+    -> opt.tell(X, training values) -> objective.update(results)
+
+The runner counts and writes what it returns (:class:`IterationOutcome`).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from typing import Any
+
+import numpy as np
+
+from service.engine.job import RunningJob
+from service.engine.progress import IterationOutcome
+from service.engine.rows import evaluation_row, mean_or_none
+from service.engine.tasks import EvaluationTask, evaluate_task
+from simulators.objective import mean_value
+
+
+class EpisodicIteration:
+    """``iterate(index, job)``: one ask/evaluate/tell round on ``pool``; None when ``stop`` was set meanwhile."""
+
+    def __init__(self, pool: Any, stop: threading.Event, settings: Any) -> None:
+        self.pool, self.stop, self.settings = pool, stop, settings
+
+    def __call__(self, index: int, job: RunningJob) -> IterationOutcome | None:
+        optimizer, objective = job.optimizer, job.objective
+        train, held_out = job.scenarios.training(index), job.scenarios.validation
+        incumbent = optimizer.mean.copy()
+        X = optimizer.ask()
+        tasks = [EvaluationTask(objective, tuple(map(float, x)), tuple(train)) for x in X]
+        tasks.append(EvaluationTask(objective, tuple(map(float, incumbent)), tuple(train + held_out)))
+        outcomes = self.pool.map(evaluate_task, tasks)
+        if self.stop.is_set():  # shutting down: the pool may have been closed under this batch
+            return None
+
+        rows, train_results, told = [], [], []
+        for i, (x, outcome) in enumerate(zip(X, outcomes[:-1])):
+            row = evaluation_row(i, x, outcome.value if outcome.ok else None, seeds=train,
+                                 wall_s=outcome.wall_s or 0.0,
+                                 error=None if outcome.ok else outcome.error or "evaluation failed")
+            rows.append(row)
+            if row["status"] == "ok":
+                results = list(outcome.value)
+                train_results.extend(results)
+                told.append(mean_value(results, training=True))
+            else:
+                told.append(math.nan)
+        incumbent_value, validation_value, incumbent_error = _incumbent_values(outcomes[-1], len(train))
+
+        metadata = objective.metadata()  # what the candidates of this iteration were evaluated with
+        optimizer.tell(X, np.array(told, dtype=float))
+        objective.update(train_results)
+
+        stats: dict[str, Any] = {"popsize": len(rows), "failed": sum(r["status"] == "failed" for r in rows)}
+        stats.update(dict(getattr(optimizer, "stats", None) or {}))
+        if incumbent_error:
+            stats["incumbent_error"] = incumbent_error
+        return IterationOutcome(rows, stats, incumbent=incumbent_value, validation=validation_value,
+                                metadata=metadata)
+
+
+def _incumbent_values(outcome: Any, n_train: int) -> tuple[float | None, float | None, str | None]:
+    """(training value, validation value, error) of the incumbent's evaluation on training + validation seeds."""
+    if not outcome.ok:
+        return None, None, outcome.error
+    try:
+        results = list(outcome.value)
+        return mean_or_none(results[:n_train]), mean_or_none(results[n_train:]), None
+    except Exception as exc:
+        return None, None, f"{type(exc).__name__}: {exc}"

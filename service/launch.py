@@ -1,0 +1,148 @@
+"""The composition roots: ``polsearch serve`` (API + runner + pool), ``worker`` (runner + pool), ``run`` (one job inline).
+
+The only modules that wire the layers together: settings, database, objective
+registry, worker pool, job runner and, for ``serve``, the API app."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import tempfile
+import threading
+from typing import Any, Callable
+
+import uvicorn
+
+from service.api.app import create_app
+from service.api.schemas import job_public
+from service.api.security import exposure_warning
+from service.config import Settings, get_settings
+from service.engine.runner import JobRunner
+from service.pools import service_pool
+from service.spec import JobSpec, SpecError, build
+from service.spec.registry import ObjectiveRegistry
+from service.storage import store
+from service.storage.db import prepare, session_factory, upgrade
+
+log = logging.getLogger("polsearch.server")
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8000
+# How long shutdown waits for the runner to reach the end of an iteration.
+_RUNNER_STOP_WAIT_S = 5.0
+
+
+def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, workers: int | None = None, backend: str = "local",
+          *, settings: Settings | None = None, run_jobs: bool = True, ray_address: str | None = None) -> None:
+    """Serve the API on ``host:port`` and run jobs on a pool of ``workers`` processes; blocking.
+
+    On shutdown (Ctrl-C, SIGTERM) the runner stops after its current
+    iteration, or gives the job back to the queue; it resumes from its
+    checkpoint at the next start. ``run_jobs=False`` serves the API only
+    (the jobs are run by ``polsearch worker`` processes on the same database).
+    ``ray_address``: the Ray cluster of the ``ray`` backend (None: ``$RAY_ADDRESS`` or a local Ray).
+    """
+    configure_logging()
+    settings = settings or get_settings()
+    warning = exposure_warning(host, settings)
+    if warning:
+        log.warning(warning)
+    engine = prepare(settings)
+    registry = registry_for(settings)
+    runner = pool = thread = None
+    if run_jobs:
+        pool = service_pool(settings, backend, workers, ray_address=ray_address)
+        runner = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry, backend=backend)
+        thread = threading.Thread(target=runner.run_forever, name="job-runner", daemon=True)
+    # POST /v1/evaluate runs in a pool of its own: an objective that crashes or hangs
+    # must not take the API down, and it need not wait for the runner's batch.
+    evaluate_pool = service_pool(settings, backend, 1, ray_address=ray_address)
+    if thread is not None:
+        thread.start()
+    try:
+        app = create_app(settings=settings, engine=engine, registry=registry, evaluate_pool=evaluate_pool)
+        uvicorn.run(app, host=host, port=port, log_level="info", access_log=settings.access_log)
+    finally:
+        if thread is not None:
+            runner.stop.set()
+            thread.join(_RUNNER_STOP_WAIT_S)
+            pool.close()  # a batch still running fails; the runner then gives its job back
+            thread.join(_RUNNER_STOP_WAIT_S)
+        evaluate_pool.close()
+        engine.dispose()
+
+
+def configure_logging() -> None:
+    """INFO-level log lines with time and source on stderr (the service entry points)."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+
+
+def registry_for(settings: Settings) -> ObjectiveRegistry:
+    """The objective registry of a service with these settings; plugins that cannot load are logged."""
+    registry = ObjectiveRegistry(settings.plugin_entries())
+    for name, error in registry.load_errors().items():
+        log.error("objective plugin %r cannot be loaded and stays unavailable: %s", name, error)
+    return registry
+
+
+def _interrupt(signum: int, _frame: Any) -> None:
+    """A signal handler that stops the main thread as Ctrl-C does."""
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def work(workers: int | None, backend: str = "local", *, settings: Settings | None = None,
+         ray_address: str | None = None) -> None:
+    """Run a job runner with its own pool until interrupted (``polsearch worker``); blocking.
+
+    ``ray_address``: the Ray cluster of the ``ray`` backend (None: ``$RAY_ADDRESS`` or a local Ray).
+    """
+    configure_logging()
+    settings = settings or get_settings()
+    engine = prepare(settings)
+    registry = registry_for(settings)
+    pool = service_pool(settings, backend, workers, ray_address=ray_address)
+    runner = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry, backend=backend)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _interrupt)  # `kill`, systemd, docker stop: shut down as Ctrl-C does
+    try:
+        runner.run_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        pool.close()
+        engine.dispose()
+
+
+def run_inline(spec: dict[str, Any], *, workers: int | None = None,
+               on_iteration: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Run one job in this process on a temporary SQLite database (``polsearch run``).
+
+    ``on_iteration`` gets ``{"job_id", "iteration": row, "progress": {...}, "best": {...}}``
+    after every iteration. Returns the final job as ``GET /v1/jobs/{id}`` shows it.
+    A bad spec raises :class:`~service.spec.SpecError` (a ``ValueError``).
+    """
+    base = get_settings()
+    with tempfile.TemporaryDirectory(prefix="polsearch-run-") as tmp:
+        settings = base.model_copy(update={"database_url": f"sqlite:///{tmp}/run.db", "auto_migrate": True})
+        upgrade(settings.database_url)
+        engine = prepare(settings)
+        registry = registry_for(settings)
+        parsed = JobSpec.model_validate(spec)
+        build(parsed, registry, settings)
+        if parsed.objective.name == store.EXTERNAL_OBJECTIVE:
+            raise SpecError(("objective", "name"), "the external objective is evaluated by a client over ask/tell: "
+                                                   "submit the job to a server (polsearch serve) instead")
+        sessions = session_factory(engine)
+        with sessions() as session:
+            job = store.create_job(session, name=parsed.display_name, spec=parsed.model_dump())
+        pool = service_pool(settings, "local", workers)
+        try:
+            runner = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry,
+                               on_iteration=on_iteration)
+            runner.run_next()
+        finally:
+            pool.close()
+        with sessions() as session:
+            result = job_public(store.get_job(session, job_id=job.id)).model_dump(mode="json")
+        engine.dispose()
+        return result

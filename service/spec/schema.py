@@ -1,0 +1,85 @@
+"""The job spec's pydantic schema: shapes and types, strict (no silent coercion of "5" to 5, no NaN or inf).
+
+What only building can check (parameters, dimensions, caps) is
+:mod:`service.spec.build`'s; both raise errors that name the field.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+NAME_MAX_LENGTH = 200
+SEED_MAX = 2**32 - 1
+# Static upper limits that no setting can raise (the operator's caps are in Settings).
+_ABSURD = 10**12
+
+
+class SpecError(ValueError):
+    """A job spec field is invalid; ``loc`` is the field's path, e.g. ``("algorithm", "params", "popsize")``."""
+
+    def __init__(self, loc: tuple[str | int, ...], message: str) -> None:
+        super().__init__(f"{'.'.join(map(str, loc))}: {message}")
+        self.loc = loc
+        self.message = message
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+
+class AlgorithmSpec(_Strict):
+    """Which optimizer to run, with its hyperparameters (see ``GET /v1/algorithms``)."""
+
+    name: str = Field(min_length=1, max_length=100)
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class ObjectiveSpec(_Strict):
+    """Which registered objective to optimize, with its parameters (see ``GET /v1/objectives``)."""
+
+    name: str = Field(min_length=1, max_length=100)
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class PegasusSpec(_Strict):
+    """PEGASUS scenarios: training seeds per candidate, held-out validation seeds, resampling."""
+
+    scenarios: int = Field(8, ge=1, le=_ABSURD, description="training scenario seeds every candidate is evaluated on")
+    validation: int = Field(0, ge=0, le=_ABSURD, description="held-out scenario seeds that score the incumbent")
+    resample: bool = Field(False, description="draw a fresh training set each iteration instead of a fixed one")
+
+
+class BudgetSpec(_Strict):
+    """When a job stops: the first limit reached (at least one is required)."""
+
+    max_evaluations: int | None = Field(None, ge=1, le=_ABSURD, description="candidate evaluations")
+    max_iterations: int | None = Field(None, ge=1, le=_ABSURD, description="optimizer iterations")
+    max_timesteps: int | None = Field(None, ge=1, le=10**18, description="simulator steps of the candidates")
+    max_seconds: float | None = Field(None, gt=0, le=_ABSURD, description="running time in seconds")
+    target: float | None = Field(None, description="stop once an iteration's incumbent value (its mean, scored on the training scenarios) reaches it")
+
+    @model_validator(mode="after")
+    def _at_least_one(self) -> BudgetSpec:
+        if all(v is None for v in self.model_dump().values()):
+            raise ValueError("at least one of max_evaluations, max_iterations, max_timesteps, max_seconds, "
+                             "target is required")
+        return self
+
+
+class JobSpec(_Strict):
+    """A job as submitted to ``POST /v1/jobs`` (and ``polsearch run``)."""
+
+    name: str | None = Field(None, min_length=1, max_length=NAME_MAX_LENGTH)
+    algorithm: AlgorithmSpec
+    objective: ObjectiveSpec
+    pegasus: PegasusSpec = Field(default_factory=PegasusSpec)
+    budget: BudgetSpec
+    seed: int = Field(0, ge=0, le=SEED_MAX)
+    x0: list[float] | None = Field(None, min_length=1, description="starting point (default: the objective's)")
+
+    @property
+    def display_name(self) -> str:
+        """The job's name, or ``<objective>-<algorithm>`` when none was given."""
+        return self.name or f"{self.objective.name}-{self.algorithm.name}"
