@@ -306,3 +306,65 @@ def test_every_algorithm_resumes_from_its_checkpoint_between_asks(algorithm, tmp
         assert len(kept) >= 3 * 2 and kept == rebuilt
     finally:
         engine.dispose()
+
+
+def drive_in_process(sessions, registry, settings, spec: dict, evaluate) -> int:
+    """Run an external job to its end through ask/tell in this process; its id."""
+    with sessions() as session:
+        job_id = store.create_job(session, name="in-process", spec=JobSpec.model_validate(spec).model_dump()).id
+    while True:
+        with sessions() as session:
+            try:
+                trials = asktell.ask(session, job_id=job_id, n=100, lease_s=60, registry=registry)["trials"]
+            except store.Conflict:
+                return job_id
+        reports = [asktell.Report(t.id, evaluate(np.array(t.params))) for t in trials]
+        with sessions() as session:
+            asktell.tell(session, job_id=job_id, reports=reports, registry=registry, settings=settings)
+
+
+@pytest.fixture
+def in_process(tmp_path):
+    settings = Settings(database_url=f"sqlite:///{tmp_path / 'asktell.db'}")
+    engine = prepare(settings)
+    yield session_factory(engine), registry_for(settings), settings
+    engine.dispose()
+
+
+def test_asktell_records_the_incumbent_where_the_population_holds_it(in_process):
+    """fd with forward differences evaluates its centre point: that candidate's value is the iteration's incumbent."""
+    sessions, registry, settings = in_process
+    spec = {"algorithm": {"name": "fd", "params": {"difference": "forward"}}, "budget": {"max_iterations": 4},
+            "objective": {"name": "external", "params": {"dimension": 3}}, "seed": 2}
+    job_id = drive_in_process(sessions, registry, settings, spec, lambda x: -bowl(x))
+    with sessions() as session:
+        rows, _ = store.list_iterations(session, job_id=job_id)
+        evaluations, _ = store.list_evaluations(session, job_id=job_id, limit=1000)
+        incumbents = [r.incumbent for r in rows]
+        centre = {r.iteration: r.value for r in evaluations if r.index == 0}
+    assert len(incumbents) == 4 and all(v is not None for v in incumbents)
+    assert incumbents == [centre[i] for i in range(4)]
+
+
+def test_asktell_target_is_judged_on_the_incumbent_as_the_runner_judges_it(in_process):
+    """With a target, a population without its mean gets the mean as one more trial; the job stops on its value."""
+    sessions, registry, settings = in_process
+    target = -0.05
+    spec = {"algorithm": {"name": "cmaes", "params": {"popsize": 6, "sigma0": 0.5}},
+            "budget": {"target": target, "max_iterations": 200},
+            "objective": {"name": "external", "params": {"dimension": DIMENSION}}, "seed": 11}
+    job_id = drive_in_process(sessions, registry, settings, spec, lambda x: -bowl(x))
+    with sessions() as session:
+        job = store.get_job(session, job_id=job_id)
+        rows, _ = store.list_iterations(session, job_id=job_id, limit=1000)
+        evaluations, total = store.list_evaluations(session, job_id=job_id, limit=10_000)
+        state, reason = job.state, job.stop_reason
+        incumbents = [r.incumbent for r in rows]
+        trials = [r.stats["trials"] for r in rows]
+        best, values = job.best_value, [e.value for e in evaluations]
+    assert state == "succeeded" and reason == {"target": target}
+    assert all(v is not None for v in incumbents)
+    assert incumbents[-1] >= target and all(v < target for v in incumbents[:-1])
+    assert trials == [7] * len(rows)  # 6 candidates and the incumbent
+    assert total == 6 * len(rows)  # the incumbent is scored, not stored as a candidate
+    assert best == max(values)  # the job's best is a candidate's, as for the runner

@@ -7,6 +7,7 @@ from typing import Any, Generic, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from service.engine.progress import progress_dict
 from service.storage.models import EvaluationModel, IterationModel, JobModel, RunnerModel
 from service.spec import ObjectiveSpec
 
@@ -16,17 +17,6 @@ T = TypeVar("T")
 def _utc(value: dt.datetime | None) -> dt.datetime | None:
     """A stored naive-UTC datetime with its offset made explicit."""
     return None if value is None else value.replace(tzinfo=dt.timezone.utc)
-
-
-def progress_dict(*, iterations: int, evaluations: int, timesteps: int, elapsed_s: float, failed: int,
-                  budget: dict[str, Any]) -> dict[str, Any]:
-    """A job's progress: counters and the fraction of its tightest countable budget (None if only a target)."""
-    done = {"max_evaluations": evaluations, "max_iterations": iterations, "max_timesteps": timesteps,
-            "max_seconds": elapsed_s}
-    fractions = [done[k] / budget[k] for k in done if budget.get(k)]
-    return {"iterations": iterations, "evaluations": evaluations, "timesteps": timesteps,
-            "failed_evaluations": failed, "elapsed_s": elapsed_s,
-            "fraction": min(1.0, max(fractions)) if fractions else None}
 
 
 class Page(BaseModel, Generic[T]):
