@@ -17,6 +17,7 @@ from fastapi import APIRouter, Response
 
 from service.engine import asktell
 from service.api.dependencies import JobIdDep, RegistryDep, SessionsDep, SettingsDep, WriteAccess
+from service.api.schemas import as_utc
 from service.spec import SpecError
 
 router = APIRouter(prefix="/v1/jobs", tags=["ask/tell"])
@@ -90,10 +91,6 @@ class TellResponse(BaseModel):
     state: str
 
 
-def _utc(value: dt.datetime) -> dt.datetime:
-    return value.replace(tzinfo=dt.timezone.utc)
-
-
 def _json(body: BaseModel) -> Response:
     """``body`` as the response, serialized here: FastAPI would validate a returned model again in another thread."""
     return Response(body.model_dump_json(), media_type="application/json")
@@ -109,7 +106,7 @@ def ask(job_id: JobIdDep, body: AskRequest, sessions: SessionsDep, settings: Set
         leased = asktell.ask(session, job_id=job_id, n=body.n, lease_s=body.lease_s or settings.trial_lease_s,
                               registry=registry)
     trials = [TrialPublic(trial_id=t.id, iteration=t.iteration, index=t.index, params=t.params, seed=t.seed,
-                          lease=t.leases, lease_expires_at=_utc(t.lease_expires_at)) for t in leased["trials"]]
+                          lease=t.leases, lease_expires_at=as_utc(t.lease_expires_at)) for t in leased["trials"]]
     return _json(AskResponse(trials=trials, iteration=leased["iteration"], outstanding=leased["outstanding"]))
 
 

@@ -14,7 +14,7 @@ from service.spec import ObjectiveSpec
 T = TypeVar("T")
 
 
-def _utc(value: dt.datetime | None) -> dt.datetime | None:
+def as_utc(value: dt.datetime | None) -> dt.datetime | None:
     """A stored naive-UTC datetime with its offset made explicit."""
     return None if value is None else value.replace(tzinfo=dt.timezone.utc)
 
@@ -80,8 +80,8 @@ def job_public(job: JobModel) -> JobPublic:
     """The public view of a job row."""
     budget = job.spec.get("budget", {})
     return JobPublic(
-        id=job.id, name=job.name, state=job.state, spec=job.spec, created_at=_utc(job.created_at),
-        started_at=_utc(job.started_at), finished_at=_utc(job.finished_at),
+        id=job.id, name=job.name, state=job.state, spec=job.spec, created_at=as_utc(job.created_at),
+        started_at=as_utc(job.started_at), finished_at=as_utc(job.finished_at),
         progress=Progress(**progress_dict(iterations=job.iterations, evaluations=job.evaluations,
                                           timesteps=job.timesteps, elapsed_s=job.elapsed_s,
                                           failed=job.failed_evaluations, budget=budget)),
@@ -199,5 +199,5 @@ class WorkerPublic(BaseModel):
 def worker_public(runner: RunnerModel, jobs: list[int]) -> WorkerPublic:
     """The public view of a runner row and the ids of the jobs it holds."""
     return WorkerPublic(id=runner.id, host=runner.host, pid=runner.pid, backend=runner.backend,
-                        workers=runner.workers, jobs=jobs, started_at=_utc(runner.started_at),
-                        last_heartbeat=_utc(runner.last_heartbeat))
+                        workers=runner.workers, jobs=jobs, started_at=as_utc(runner.started_at),
+                        last_heartbeat=as_utc(runner.last_heartbeat))
