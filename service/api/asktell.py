@@ -16,7 +16,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from fastapi import APIRouter, Response
 
 from service.engine import asktell
-from service.api.dependencies import JobIdDep, RegistryDep, SessionsDep, SettingsDep, WriteAccess
+from service.api.dependencies import (MAX_REQUEST_INTEGER, JobIdDep, RegistryDep, SessionsDep, SettingsDep,
+                                      WriteAccess)
 from service.api.schemas import as_utc
 from service.spec import SpecError
 
@@ -24,6 +25,8 @@ router = APIRouter(prefix="/v1/jobs", tags=["ask/tell"])
 
 MAX_LEASE_S = 7 * 24 * 3600.0
 MAX_ERROR_LENGTH = 10_000
+# Trials one ask may lease and one tell may report.
+MAX_ASK = 10_000
 
 
 class _Body(BaseModel):
@@ -33,7 +36,7 @@ class _Body(BaseModel):
 class AskRequest(_Body):
     """How many trials to lease, and for how long (default: the service's ``POLSEARCH_TRIAL_LEASE_S``)."""
 
-    n: int = Field(1, ge=1, strict=True, description="trials wanted at most")
+    n: int = Field(1, ge=1, le=MAX_ASK, strict=True, description="trials wanted at most")
     lease_s: float | None = Field(None, gt=0, le=MAX_LEASE_S, description="lease length in seconds")
 
 
@@ -61,12 +64,12 @@ class AskResponse(BaseModel):
 class TellResult(_Body):
     """A trial's value (in the objective's own direction), or the error that kept it from having one."""
 
-    trial_id: int = Field(strict=True)
+    trial_id: int = Field(ge=0, le=MAX_REQUEST_INTEGER, strict=True)
     value: float | None = None
     error: str | None = Field(None, min_length=1, max_length=MAX_ERROR_LENGTH)
-    steps: int = Field(0, ge=0, strict=True, description="simulator steps it took (counts toward max_timesteps)")
+    steps: int = Field(0, ge=0, le=MAX_REQUEST_INTEGER, strict=True, description="simulator steps it took (counts toward max_timesteps)")
     metrics: dict[str, Any] = Field(default_factory=dict, description="JSON extras stored with the evaluation")
-    lease: int | None = Field(None, ge=1, strict=True, description="the lease number ask gave (flags late tells)")
+    lease: int | None = Field(None, ge=1, le=MAX_REQUEST_INTEGER, strict=True, description="the lease number ask gave (flags late tells)")
 
     @model_validator(mode="after")
     def _value_or_error(self) -> TellResult:
@@ -78,7 +81,7 @@ class TellResult(_Body):
 class TellRequest(_Body):
     """Results of leased trials."""
 
-    results: list[TellResult] = Field(min_length=1)
+    results: list[TellResult] = Field(min_length=1, max_length=MAX_ASK)
 
 
 class TellResponse(BaseModel):

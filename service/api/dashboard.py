@@ -102,7 +102,10 @@ def compare_page() -> FileResponse:
 @router.get("/static/{path:path}", include_in_schema=False)
 def static_file(path: str) -> FileResponse:
     """A bundled asset; nothing outside ``service/api/static`` is ever served."""
-    target = (STATIC_DIR / path).resolve()
+    try:
+        target = (STATIC_DIR / path).resolve()
+    except (OSError, ValueError):  # a NUL byte, a name too long: no such asset
+        raise store.NotFound(f"no asset {path!r}") from None
     if not target.is_relative_to(STATIC_DIR) or not target.is_file():
         raise store.NotFound(f"no asset {path!r}")
     media_type = mimetypes.guess_type(target.name)[0] or "application/octet-stream"

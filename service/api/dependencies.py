@@ -10,12 +10,19 @@ from __future__ import annotations
 import hmac
 from typing import Annotated, Iterator
 
-from fastapi import Depends, HTTPException, Request
+from fastapi import Depends, HTTPException, Query, Request
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.config import Settings
 from service.spec.registry import ObjectiveRegistry
 from service.storage.store import NotFound
+
+
+# The largest id, offset or count a request may carry: far beyond any stored row, well inside
+# the 64-bit integers of SQLite and PostgreSQL (a larger one is a 422, never an overflow).
+MAX_REQUEST_INTEGER = 2**53
+# The longest job id in a path: more digits than MAX_REQUEST_INTEGER has is no job.
+_MAX_ID_DIGITS = len(str(MAX_REQUEST_INTEGER))
 
 
 def get_session(request: Request) -> Iterator[Session]:
@@ -44,7 +51,9 @@ def require_write_access(request: Request, settings: Annotated[Settings, Depends
     if not settings.api_token:
         return
     scheme, _, token = request.headers.get("authorization", "").partition(" ")
-    if scheme.lower() != "bearer" or not hmac.compare_digest(token.strip(), settings.api_token):
+    # bytes, not str: compare_digest refuses a non-ASCII str, and any header byte may come in
+    given = token.strip().encode("utf-8", "surrogateescape")
+    if scheme.lower() != "bearer" or not hmac.compare_digest(given, settings.api_token.encode("utf-8")):
         raise HTTPException(status_code=401, detail="missing or wrong API token (Authorization: Bearer <token>)",
                             headers={"WWW-Authenticate": "Bearer"})
 
@@ -56,7 +65,7 @@ async def _write_access(request: Request, settings: Annotated[Settings, Depends(
 
 async def job_id_of(job_id: str) -> int:
     """The integer id in the path; anything else names no job (404, not 422)."""
-    if not job_id.isdigit() or len(job_id) > 18:
+    if not (job_id.isascii() and job_id.isdigit()) or len(job_id) > _MAX_ID_DIGITS or int(job_id) > MAX_REQUEST_INTEGER:
         raise NotFound(f"job {job_id} not found")
     return int(job_id)
 
@@ -67,3 +76,4 @@ SettingsDep = Annotated[Settings, Depends(get_settings)]
 RegistryDep = Annotated[ObjectiveRegistry, Depends(get_registry)]
 JobIdDep = Annotated[int, Depends(job_id_of)]
 WriteAccess = [Depends(_write_access)]
+Offset = Annotated[int, Query(ge=0, le=MAX_REQUEST_INTEGER, description="rows to skip")]

@@ -7,10 +7,11 @@ from typing import Literal
 from fastapi import APIRouter, Query, Response
 
 from service.storage import store
-from service.api.dependencies import JobIdDep, RegistryDep, SessionDep, SettingsDep, WriteAccess
+from service.api.dependencies import (MAX_REQUEST_INTEGER, JobIdDep, Offset, RegistryDep, SessionDep, SettingsDep,
+                                      WriteAccess)
 from service.storage.models import JOB_STATES
 from service.api.schemas import (Best, EvaluationPublic, IterationPublic, JobPublic, Page, best_public,
-                             evaluation_public, iteration_public, job_public)
+                                 evaluation_public, iteration_public, job_public)
 from service.spec import JobSpec, build
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
@@ -28,7 +29,7 @@ def submit_job(spec: JobSpec, session: SessionDep, settings: SettingsDep, regist
 
 @router.get("", response_model=Page[JobPublic])
 def list_jobs(session: SessionDep, state: State | None = None, limit: int = Query(50, ge=1, le=1000),
-              offset: int = Query(0, ge=0)) -> Page[JobPublic]:
+              offset: Offset = 0) -> Page[JobPublic]:
     """Jobs, newest first, optionally of one state."""
     items, total = store.list_jobs(session, state=state, limit=limit, offset=offset)
     return Page[JobPublic](items=[job_public(j) for j in items], total=total, limit=limit, offset=offset)
@@ -42,7 +43,7 @@ def get_job(job_id: JobIdDep, session: SessionDep) -> JobPublic:
 
 @router.get("/{job_id}/iterations", response_model=Page[IterationPublic])
 def list_iterations(job_id: JobIdDep, session: SessionDep, limit: int = Query(1000, ge=1, le=10000),
-                    offset: int = Query(0, ge=0)) -> Page[IterationPublic]:
+                    offset: Offset = 0) -> Page[IterationPublic]:
     """The learning curve: one row per iteration, in order."""
     items, total = store.list_iterations(session, job_id=job_id, limit=limit, offset=offset)
     return Page[IterationPublic](items=[iteration_public(r) for r in items], total=total, limit=limit,
@@ -50,9 +51,9 @@ def list_iterations(job_id: JobIdDep, session: SessionDep, limit: int = Query(10
 
 
 @router.get("/{job_id}/evaluations", response_model=Page[EvaluationPublic])
-def list_evaluations(job_id: JobIdDep, session: SessionDep, iteration: int | None = Query(None, ge=0),
+def list_evaluations(job_id: JobIdDep, session: SessionDep, iteration: int | None = Query(None, ge=0, le=MAX_REQUEST_INTEGER),
                      limit: int = Query(100, ge=1, le=10000),
-                     offset: int = Query(0, ge=0)) -> Page[EvaluationPublic]:
+                     offset: Offset = 0) -> Page[EvaluationPublic]:
     """Per-candidate rows by iteration and index, optionally of one iteration."""
     items, total = store.list_evaluations(session, job_id=job_id, iteration=iteration, limit=limit, offset=offset)
     return Page[EvaluationPublic](items=[evaluation_public(r) for r in items], total=total, limit=limit,

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Query
 
 from service.storage import store
-from service.api.dependencies import SessionDep, SettingsDep
+from service.api.dependencies import Offset, SessionDep, SettingsDep
 from service.api.schemas import Page, WorkerPublic, worker_public
 
 router = APIRouter(prefix="/v1/workers", tags=["workers"])
@@ -13,7 +13,7 @@ router = APIRouter(prefix="/v1/workers", tags=["workers"])
 
 @router.get("", response_model=Page[WorkerPublic])
 def list_workers(session: SessionDep, settings: SettingsDep, limit: int = Query(100, ge=1, le=1000),
-                 offset: int = Query(0, ge=0)) -> Page[WorkerPublic]:
+                 offset: Offset = 0) -> Page[WorkerPublic]:
     """Runners whose last heartbeat is younger than the lease (``POLSEARCH_LEASE_S``), oldest first.
 
     Each shows its host, process id, pool backend and size, the jobs it

@@ -11,11 +11,11 @@ import datetime as dt
 from typing import Any, Sequence
 
 from common.jsonable import jsonable
-from sqlalchemy import ColumnElement, delete, func, insert, or_, select, update
+from sqlalchemy import ColumnElement, case, delete, func, insert, or_, select, update
 from sqlalchemy.orm import Session
 
 from service.storage.models import (FINISHED_STATES, CheckpointModel, EvaluationModel, IterationModel, JobModel,
-                            RunnerModel, utcnow)
+                                    RunnerModel, TrialModel, utcnow)
 
 
 # Jobs of this objective are driven by the API's ask/tell (service.engine.asktell), never by a runner.
@@ -63,25 +63,39 @@ def list_jobs(session: Session, *, state: str | None = None, limit: int = 50,
 
 
 def cancel_job(session: Session, *, job_id: int) -> JobModel:
-    """Cancel a queued job at once, or ask the runner of a running one to stop after this iteration."""
-    job = get_job(session, job_id=job_id)
-    if job.state in FINISHED_STATES:
-        raise Conflict(f"job {job_id} is already {job.state}")
-    if job.state == "queued" or job.external:  # an external job has no runner to stop it
-        job.state, job.finished_at = "cancelled", utcnow()
-    job.cancel_requested = True
+    """Cancel a queued job at once, or ask the runner of a running one to stop after this iteration.
+
+    One conditional UPDATE decides: a job that ends meanwhile (its runner
+    writes ``succeeded``) is a 409, never turned into ``cancelled``.
+    """
+    ends_now = or_(JobModel.state == "queued", JobModel.external.is_(True))  # an external job has no runner
+    changed = session.execute(
+        update(JobModel).where(JobModel.id == job_id, JobModel.state.notin_(FINISHED_STATES))
+        .values(cancel_requested=True, state=case((ends_now, "cancelled"), else_=JobModel.state),
+                finished_at=case((ends_now, utcnow()), else_=JobModel.finished_at))
+        .execution_options(synchronize_session=False))
+    if changed.rowcount != 1:
+        session.rollback()
+        raise Conflict(f"job {job_id} is already {get_job(session, job_id=job_id).state}")
     session.commit()
-    return job
+    return session.get(JobModel, job_id, populate_existing=True)
 
 
 def delete_job(session: Session, *, job_id: int) -> None:
-    """Delete a job that is not running, with its iterations, evaluations and checkpoints."""
-    job = get_job(session, job_id=job_id)
-    if job.state == "running":
+    """Delete a job that is not running, with its iterations, evaluations, checkpoints and trials.
+
+    The job is locked by a conditional UPDATE first (not running), so a
+    runner cannot claim it between the check and the delete.
+    """
+    locked = session.execute(update(JobModel).where(JobModel.id == job_id, JobModel.state != "running")
+                             .values(state=JobModel.state).execution_options(synchronize_session=False))
+    if locked.rowcount != 1:
+        session.rollback()
+        get_job(session, job_id=job_id)
         raise Conflict(f"job {job_id} is running; cancel it first")
-    for model in (EvaluationModel, IterationModel, CheckpointModel):
+    for model in (EvaluationModel, IterationModel, CheckpointModel, TrialModel):
         session.execute(delete(model).where(model.job_id == job_id))
-    session.delete(job)
+    session.execute(delete(JobModel).where(JobModel.id == job_id))
     session.commit()
 
 

@@ -1,0 +1,127 @@
+"""Inputs that once answered 500, and the cancel/delete races: every answer is a 4xx, every job state consistent."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+from fastapi.testclient import TestClient
+
+from service.api.app import create_app
+from service.config import Settings
+from service.launch import registry_for
+from service.storage import store
+from service.storage.db import prepare, session_factory
+
+TOKEN = "hardening-token"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+SPHERE = {"algorithm": {"name": "cmaes"}, "objective": {"name": "sphere", "params": {"dimension": 2}},
+          "budget": {"max_iterations": 3}}
+
+
+@pytest.fixture(scope="module")
+def engine(database_url):
+    settings = Settings(database_url=database_url, auto_migrate=True, api_token=TOKEN)
+    engine = prepare(settings)
+    yield settings, engine
+    engine.dispose()
+
+
+@pytest.fixture(scope="module")
+def client(engine):
+    settings, db = engine
+    with TestClient(create_app(settings=settings, engine=db, registry=registry_for(settings)),
+                    raise_server_exceptions=False) as client:
+        yield client
+
+
+@pytest.mark.parametrize("method, path, headers, body, status", [
+    ("GET", "/v1/jobs?offset=49447121324191301632", {}, None, 422),  # past 64 bits
+    ("GET", "/v1/jobs/1/evaluations?iteration=99999999999999999999", {}, None, 422),
+    ("POST", "/v1/jobs/%C2%B3/cancel", AUTH, None, 404),  # a Unicode digit is no job id
+    ("GET", "/v1/jobs/99999999999999999999999", {}, None, 404),
+    ("POST", "/v1/jobs/1/cancel", {"Authorization": "Bearer \u00e9t\u00e9".encode("latin-1")}, None, 401),
+    ("GET", "/static/a%00b.js", {}, None, 404),  # a NUL byte in a path
+    ("POST", "/v1/jobs/1/ask", AUTH, {"n": 10**30}, 422),
+    ("POST", "/v1/jobs/1/tell", AUTH, {"results": [{"trial_id": 2**70, "value": 1.0}]}, 422),
+])
+def test_odd_requests_get_a_4xx_that_names_the_problem(client, method, path, headers, body, status):
+    response = client.request(method, path, headers=headers, json=body)
+    assert response.status_code == status, response.text
+    assert response.json()["detail"]
+
+
+def claimed_job(sessions, runner_id: str) -> int:
+    with sessions() as session:
+        job_id = store.create_job(session, name="race", spec=SPHERE).id
+    with sessions() as session:
+        assert store.claim_job(session, runner_id=runner_id, lease_s=60).id == job_id
+    return job_id
+
+
+def race(*calls) -> list:
+    """Run ``calls`` at the same moment in threads; what each returned or raised."""
+    barrier, results = threading.Barrier(len(calls)), [None] * len(calls)
+
+    def run(i: int) -> None:
+        barrier.wait()
+        try:
+            results[i] = calls[i]()
+        except Exception as exc:  # the loser's Conflict is part of the outcome
+            results[i] = exc
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(len(calls))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    return results
+
+
+def test_cancel_racing_completion_never_leaves_a_cancelled_job_with_a_runner(engine):
+    settings, db = engine
+    sessions = session_factory(db)
+    for attempt in range(20):
+        job_id = claimed_job(sessions, f"host:1:{attempt}")
+
+        def finish():
+            with sessions() as session:
+                return store.finish_job(session, job_id=job_id, runner_id=f"host:1:{attempt}", state="succeeded",
+                                        stop_reason={"max_iterations": 3})
+
+        def cancel():
+            with sessions() as session:
+                return store.cancel_job(session, job_id=job_id).state
+
+        finished, cancelled = race(finish, cancel)
+        with sessions() as session:
+            job = store.get_job(session, job_id=job_id)
+            state, runner, lease = job.state, job.runner_id, job.lease_expires_at
+        assert finished is True  # a runner's finish always lands: cancel only asks a running job to stop
+        assert state == "succeeded" and runner is None and lease is None
+        # the cancel came first (the job was running; it may have finished before cancel read it back) or was refused
+        assert cancelled in ("running", "succeeded") or isinstance(cancelled, store.Conflict)
+
+
+def test_delete_racing_a_claim_either_deletes_or_refuses(engine):
+    settings, db = engine
+    sessions = session_factory(db)
+    for attempt in range(20):
+        with sessions() as session:
+            job_id = store.create_job(session, name="race", spec=SPHERE).id
+
+        def claim():
+            with sessions() as session:
+                return store.claim_job(session, runner_id=f"host:2:{attempt}", lease_s=60)
+
+        def remove():
+            with sessions() as session:
+                return store.delete_job(session, job_id=job_id)
+
+        claimed, deleted = race(claim, remove)
+        with sessions() as session:
+            exists = session.get(store.JobModel, job_id) is not None
+        if isinstance(deleted, Exception):  # the claim won: the job runs and is kept
+            assert isinstance(deleted, store.Conflict) and exists and claimed is not None
+        else:  # the delete won: nothing of the job is left, and nobody runs it
+            assert not exists and (claimed is None or claimed.id != job_id)
