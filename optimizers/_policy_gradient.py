@@ -31,7 +31,8 @@ import numpy as np
 
 from optimizers._baselines import LinearFeatureBaseline, MLPValueFunction, ValueBaseline
 from optimizers._gae import gae
-from optimizers.base import check_choice, check_fraction, check_positive_float, check_positive_int
+from optimizers.base import (MAX_INNER_ITERATIONS, MAX_LAYER_WIDTH, MAX_LAYERS, check_choice, check_fraction,
+                             check_positive_float, check_positive_int)
 from policies.linear import RunningStats
 from policies.mlp import BoundGaussianPolicy, GaussianPolicy, MLPMean
 
@@ -96,7 +97,9 @@ def _seed_stream(rng: np.random.Generator) -> Iterator[int]:
 def _check_sizes(name: str, value: Any) -> tuple[int, ...]:
     if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
         raise ValueError(f"{name} must be a list of positive integers, got {value!r}")
-    return tuple(check_positive_int(f"{name}[{i}]", v) for i, v in enumerate(value))
+    if len(value) > MAX_LAYERS:
+        raise ValueError(f"{name} must have at most {MAX_LAYERS} layers, got {len(value)}")
+    return tuple(check_positive_int(f"{name}[{i}]", v, maximum=MAX_LAYER_WIDTH) for i, v in enumerate(value))
 
 
 class PolicyGradient(abc.ABC):
@@ -122,8 +125,8 @@ class PolicyGradient(abc.ABC):
     normalize_observations: feed the policy (obs - mean) / std with running statistics, frozen during each iteration; not for affine-in-parameters means, whose gains refer to raw observations.
     learn_log_std: adapt the exploration noise (log-std) too; false keeps it at the policy's init_log_std and spends every step on the mean.
     baseline: value baseline: 'linear' (rllab feature regression) or 'mlp' (tanh MLP fit by Adam).
-    value_hidden_sizes: hidden layer widths of the 'mlp' baseline.
-    value_epochs: Adam passes over the batch per iteration for the 'mlp' baseline.
+    value_hidden_sizes: hidden layer widths of the 'mlp' baseline (at most 8 layers of at most 4096).
+    value_epochs: Adam passes over the batch per iteration for the 'mlp' baseline (at most 1000).
     value_learning_rate: Adam step size of the 'mlp' baseline.
     value_batch_size: Adam minibatch size of the 'mlp' baseline.
     """
@@ -176,7 +179,7 @@ class PolicyGradient(abc.ABC):
                              "parameters of an affine-in-parameters controller refer to raw observations")
         self.baseline_kind = check_choice("baseline", baseline, ("linear", "mlp"))
         self.value_hidden_sizes = _check_sizes("value_hidden_sizes", value_hidden_sizes)
-        self.value_epochs = check_positive_int("value_epochs", value_epochs)
+        self.value_epochs = check_positive_int("value_epochs", value_epochs, maximum=MAX_INNER_ITERATIONS)
         self.value_learning_rate = check_positive_float("value_learning_rate", value_learning_rate)
         self.value_batch_size = check_positive_int("value_batch_size", value_batch_size)
 

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from optimizers.base import Optimizer, check_choice, check_positive_float, check_positive_int
+from optimizers.base import MAX_DIRECTIONS, Optimizer, check_choice, check_positive_float, check_positive_int
 
 
 class ARS(Optimizer):
@@ -43,7 +43,7 @@ class ARS(Optimizer):
     ----------
     step_size: alpha, the step size of the update.
     noise: nu, the std of the exploration noise (distance scale of the perturbations).
-    num_directions: N, directions per iteration (2 N candidates: all "+" first, then all "-").
+    num_directions: N, directions per iteration (2 N candidates: all "+" first, then all "-"); at most 100000.
     top_directions: b, how many of the best directions (by max of their two returns) enter the update; None means N.
     version: "v1" (raw observations) or "v2" (observations normalized by running statistics of the training rollouts; the objective follows this choice).
     shift_rewards: train on returns without the task's survival bonus (Mania et al. 2018); reported returns stay unshifted.
@@ -58,7 +58,7 @@ class ARS(Optimizer):
         super().__init__(dim, x0, seed, bounds=bounds)
         self.step_size = check_positive_float("step_size", step_size)
         self.noise = check_positive_float("noise", noise)
-        self.num_directions = check_positive_int("num_directions", num_directions)
+        self.num_directions = check_positive_int("num_directions", num_directions, maximum=MAX_DIRECTIONS)
         if top_directions is None:
             self.top_directions = self.num_directions
         else:

@@ -25,13 +25,24 @@ NON_FINITE_POLICY = (
 )
 
 
-def check_positive_int(name: str, value: Any, minimum: int = 1) -> int:
-    """Return ``value`` as an int, or raise ``ValueError`` naming ``name``."""
+def check_positive_int(name: str, value: Any, minimum: int = 1, maximum: int | None = None) -> int:
+    """Return ``value`` as an int in ``[minimum, maximum]``, or raise ``ValueError`` naming ``name``."""
+    bounds = f">= {minimum}" if maximum is None else f"in [{minimum}, {maximum}]"
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+        raise ValueError(f"{name} must be an integer {bounds}, got {value!r}")
+    if value < minimum or (maximum is not None and value > maximum):
+        raise ValueError(f"{name} must be an integer {bounds}, got {value!r}")
     return int(value)
+
+
+# Caps on the hyperparameters that scale an optimizer's memory or time: checked before anything is
+# allocated, so that no input makes one iteration unbounded (the service's operator caps are tighter).
+MAX_DIRECTIONS = 100_000
+MAX_INNER_ITERATIONS = 1_000  # conjugate-gradient iterations, Adam epochs or steps per batch
+MAX_BACKTRACKS = 100
+MAX_MEMORY = 100_000
+MAX_LAYER_WIDTH = 4_096
+MAX_LAYERS = 8
 
 
 def check_positive_float(name: str, value: Any, *, allow_zero: bool = False) -> float:

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from optimizers._adam import AdamMoments
-from optimizers.base import Optimizer, check_choice, check_positive_float, check_positive_int
+from optimizers.base import MAX_DIRECTIONS, Optimizer, check_choice, check_positive_float, check_positive_int
 
 
 def check_decay(name: str, value: Any) -> float:
@@ -88,7 +88,7 @@ class FiniteDifferences(Optimizer):
     difference: "central" (second-order accurate, exact on quadratics; 2 evaluations per direction) or "forward" (1 per direction, plus theta).
     epsilon: perturbation size: distance of each perturbed point from theta.
     directions: "random" (a fresh uniformly random orthonormal basis every iteration, from the seed) or "axes" (the coordinate axes, the same every iteration).
-    num_directions: directions per iteration; None means dim (for "axes" at most dim, taken in order).
+    num_directions: directions per iteration; None means dim (for "axes" at most dim, taken in order); at most 100000.
     step: "line_search" (BFGS direction, backtracking line search: no step size to tune), "fixed" (theta += lr * g) or "normalized" (theta += lr * g / |g|, a step of length lr).
     line_steps: trial step lengths along the quasi-Newton direction, evaluated as one batch with theta (line_search only).
     learning_rate: step length factor lr (fixed and normalized steps only).
@@ -117,7 +117,8 @@ class FiniteDifferences(Optimizer):
         self.difference = check_choice("difference", difference, ("central", "forward"))
         self.epsilon = check_positive_float("epsilon", epsilon)
         self.directions = check_choice("directions", directions, ("random", "axes"))
-        self.num_directions = self.dim if num_directions is None else check_positive_int("num_directions", num_directions)
+        self.num_directions = self.dim if num_directions is None else check_positive_int("num_directions", num_directions,
+                                                                                              maximum=MAX_DIRECTIONS)
         if self.directions == "axes" and self.num_directions > self.dim:
             raise ValueError(f"num_directions must be <= dim ({self.dim}) with directions='axes', got {num_directions!r}")
         self.step = check_choice("step", step, ("line_search", "fixed", "normalized"))

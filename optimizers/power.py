@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from optimizers._gaussian import GaussianSearchOptimizer, exponential_weights, shifted_weights
-from optimizers.base import check_choice, check_positive_float, check_positive_int
+from optimizers.base import MAX_MEMORY, check_choice, check_positive_float, check_positive_int
 
 TRANSFORMS = ("exponential", "shifted")
 
@@ -39,7 +39,7 @@ class PoWER(GaussianSearchOptimizer):
     Parameters
     ----------
     popsize: roll-outs per iteration (>= 1; the memory lets PoWER learn from one roll-out per iteration); None: 4 + floor(3 ln dim).
-    memory: how many of the best roll-outs (over all iterations) the update uses (>= 1).
+    memory: how many of the best roll-outs (over all iterations) the update uses (1 to 100000).
     transform: how the memory's returns become positive weights: "exponential" (exp(beta (R - max R) / (max R - min R))) or "shifted" (R - min R); both over the memory.
     beta: inverse temperature of the exponential transform (> 0).
     adapt_covariance: true: the exploration covariance is re-estimated from the memory with the same weights; false: it stays sigma0^2 I.
@@ -63,7 +63,7 @@ class PoWER(GaussianSearchOptimizer):
         super().__init__(dim, x0, seed, popsize=popsize, sigma0=sigma0, covariance=covariance,
                          covariance_rate=covariance_rate, min_std=min_std, max_std=max_std,
                          tol_std=tol_std, bounds=bounds)
-        self.memory = check_positive_int("memory", memory)
+        self.memory = check_positive_int("memory", memory, maximum=MAX_MEMORY)
         self.transform = check_choice("transform", transform, TRANSFORMS)
         self.beta = check_positive_float("beta", beta)
         if not isinstance(adapt_covariance, (bool, np.bool_)):

@@ -24,7 +24,8 @@ from typing import Any, ClassVar
 import numpy as np
 
 from optimizers._policy_gradient import PolicyGradient, RolloutRequest
-from optimizers.base import check_fraction, check_positive_float, check_positive_int
+from optimizers.base import (MAX_BACKTRACKS, MAX_INNER_ITERATIONS, check_fraction, check_positive_float,
+                             check_positive_int)
 from policies.mlp import GaussianPolicy
 
 __all__ = ["TRPO", "RolloutRequest", "conjugate_gradient"]
@@ -58,11 +59,11 @@ class TRPO(PolicyGradient):
     Parameters
     ----------
     max_kl: trust region: the largest mean KL(old || new) over the batch an accepted step may have.
-    cg_iters: conjugate-gradient iterations for the natural-gradient direction.
+    cg_iters: conjugate-gradient iterations for the natural-gradient direction (at most 1000).
     cg_damping: added to the Fisher matrix (F + damping I) in conjugate gradient.
     fvp_subsample: fraction of the batch's steps the Fisher-vector products use.
     backtrack_ratio: factor by which the line search shrinks the step.
-    max_backtracks: step sizes the line search tries before keeping the old parameters.
+    max_backtracks: step sizes the line search tries before keeping the old parameters (at most 100).
     """
 
     name: ClassVar[str] = "trpo"
@@ -73,13 +74,13 @@ class TRPO(PolicyGradient):
                  cg_iters: int = 10, cg_damping: float = 0.1, fvp_subsample: float = 0.2,
                  backtrack_ratio: float = 0.8, max_backtracks: int = 15, **common: Any) -> None:
         self.max_kl = check_positive_float("max_kl", max_kl)
-        self.cg_iters = check_positive_int("cg_iters", cg_iters)
+        self.cg_iters = check_positive_int("cg_iters", cg_iters, maximum=MAX_INNER_ITERATIONS)
         self.cg_damping = check_positive_float("cg_damping", cg_damping, allow_zero=True)
         self.fvp_subsample = check_fraction("fvp_subsample", fvp_subsample)
         self.backtrack_ratio = check_fraction("backtrack_ratio", backtrack_ratio)
         if self.backtrack_ratio == 1.0:
             raise ValueError("backtrack_ratio must be in (0, 1), got 1.0")
-        self.max_backtracks = check_positive_int("max_backtracks", max_backtracks)
+        self.max_backtracks = check_positive_int("max_backtracks", max_backtracks, maximum=MAX_BACKTRACKS)
         super().__init__(policy, x0, seed, **common)
 
     def _policy_step(self, obs: np.ndarray, actions: np.ndarray, advantages: np.ndarray) -> dict[str, Any]:

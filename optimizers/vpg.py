@@ -19,7 +19,7 @@ import numpy as np
 
 from optimizers._adam import AdamMoments
 from optimizers._policy_gradient import PolicyGradient
-from optimizers.base import check_positive_float, check_positive_int
+from optimizers.base import MAX_INNER_ITERATIONS, check_positive_float, check_positive_int
 from policies.mlp import GaussianPolicy
 
 
@@ -29,7 +29,7 @@ class VPG(PolicyGradient):
     Parameters
     ----------
     learning_rate: Adam step size of the policy parameters (mean and log-std).
-    policy_steps: Adam steps on each batch (1: the vanilla policy gradient; more reuse the batch through the likelihood ratio, with no trust region).
+    policy_steps: Adam steps on each batch (1: the vanilla policy gradient; more reuse the batch through the likelihood ratio, with no trust region); at most 1000.
     """
 
     name: ClassVar[str] = "vpg"
@@ -39,7 +39,7 @@ class VPG(PolicyGradient):
     def __init__(self, policy: GaussianPolicy, x0: Any = None, seed: int = 0, *, learning_rate: float = 3e-4,
                  policy_steps: int = 1, **common: Any) -> None:
         self.learning_rate = check_positive_float("learning_rate", learning_rate)
-        self.policy_steps = check_positive_int("policy_steps", policy_steps)
+        self.policy_steps = check_positive_int("policy_steps", policy_steps, maximum=MAX_INNER_ITERATIONS)
         super().__init__(policy, x0, seed, **common)
         self.adam = AdamMoments(self.params.size)
 

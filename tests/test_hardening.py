@@ -125,3 +125,22 @@ def test_delete_racing_a_claim_either_deletes_or_refuses(engine):
             assert isinstance(deleted, store.Conflict) and exists and claimed is not None
         else:  # the delete won: nothing of the job is left, and nobody runs it
             assert not exists and (claimed is None or claimed.id != job_id)
+
+
+@pytest.mark.parametrize("algorithm, params, field", [
+    ("ars", {"num_directions": 10**8}, "num_directions"),  # refused before the population is allocated
+    ("fd", {"num_directions": 10**8}, "num_directions"),
+    ("trpo", {"cg_iters": 10**9}, "cg_iters"),
+    ("trpo", {"max_backtracks": 10**6}, "max_backtracks"),
+    ("trpo", {"value_epochs": 10**6}, "value_epochs"),
+    ("trpo", {"value_hidden_sizes": [10**6, 10**6]}, "value_hidden_sizes"),
+    ("vpg", {"policy_steps": 10**6}, "policy_steps"),
+    ("power", {"memory": 10**9}, "memory"),
+])
+def test_work_that_scales_with_a_hyperparameter_is_capped_at_submission(client, algorithm, params, field):
+    objective = ({"name": "gymnasium", "params": {"env_id": "Swimmer-v5"}} if algorithm in ("trpo", "vpg")
+                 else {"name": "sphere", "params": {"dimension": 3}})
+    response = client.post("/v1/jobs", headers=AUTH, json={"algorithm": {"name": algorithm, "params": params},
+                                                           "objective": objective, "budget": {"max_iterations": 2}})
+    assert response.status_code == 422, response.text
+    assert field in ".".join(map(str, response.json()["detail"][0]["loc"])) + response.json()["detail"][0]["msg"]

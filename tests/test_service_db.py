@@ -8,7 +8,8 @@ from alembic.runtime.migration import MigrationContext
 from sqlalchemy import inspect, text
 
 from service.config import Settings
-from service.storage.db import SchemaOutOfDate, current_revision, downgrade, head_revision, make_engine, prepare, upgrade
+from service.storage.db import (SchemaOutOfDate, current_revision, downgrade, head_revision, make_engine, prepare,
+                                upgrade)
 from service.storage.models import Base
 from tests.conftest import DATABASES, make_database
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import optimizers
+from common.docstrings import parameter_docs
 from optimizers._baselines import LinearFeatureBaseline, MLPValueFunction
 from optimizers._gae import gae
 from optimizers.trpo import TRPO, conjugate_gradient
@@ -379,7 +380,7 @@ def test_affine_controller_refuses_observation_normalization():
 
 @pytest.mark.parametrize("algorithm", [TRPO, VPG])
 def test_every_hyperparameter_is_documented(algorithm):
-    docs = optimizers._param_docs(algorithm)
+    docs = parameter_docs(algorithm)
     names = optimizers.hyperparameters(algorithm)
     assert {"batch_timesteps", "gae_lambda", "value_epochs"} <= set(names)  # the shared ones, from the base class
     for name in names:

@@ -103,9 +103,14 @@ def build(spec: JobSpec, registry: ObjectiveRegistry, settings: Settings) -> Bui
     if spec.algorithm.name not in optimizers.names():
         raise SpecError(("algorithm", "name"), optimizers.unknown_name_message(
             "algorithm", spec.algorithm.name, optimizers.names()))
-    popsize = spec.algorithm.params.get("popsize")
+    # The population's size is checked before the optimizer allocates it (the built one is checked again below).
+    popsize, directions = spec.algorithm.params.get("popsize"), spec.algorithm.params.get("num_directions")
     if isinstance(popsize, int) and popsize > settings.max_population:
         raise SpecError(("algorithm", "params", "popsize"), f"must be at most {settings.max_population}")
+    if isinstance(directions, int) and 2 * directions > settings.max_population:  # up to 2 candidates each
+        raise SpecError(("algorithm", "params", "num_directions"),
+                        f"must be at most {settings.max_population // 2} (half the population cap "
+                        f"{settings.max_population}: each direction may take two candidates)")
 
     objective = build_objective(spec.objective, registry)
     if optimizers.kind(spec.algorithm.name) == optimizers.TRAJECTORY:  # told rollouts: no population
