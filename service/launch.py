@@ -1,4 +1,4 @@
-"""The composition roots: ``polsearch serve`` (API + runner + pool), ``worker`` (runner + pool), ``run`` (one job inline).
+"""The composition roots: ``serve`` (API + runner + pool), ``worker`` (runner + pool), ``run`` (one job inline).
 
 The only modules that wire the layers together: settings, database, objective
 registry, worker pool, job runner and, for ``serve``, the API app."""
@@ -72,9 +72,22 @@ def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, workers: int | Non
         engine.dispose()
 
 
+class _ContextFields(logging.Filter):
+    """Appends a record's ``job_id`` and ``runner_id`` (when the engine gave them) as ``key=value`` fields."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        fields = [f"{key}={getattr(record, key)}" for key in ("job_id", "runner_id")
+                  if getattr(record, key, None) is not None]
+        record.context = (" " + " ".join(fields)) if fields else ""
+        return True
+
+
 def configure_logging() -> None:
-    """INFO-level log lines with time and source on stderr (the service entry points)."""
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    """INFO-level log lines with time, source and the job and runner they concern, on stderr (the entry points)."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s%(context)s %(message)s")
+    for handler in logging.getLogger().handlers:
+        if not any(isinstance(f, _ContextFields) for f in handler.filters):
+            handler.addFilter(_ContextFields())
 
 
 def registry_for(settings: Settings) -> ObjectiveRegistry:

@@ -144,3 +144,26 @@ def test_work_that_scales_with_a_hyperparameter_is_capped_at_submission(client, 
                                                            "objective": objective, "budget": {"max_iterations": 2}})
     assert response.status_code == 422, response.text
     assert field in ".".join(map(str, response.json()["detail"][0]["loc"])) + response.json()["detail"][0]["msg"]
+
+
+def test_metrics_are_scraped_in_the_prometheus_format(client, engine):
+    from prometheus_client.parser import text_string_to_metric_families
+
+    settings, db = engine
+    client.post("/v1/jobs", headers=AUTH, json=SPHERE).raise_for_status()
+    client.get("/v1/jobs/424242")  # a 404, counted under its route template
+    response = client.get("/metrics")
+    assert response.status_code == 200 and response.headers["content-type"].startswith("text/plain")
+    samples = {(s.name, tuple(sorted(s.labels.items()))): s.value
+               for family in text_string_to_metric_families(response.text) for s in family.samples}
+    with session_factory(db)() as session:
+        queued = store.list_jobs(session, state="queued")[1]
+    assert samples[("polsearch_jobs", (("state", "queued"),))] == queued >= 1
+    assert samples[("polsearch_http_requests_total",
+                    (("method", "POST"), ("route", "/v1/jobs"), ("status", "201")))] >= 1
+    assert samples[("polsearch_http_requests_total",
+                    (("method", "GET"), ("route", "/v1/jobs/{job_id}"), ("status", "404")))] >= 1
+    names = {name for name, _ in samples}
+    assert {"polsearch_evaluations", "polsearch_failed_evaluations", "polsearch_runners_live",
+            "polsearch_http_request_duration_seconds_bucket", "polsearch_evaluation_seconds_count",
+            "polsearch_pool_busy_workers", "polsearch_trials_leased_total"} <= names

@@ -17,7 +17,9 @@ from sqlalchemy import Engine
 
 from common.jsonable import jsonable
 
-from service.api import algorithms, asktell, dashboard, evaluate, health, jobs, objectives, replay, workers
+from service.api import (algorithms, asktell, dashboard, evaluate, health, jobs, metrics, objectives, replay,
+                         workers)
+from service.api.metrics import RequestMetrics, app_registry
 from service.config import Settings
 from service.storage.db import session_factory
 from service.spec.registry import ObjectiveRegistry
@@ -55,6 +57,8 @@ def create_app(*, settings: Settings, engine: Engine, registry: ObjectiveRegistr
                   description="Derivative-free optimization and policy search as a service.",
                   dependencies=[Depends(require_token)])  # the API token, for every route (service.api.security)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_request_bytes)
+    app.state.metrics = app_registry(session_factory(engine), settings.lease_s)
+    app.add_middleware(RequestMetrics, registry=app.state.metrics)  # outermost: also counts 413s and 401s
     app.state.settings = settings
     app.state.engine = engine
     app.state.sessions = session_factory(engine)
@@ -69,6 +73,7 @@ def create_app(*, settings: Settings, engine: Engine, registry: ObjectiveRegistr
     app.include_router(replay.router)
     app.include_router(dashboard.router)
     app.include_router(workers.router)
+    app.include_router(metrics.router)
     app.add_exception_handler(RequestValidationError, _schema_error)
     app.add_exception_handler(SpecError, _spec_error)
     app.add_exception_handler(NotFound, _not_found)

@@ -35,6 +35,7 @@ from sqlalchemy.orm import Session
 
 from common.jsonable import jsonable
 from service.config import Settings
+from service.engine.metrics import TRIALS_LEASED, TRIALS_REISSUED, TRIALS_TOLD
 from service.engine.progress import IterationOutcome, JobProgress
 from service.engine.rows import evaluation_row, row_values
 from service.engine.seeds import training_seeds
@@ -218,6 +219,8 @@ def ask(session: Session, *, job_id: int, n: int, lease_s: float, registry: Obje
     if population is not None:
         _cache.put(head, index, asked=True, built=population)
     trials = [LeasedTrial(r.id, index, r.index, r.params, r.seed, r.leases + 1, expires) for r in rows]
+    TRIALS_LEASED.inc(len(trials))
+    TRIALS_REISSUED.inc(sum(r.leases > 0 for r in rows))
     return {"trials": trials, "iteration": index, "outstanding": open_count - len(trials)}
 
 
@@ -278,6 +281,8 @@ def tell(session: Session, *, job_id: int, reports: Sequence[Report], registry: 
     session.commit()
     if completed:
         _cache.put(head, index + 1, asked=False, built=built)
+    for report in reports:
+        TRIALS_TOLD.labels("failed" if report.error is not None else "done").inc()
     return {"accepted": len(reports), "late": late, "iteration": index, "iteration_completed": completed,
             "state": state}
 

@@ -43,6 +43,7 @@ import optimizers
 from service.config import Settings
 from service.engine.episodic import EpisodicIteration
 from service.engine.job import RunningJob
+from service.engine.metrics import ITERATION_SECONDS, MeteredPool
 from service.engine.progress import IterationOutcome, JobEnd, JobProgress
 from service.engine.seeds import Scenarios
 from service.engine.trajectory import TrajectoryIteration
@@ -54,6 +55,11 @@ from service.storage.db import session_factory
 log = logging.getLogger("polsearch.runner")
 # How long, beyond one heartbeat interval, a stopping runner waits for its last heartbeat to end.
 _SIGN_OFF_WAIT_S = 5.0
+
+
+def _context(job_id: int | None, runner_id: str) -> dict[str, Any]:
+    """The structured fields of a runner's log record (``job_id``, ``runner_id``; see ``launch.configure_logging``)."""
+    return {"job_id": job_id, "runner_id": runner_id}
 
 
 def new_runner_id() -> str:
@@ -105,7 +111,7 @@ class _Heartbeat(threading.Thread):
                         self.lost = True
                         return
             except Exception:  # a database hiccup: try again at the next beat
-                log.exception("heartbeat of job %s failed", self.job_id)
+                log.exception("heartbeat of job %s failed", self.job_id, extra=_context(self.job_id, self.runner_id))
 
 
 class _RunnerBeat(threading.Thread):
@@ -129,7 +135,7 @@ class JobRunner:
 
     def __init__(self, *, settings: Settings, engine: Engine, pool: Any, registry: ObjectiveRegistry,
                  on_iteration: Callable[[dict[str, Any]], None] | None = None, backend: str = "local") -> None:
-        self.settings, self.pool, self.registry = settings, pool, registry
+        self.settings, self.pool, self.registry = settings, MeteredPool(pool), registry
         self.sessions = session_factory(engine)
         self.runner_id = new_runner_id()
         self.on_iteration = on_iteration
@@ -163,7 +169,7 @@ class JobRunner:
                 store.beat_runner(session, runner_id=self.runner_id, host=socket.gethostname(), pid=os.getpid(),
                                   backend=self.backend, workers=self.pool.size)
         except Exception:
-            log.exception("heartbeat of runner %s failed", self.runner_id)
+            log.exception("heartbeat of runner %s failed", self.runner_id, extra=_context(None, self.runner_id))
 
     def _sign_off(self) -> None:
         """Mark this runner stopped (a graceful exit); a database that is away only logs."""
@@ -171,7 +177,7 @@ class JobRunner:
             with self.sessions() as session:
                 store.stop_runner(session, runner_id=self.runner_id)
         except Exception:
-            log.exception("runner %s could not sign off", self.runner_id)
+            log.exception("runner %s could not sign off", self.runner_id, extra=_context(None, self.runner_id))
 
     def run_next(self) -> bool:
         """Claim one job and run it to its end (or until stopped); False when none was waiting."""
@@ -181,20 +187,20 @@ class JobRunner:
                                   dead_runners=dead)
         if job is None:
             return False
-        log.info("runner %s took job %s", self.runner_id, job.id)
+        log.info("runner %s took job %s", self.runner_id, job.id, extra=_context(job.id, self.runner_id))
         heartbeat = _Heartbeat(self.sessions, job.id, self.runner_id, self.settings.lease_s, self.settings.heartbeat_s)
         heartbeat.start()
         try:
             self._run_job(job.id, heartbeat)
         except OperationalError:  # the database is away: keep the job; its lease runs out and it resumes
-            log.exception("database error while running job %s", job.id)
+            log.exception("database error while running job %s", job.id, extra=_context(job.id, self.runner_id))
             raise
         except KeyboardInterrupt:  # Ctrl-C or SIGTERM of `polsearch worker`: the job goes back to the queue now
             with self.sessions() as session:
                 store.release_job(session, job_id=job.id, runner_id=self.runner_id)
             raise
         except Exception as exc:  # a bug or a broken objective must fail the job, not the runner
-            log.exception("job %s failed", job.id)
+            log.exception("job %s failed", job.id, extra=_context(job.id, self.runner_id))
             with self.sessions() as session:
                 store.finish_job(session, job_id=job.id, runner_id=self.runner_id, state="failed",
                                  error=f"internal error: {type(exc).__name__}: {exc}")
@@ -255,13 +261,15 @@ class JobRunner:
     def _record(self, job_id: int, job: RunningJob, index: int, outcome: IterationOutcome, wall_s: float) -> bool:
         """Count and write one iteration; False when the job is no longer this runner's."""
         iteration, updates = job.progress.record(index, outcome, wall_s)
+        ITERATION_SECONDS.observe(wall_s)
         with self.sessions() as session:
             written = store.record_iteration(
                 session, job_id=job_id, runner_id=self.runner_id, iteration=iteration, evaluations=outcome.rows,
                 optimizer_state=job.optimizer.state_dict(), objective_state=job.objective.state_dict(),
                 job_updates=updates, keep_checkpoints=self.settings.keep_checkpoints, lease_s=self.settings.lease_s)
         if not written:
-            log.warning("runner %s lost job %s; another runner continues it", self.runner_id, job_id)
+            log.warning("runner %s lost job %s; another runner continues it", self.runner_id, job_id,
+                        extra=_context(job_id, self.runner_id))
             return False
         progress = job.progress
         progress.apply(updates, outcome)
