@@ -111,3 +111,43 @@ def test_replay_errors(client, live_server, hover_job):
     no_best = insert_job(live_server.database_url, HOVER_JOB["objective"])
     response = client.get(f"/v1/jobs/{no_best}/replay")
     assert response.status_code == 409 and "no best parameters yet" in response.json()["detail"]
+
+
+def test_replays_are_cached_and_at_most_max_flying_fly_at_once(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from service.api import replay
+    from service.api.app import create_app
+    from service.config import Settings
+    from service.launch import registry_for
+    from service.storage.db import prepare
+
+    settings = Settings(database_url=f"sqlite:///{tmp_path / 'replay.db'}", auto_migrate=True)
+    engine = prepare(settings)
+    with session_factory(engine)() as session:
+        job = JobModel(name="best", state="succeeded", spec={**HOVER_JOB, "x0": None}, iterations=1, evaluations=4,
+                       failed_evaluations=0, timesteps=480, elapsed_s=1.0, cancel_requested=False,
+                       created_at=utcnow(), finished_at=utcnow(), best_iteration=0, best_value=-1.0,
+                       best_params=LinearHoverController.default_gains().tolist())
+        session.add(job)
+        session.commit()
+        job_id = job.id
+    client = TestClient(create_app(settings=settings, engine=engine, registry=registry_for(settings)))
+    seed = 987_654  # no other test flies it: not in the process's cache yet
+    held = [replay._flying.acquire(blocking=False) for _ in range(replay.MAX_FLYING)]
+    try:
+        assert all(held)
+        busy = client.get(f"/v1/jobs/{job_id}/replay", params={"seed": seed})
+        assert busy.status_code == 429 and busy.headers["retry-after"] == str(replay.RETRY_AFTER_S)
+    finally:
+        for _ in held:
+            replay._flying.release()
+    flown = client.get(f"/v1/jobs/{job_id}/replay", params={"seed": seed})
+    assert flown.status_code == 200, flown.text
+    held = [replay._flying.acquire(blocking=False) for _ in range(replay.MAX_FLYING)]
+    try:  # the same flight again: served from the cache, though nothing may fly now
+        assert client.get(f"/v1/jobs/{job_id}/replay", params={"seed": seed}).json() == flown.json()
+    finally:
+        for _ in held:
+            replay._flying.release()
+    engine.dispose()

@@ -3,7 +3,10 @@
 The episode runs in the service's evaluation worker (the pool of ``POST
 /v1/evaluate``; in a thread of the API process when there is none), never in
 the event loop, so the API keeps answering while it flies. Recordings are
-deterministic, so the last few are kept in memory by (gains, environment, seed).
+deterministic, so the last few are kept in memory by (gains, environment, seed):
+the same job's best on the same seed flies once. At most
+``MAX_FLYING`` replays fly at a time; a request beyond that is a 429 with
+``Retry-After`` rather than a queue that clients could grow without bound.
 """
 
 from __future__ import annotations
@@ -33,8 +36,12 @@ HELICOPTER = HelicopterHover.name
 CACHE_SIZE = 16
 SIGNIFICANT_DIGITS = 6
 
+MAX_FLYING = 2
+RETRY_AFTER_S = 5
+
 _cache: OrderedDict[tuple, dict[str, Any]] = OrderedDict()
 _cache_lock = threading.Lock()
+_flying = threading.BoundedSemaphore(MAX_FLYING)
 
 
 class FlightReplay(BaseModel):
@@ -60,7 +67,8 @@ def replay_best(job_id: JobIdDep, request: Request, session: SessionDep, registr
                 seed: int = Query(0, ge=0, le=SEED_MAX, description="scenario seed to fly")) -> FlightReplay:
     """Fly the job's best gains on scenario ``seed``: position error, attitude, controls against time.
 
-    404: no such job; 409: the job is not a helicopter-hover job, or has no best gains yet.
+    404: no such job; 409: the job is not a helicopter-hover job, or has no best gains yet;
+    429: ``MAX_FLYING`` other replays are flying (retry after ``Retry-After`` seconds).
     """
     job = store.get_job(session, job_id=job_id)
     objective = _hover_objective(job.id, job.spec.get("objective", {}), registry)
@@ -71,15 +79,26 @@ def replay_best(job_id: JobIdDep, request: Request, session: SessionDep, registr
     key = (tuple(best.params), json.dumps(objective.params, sort_keys=True), objective.integral, seed)
     log = _cached(key)
     if log is None:
-        task = functools.partial(record_flight, env_params=objective.params, integral=objective.integral)
-        pool = request.app.state.evaluate_pool or SerialPool()
-        outcome = pool.starmap(task, [(best.params, seed)])[0]
-        if not outcome.ok:
-            raise HTTPException(status_code=503, detail=f"the replay could not be flown: {outcome.error}")
-        log = _rounded(outcome.value.as_dict())
-        _remember(key, log)
+        if not _flying.acquire(blocking=False):
+            raise HTTPException(status_code=429, headers={"Retry-After": str(RETRY_AFTER_S)},
+                                detail=f"{MAX_FLYING} replays are flying; retry in {RETRY_AFTER_S} s")
+        try:
+            log = _cached(key) or _fly(request, objective, best.params, seed)
+            _remember(key, log)
+        finally:
+            _flying.release()
     return FlightReplay(job_id=job_id, iteration=best.iteration, params=best.params,
                         objective_params=objective.params, **log)
+
+
+def _fly(request: Request, objective: HelicopterHover, params: list[float], seed: int) -> dict[str, Any]:
+    """The recorded episode of ``params`` on scenario ``seed``, flown on the evaluation pool (503 if it fails)."""
+    task = functools.partial(record_flight, env_params=objective.params, integral=objective.integral)
+    pool = request.app.state.evaluate_pool or SerialPool()
+    outcome = pool.starmap(task, [(params, seed)])[0]
+    if not outcome.ok:
+        raise HTTPException(status_code=503, detail=f"the replay could not be flown: {outcome.error}")
+    return _rounded(outcome.value.as_dict())
 
 
 def _hover_objective(job_id: int, spec: dict[str, Any], registry: ObjectiveRegistry) -> HelicopterHover:
