@@ -151,7 +151,7 @@ def test_job_fails_with_a_clear_error_when_too_many_evaluations_fail(client):
     assert "evaluations failed" in job["error"] and "flaky objective refuses" in job["error"]
     assert job["progress"]["iterations"] == 2  # judged once min_evaluations_before_failing (10) were done
     assert job["best"] is None
-    assert client.get(f"/v1/jobs/{job['id']}/best").status_code == 404
+    assert client.get(f"/v1/jobs/{job['id']}/best").status_code == 409  # the job exists; its best does not yet
     assert client.get("/healthz").status_code == 200  # the runner and the server lived through it
 
 

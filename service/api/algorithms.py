@@ -5,11 +5,12 @@ from typing import Any
 from fastapi import APIRouter, HTTPException
 
 import optimizers
+from service.api.schemas import errors
 
 router = APIRouter(prefix="/v1/algorithms", tags=["algorithms"])
 
 
-@router.get("")
+@router.get("", responses=errors())
 def list_algorithms() -> list[dict[str, Any]]:
     """Name, summary and hyperparameters (name, default, description) of every algorithm."""
     try:

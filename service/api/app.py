@@ -8,11 +8,15 @@ the job's state a 409. None of them changes stored data.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 from fastapi import Depends, FastAPI, Request
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 from sqlalchemy import Engine
 
 from common.jsonable import jsonable
@@ -20,12 +24,23 @@ from common.jsonable import jsonable
 from service.api import (algorithms, asktell, dashboard, evaluate, health, jobs, metrics, objectives, replay,
                          workers)
 from service.api.metrics import RequestMetrics, app_registry
+from service.api.openapi import service_openapi
 from service.config import Settings
 from service.storage.db import session_factory
 from service.spec.registry import ObjectiveRegistry
 from service.api.security import BodySizeLimit, limit_active_jobs, require_token
 from service.spec import SpecError
 from service.storage.store import Conflict, NotFound
+
+
+async def _http_error(request: Request, exc: StarletteHTTPException) -> Response:
+    """Starlette's errors; a 405's ``Allow`` lists the methods of every route of the path, not of the first one."""
+    if exc.status_code == 405:
+        allowed = {method for route in request.app.routes
+                   if route.matches(request.scope)[0] in (Match.PARTIAL, Match.FULL)
+                   for method in getattr(route, "methods", None) or ()} - {"HEAD"}
+        exc.headers = {**(exc.headers or {}), "Allow": ", ".join(sorted(allowed))}
+    return await http_exception_handler(request, exc)
 
 
 async def _schema_error(_request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -74,6 +89,8 @@ def create_app(*, settings: Settings, engine: Engine, registry: ObjectiveRegistr
     app.include_router(dashboard.router)
     app.include_router(workers.router)
     app.include_router(metrics.router)
+    app.openapi = functools.partial(service_openapi, app, registry)
+    app.add_exception_handler(StarletteHTTPException, _http_error)
     app.add_exception_handler(RequestValidationError, _schema_error)
     app.add_exception_handler(SpecError, _spec_error)
     app.add_exception_handler(NotFound, _not_found)

@@ -18,7 +18,7 @@ from fastapi import APIRouter, Response
 from service.engine import asktell
 from service.api.dependencies import (MAX_REQUEST_INTEGER, JobIdDep, RegistryDep, SessionsDep, SettingsDep,
                                       WriteAccess)
-from service.api.schemas import as_utc
+from service.api.schemas import as_utc, errors
 from service.spec import SpecError
 
 router = APIRouter(prefix="/v1/jobs", tags=["ask/tell"])
@@ -64,12 +64,19 @@ class AskResponse(BaseModel):
 class TellResult(_Body):
     """A trial's value (in the objective's own direction), or the error that kept it from having one."""
 
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={"oneOf": [
+        {"required": ["value"], "properties": {"value": {"type": "number"}, "error": {"type": "null"}}},
+        {"required": ["error"], "properties": {"error": {"type": "string"}, "value": {"type": "null"}}},
+    ]})
+
     trial_id: int = Field(ge=0, le=MAX_REQUEST_INTEGER, strict=True)
     value: float | None = None
     error: str | None = Field(None, min_length=1, max_length=MAX_ERROR_LENGTH)
-    steps: int = Field(0, ge=0, le=MAX_REQUEST_INTEGER, strict=True, description="simulator steps it took (counts toward max_timesteps)")
+    steps: int = Field(0, ge=0, le=MAX_REQUEST_INTEGER, strict=True,
+                       description="simulator steps it took (counts toward max_timesteps)")
     metrics: dict[str, Any] = Field(default_factory=dict, description="JSON extras stored with the evaluation")
-    lease: int | None = Field(None, ge=1, le=MAX_REQUEST_INTEGER, strict=True, description="the lease number ask gave (flags late tells)")
+    lease: int | None = Field(None, ge=1, le=MAX_REQUEST_INTEGER, strict=True,
+                              description="the lease number ask gave (flags late tells)")
 
     @model_validator(mode="after")
     def _value_or_error(self) -> TellResult:
@@ -99,7 +106,8 @@ def _json(body: BaseModel) -> Response:
     return Response(body.model_dump_json(), media_type="application/json")
 
 
-@router.post("/{job_id}/ask", response_model=AskResponse, dependencies=WriteAccess)
+@router.post("/{job_id}/ask", response_model=AskResponse, dependencies=WriteAccess,
+             responses=errors(400, 404, 409, 413))
 def ask(job_id: JobIdDep, body: AskRequest, sessions: SessionsDep, settings: SettingsDep,
         registry: RegistryDep) -> Response:
     """Lease up to ``n`` trials of the current population; 409 when the job has ended or is not external."""
@@ -113,7 +121,8 @@ def ask(job_id: JobIdDep, body: AskRequest, sessions: SessionsDep, settings: Set
     return _json(AskResponse(trials=trials, iteration=leased["iteration"], outstanding=leased["outstanding"]))
 
 
-@router.post("/{job_id}/tell", response_model=TellResponse, dependencies=WriteAccess)
+@router.post("/{job_id}/tell", response_model=TellResponse, dependencies=WriteAccess,
+             responses=errors(400, 404, 409, 413))
 def tell(job_id: JobIdDep, body: TellRequest, sessions: SessionsDep, settings: SettingsDep,
          registry: RegistryDep) -> Response:
     """Report trial results; 404: unknown trial; 409: told before, never asked, or the job has ended."""

@@ -22,6 +22,7 @@ from pydantic import BaseModel
 
 from service.storage import dashboard as dashboard_queries, store
 from service.api.dependencies import JobIdDep, SessionDep
+from service.api.schemas import errors
 
 STATIC_DIR = Path(__file__).resolve().parent / "static"
 DEFAULT_CURVE_POINTS = 1000
@@ -56,14 +57,14 @@ class Curve(BaseModel):
     series: dict[str, CurveSeries]
 
 
-@router.get("/v1/dashboard/summary", response_model=Summary, tags=["dashboard"])
+@router.get("/v1/dashboard/summary", response_model=Summary, tags=["dashboard"], responses=errors())
 def summary(session: SessionDep) -> Summary:
     """Job counts by state (for the filter of the jobs page)."""
     counts = dashboard_queries.state_counts(session)
     return Summary(total=sum(counts.values()), states=counts)
 
 
-@router.get("/v1/jobs/{job_id}/curve", response_model=Curve, tags=["dashboard"])
+@router.get("/v1/jobs/{job_id}/curve", response_model=Curve, tags=["dashboard"], responses=errors(404))
 def curve(job_id: JobIdDep, session: SessionDep,
           max_points: int = Query(DEFAULT_CURVE_POINTS, ge=4, le=MAX_CURVE_POINTS,
                                   description="most points per series (min-max bucketing above it)")) -> Curve:

@@ -15,7 +15,7 @@ from service.api.dependencies import RegistryDep, SettingsDep, WriteAccess
 from service.engine.tasks import EvaluationTask, evaluate_task
 from service.spec.registry import ObjectiveRegistry
 from service.pools import SerialPool
-from service.api.schemas import EvaluateRequest, EvaluateResponse, ScenarioPublic
+from service.api.schemas import EvaluateRequest, EvaluateResponse, ScenarioPublic, errors
 from service.spec import SEED_MAX, JobSpec, SpecError, build_objective, build_optimizer
 from common.jsonable import finite_or_none, jsonable
 from simulators.objective import mean_value
@@ -25,7 +25,8 @@ from simulators.trajectory_sources import score_mean_policy, trajectory_source
 router = APIRouter(prefix="/v1", tags=["evaluate"])
 
 
-@router.post("/evaluate", response_model=EvaluateResponse, dependencies=WriteAccess)
+@router.post("/evaluate", response_model=EvaluateResponse, dependencies=WriteAccess,
+             responses=errors(400, 404, 409, 413, 503))
 def evaluate_params(body: EvaluateRequest, request: Request, settings: SettingsDep,
                     registry: RegistryDep) -> EvaluateResponse:
     """The mean return and per-scenario outcomes of ``params``, or of the best of ``job``.

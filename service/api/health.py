@@ -12,7 +12,8 @@ router = APIRouter(tags=["health"])
 log = logging.getLogger("polsearch.api")
 
 
-@router.get("/healthz", response_model=Health)
+@router.get("/healthz", response_model=Health,
+            responses={503: {"model": Health, "description": "the database does not answer"}})
 def healthz(request: Request) -> Health | JSONResponse:
     """``ok`` with the schema revision, or 503 when the database does not answer."""
     try:

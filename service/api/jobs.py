@@ -10,7 +10,7 @@ from service.storage import store
 from service.api.dependencies import (MAX_REQUEST_INTEGER, JobIdDep, Offset, RegistryDep, SessionDep, SettingsDep,
                                       WriteAccess)
 from service.storage.models import JOB_STATES
-from service.api.schemas import (Best, EvaluationPublic, IterationPublic, JobPublic, Page, best_public,
+from service.api.schemas import (Best, EvaluationPublic, IterationPublic, JobPublic, Page, best_public, errors,
                                  evaluation_public, iteration_public, job_public)
 from service.spec import JobSpec, build
 
@@ -19,7 +19,7 @@ router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
 State = Literal[JOB_STATES]  # type: ignore[valid-type]
 
 
-@router.post("", status_code=201, response_model=JobPublic, dependencies=WriteAccess)
+@router.post("", status_code=201, response_model=JobPublic, dependencies=WriteAccess, responses=errors(400, 413, 429))
 def submit_job(spec: JobSpec, session: SessionDep, settings: SettingsDep, registry: RegistryDep) -> JobPublic:
     """Validate the spec by building its objective and optimizer, then queue the job."""
     build(spec, registry, settings)
@@ -27,7 +27,7 @@ def submit_job(spec: JobSpec, session: SessionDep, settings: SettingsDep, regist
     return job_public(job)
 
 
-@router.get("", response_model=Page[JobPublic])
+@router.get("", response_model=Page[JobPublic], responses=errors())
 def list_jobs(session: SessionDep, state: State | None = None, limit: int = Query(50, ge=1, le=1000),
               offset: Offset = 0) -> Page[JobPublic]:
     """Jobs, newest first, optionally of one state."""
@@ -35,13 +35,13 @@ def list_jobs(session: SessionDep, state: State | None = None, limit: int = Quer
     return Page[JobPublic](items=[job_public(j) for j in items], total=total, limit=limit, offset=offset)
 
 
-@router.get("/{job_id}", response_model=JobPublic)
+@router.get("/{job_id}", response_model=JobPublic, responses=errors(404))
 def get_job(job_id: JobIdDep, session: SessionDep) -> JobPublic:
     """State, progress against the budget, best so far, timestamps and error of one job."""
     return job_public(store.get_job(session, job_id=job_id))
 
 
-@router.get("/{job_id}/iterations", response_model=Page[IterationPublic])
+@router.get("/{job_id}/iterations", response_model=Page[IterationPublic], responses=errors(404))
 def list_iterations(job_id: JobIdDep, session: SessionDep, limit: int = Query(1000, ge=1, le=10000),
                     offset: Offset = 0) -> Page[IterationPublic]:
     """The learning curve: one row per iteration, in order."""
@@ -50,8 +50,9 @@ def list_iterations(job_id: JobIdDep, session: SessionDep, limit: int = Query(10
                                  offset=offset)
 
 
-@router.get("/{job_id}/evaluations", response_model=Page[EvaluationPublic])
-def list_evaluations(job_id: JobIdDep, session: SessionDep, iteration: int | None = Query(None, ge=0, le=MAX_REQUEST_INTEGER),
+@router.get("/{job_id}/evaluations", response_model=Page[EvaluationPublic], responses=errors(404))
+def list_evaluations(job_id: JobIdDep, session: SessionDep,
+                     iteration: int | None = Query(None, ge=0, le=MAX_REQUEST_INTEGER),
                      limit: int = Query(100, ge=1, le=10000),
                      offset: Offset = 0) -> Page[EvaluationPublic]:
     """Per-candidate rows by iteration and index, optionally of one iteration."""
@@ -60,22 +61,22 @@ def list_evaluations(job_id: JobIdDep, session: SessionDep, iteration: int | Non
                                   offset=offset)
 
 
-@router.get("/{job_id}/best", response_model=Best)
+@router.get("/{job_id}/best", response_model=Best, responses=errors(404, 409))
 def get_best(job_id: JobIdDep, session: SessionDep) -> Best:
     """The best parameters so far, their value and iteration, and the objective metadata they need."""
     best = best_public(store.get_job(session, job_id=job_id))
     if best is None:
-        raise store.NotFound(f"job {job_id} has no finite result yet")
+        raise store.Conflict(f"job {job_id} has no finite result yet")  # the job exists: 409, as evaluate and replay
     return best
 
 
-@router.post("/{job_id}/cancel", response_model=JobPublic, dependencies=WriteAccess)
+@router.post("/{job_id}/cancel", response_model=JobPublic, dependencies=WriteAccess, responses=errors(404, 409))
 def cancel_job(job_id: JobIdDep, session: SessionDep) -> JobPublic:
     """Cancel a queued job now, or a running one after its current iteration (409 if finished)."""
     return job_public(store.cancel_job(session, job_id=job_id))
 
 
-@router.delete("/{job_id}", status_code=204, dependencies=WriteAccess)
+@router.delete("/{job_id}", status_code=204, dependencies=WriteAccess, responses=errors(404, 409))
 def delete_job(job_id: JobIdDep, session: SessionDep) -> Response:
     """Delete a job that is not running, with all its rows (409 while it runs)."""
     store.delete_job(session, job_id=job_id)

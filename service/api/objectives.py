@@ -5,11 +5,12 @@ from typing import Any
 from fastapi import APIRouter
 
 from service.api.dependencies import RegistryDep
+from service.api.schemas import errors
 
 router = APIRouter(prefix="/v1/objectives", tags=["objectives"])
 
 
-@router.get("")
+@router.get("", responses=errors())
 def list_objectives(registry: RegistryDep) -> list[dict[str, Any]]:
     """Every registered objective; one that cannot be loaded has ``available: false`` and its ``error``."""
     return registry.describe()

@@ -25,7 +25,7 @@ from service.storage import store
 from service.spec.registry import ObjectiveRegistry
 from service.api.dependencies import JobIdDep, RegistryDep, SessionDep
 from service.pools import SerialPool
-from service.api.schemas import best_public
+from service.api.schemas import best_public, errors
 from service.spec import SEED_MAX, ObjectiveSpec, SpecError, build_objective
 from simulators.flight_log import record_flight
 from simulators.hover_objective import HelicopterHover
@@ -62,7 +62,7 @@ class FlightReplay(BaseModel):
     metrics: dict[str, Any]
 
 
-@router.get("/{job_id}/replay", response_model=FlightReplay)
+@router.get("/{job_id}/replay", response_model=FlightReplay, responses=errors(404, 409, 429, 503))
 def replay_best(job_id: JobIdDep, request: Request, session: SessionDep, registry: RegistryDep,
                 seed: int = Query(0, ge=0, le=SEED_MAX, description="scenario seed to fly")) -> FlightReplay:
     """Fly the job's best gains on scenario ``seed``: position error, attitude, controls against time.

@@ -14,6 +14,25 @@ from service.spec import ObjectiveSpec
 T = TypeVar("T")
 
 
+class ErrorResponse(BaseModel):
+    """Every error answer but 422: one sentence naming the problem."""
+
+    detail: str
+
+
+_ERROR_MEANINGS = {
+    400: "the request cannot be parsed", 401: "missing or wrong API token (when POLSEARCH_API_TOKEN is set)",
+    404: "no such job (or trial)", 409: "the job's state does not allow it", 413: "the body is over the size limit",
+    429: "over a limit of the service (running jobs, replays flying); retry later",
+    503: "a dependency is unavailable (the database, the evaluation worker)",
+}
+
+
+def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """The ``responses`` of a route that may answer ``codes`` (besides 401 and 422, which every route documents)."""
+    return {code: {"model": ErrorResponse, "description": _ERROR_MEANINGS[code]} for code in sorted({401, *codes})}
+
+
 def as_utc(value: dt.datetime | None) -> dt.datetime | None:
     """A stored naive-UTC datetime with its offset made explicit."""
     return None if value is None else value.replace(tzinfo=dt.timezone.utc)
@@ -141,7 +160,12 @@ class EvaluateRequest(BaseModel):
     with the best).
     """
 
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, json_schema_extra={"oneOf": [
+        {"required": ["job"], "properties": {"job": {"type": "integer"}, "objective": {"type": "null"},
+                                             "params": {"type": "null"}}},
+        {"required": ["objective", "params"], "properties": {"job": {"type": "null"}, "objective": {"type": "object"},
+                                                             "params": {"type": "array"}}},
+    ]})
 
     objective: ObjectiveSpec | None = None
     params: list[float] | None = Field(None, min_length=1)

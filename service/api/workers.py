@@ -6,12 +6,12 @@ from fastapi import APIRouter, Query
 
 from service.storage import store
 from service.api.dependencies import Offset, SessionDep, SettingsDep
-from service.api.schemas import Page, WorkerPublic, worker_public
+from service.api.schemas import Page, WorkerPublic, errors, worker_public
 
 router = APIRouter(prefix="/v1/workers", tags=["workers"])
 
 
-@router.get("", response_model=Page[WorkerPublic])
+@router.get("", response_model=Page[WorkerPublic], responses=errors())
 def list_workers(session: SessionDep, settings: SettingsDep, limit: int = Query(100, ge=1, le=1000),
                  offset: Offset = 0) -> Page[WorkerPublic]:
     """Runners whose last heartbeat is younger than the lease (``POLSEARCH_LEASE_S``), oldest first.

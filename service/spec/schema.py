@@ -54,6 +54,10 @@ class PegasusSpec(_Strict):
 class BudgetSpec(_Strict):
     """When a job stops: the first limit reached (at least one is required)."""
 
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, json_schema_extra={"anyOf": [
+        {"required": [key], "properties": {key: {"type": "number"}}}
+        for key in ("max_evaluations", "max_iterations", "max_timesteps", "max_seconds", "target")]})
+
     max_evaluations: int | None = Field(None, ge=1, le=_ABSURD, description="candidate evaluations")
     max_iterations: int | None = Field(None, ge=1, le=_ABSURD, description="optimizer iterations")
     max_timesteps: int | None = Field(None, ge=1, le=10**18, description="simulator steps of the candidates")
@@ -70,6 +74,10 @@ class BudgetSpec(_Strict):
 
 class JobSpec(_Strict):
     """A job as submitted to ``POST /v1/jobs`` (and ``polsearch run``)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, json_schema_extra={"examples": [
+        {"name": "sphere-cmaes", "algorithm": {"name": "cmaes", "params": {"popsize": 6, "sigma0": 0.5}},
+         "objective": {"name": "sphere", "params": {"dimension": 3}}, "budget": {"max_iterations": 3}, "seed": 0}]})
 
     name: str | None = Field(None, min_length=1, max_length=NAME_MAX_LENGTH)
     algorithm: AlgorithmSpec

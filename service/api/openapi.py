@@ -1,0 +1,65 @@
+"""The service's OpenAPI schema: FastAPI's, made as specific as the service's rules.
+
+- ``algorithm`` of a job spec is one of the registered algorithms, each with
+  its own ``params`` (name, type from the default, description) and nothing else;
+- ``objective`` likewise, one per registered objective (plugins included);
+- ``POST /v1/jobs`` links its answer's ``id`` to every ``/v1/jobs/{job_id}``
+  operation, so generated clients and stateful fuzzers can follow it.
+
+Value ranges are in each parameter's description (and ``GET /v1/algorithms``);
+the service checks them when it builds the job and answers 422 naming the field.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.openapi.utils import get_openapi
+
+import optimizers
+from service.spec.registry import ObjectiveRegistry
+
+
+def _value_schema(default: Any, description: str) -> dict[str, Any]:
+    """The JSON schema of a parameter, from the type of its default (any JSON value when the default is null)."""
+    kind = {bool: "boolean", int: "integer", float: "number", str: "string", list: "array", dict: "object"}
+    schema: dict[str, Any] = {"description": description} if description else {}
+    if default is None:
+        return schema
+    if isinstance(default, float):  # a float parameter takes an integer too
+        return {**schema, "type": "number", "default": default}
+    if type(default) in kind:
+        return {**schema, "type": kind[type(default)], "default": default}
+    return schema
+
+
+def _variants(entries: list[dict[str, Any]], title: str) -> dict[str, Any]:
+    """``oneOf`` one object per entry: ``{"name": const, "params": {its parameters only}}``."""
+    variants = []
+    for entry in entries:
+        params = {p["name"]: _value_schema(p.get("default"), p.get("description", "")) for p in entry["parameters"]}
+        required = [p["name"] for p in entry["parameters"] if p.get("required")]
+        variants.append({
+            "type": "object", "title": f"{title} {entry['name']}", "additionalProperties": False,
+            "required": ["name", *(["params"] if required else [])],
+            "properties": {"name": {"const": entry["name"], "type": "string"},
+                           "params": {"type": "object", "additionalProperties": False, "properties": params,
+                                      **({"required": required} if required else {})}}})
+    return {"oneOf": variants, "description": f"one of the registered {title.lower()}s, with its parameters"}
+
+
+def service_openapi(app: FastAPI, registry: ObjectiveRegistry) -> dict[str, Any]:
+    """The schema of ``app`` (built once, then cached on the app)."""
+    if app.openapi_schema is None:
+        schema = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
+        components = schema["components"]["schemas"]
+        components["AlgorithmSpec"] = _variants(optimizers.describe(), "Algorithm")
+        components["ObjectiveSpec"] = _variants(registry.describe(), "Objective")
+        links = {operation["operationId"]: {"operationId": operation["operationId"],
+                                            "parameters": {"job_id": "$response.body#/id"}}
+                 for path, item in schema["paths"].items() if "{job_id}" in path
+                 for operation in item.values()}
+        schema["paths"]["/v1/jobs"]["post"]["responses"]["201"]["links"] = links
+        app.openapi_schema = schema
+    return app.openapi_schema

@@ -1,0 +1,48 @@
+"""The API fuzzed from its own OpenAPI schema (schemathesis, every phase incl. stateful) on a live server.
+
+It fails on any 5xx, any answer outside the documented statuses, content
+types or headers (a 405's ``Allow``), any body that does not match its
+schema, and the other conformance checks. One check is left out:
+``positive_data_acceptance``. It wants every schema-valid request accepted, and
+some rules cannot be written in the schema: an ``x0`` as long as the objective's
+dimension, trial ids that appear once per tell, value ranges of
+hyperparameters. The service refuses those with a 422 that names the field.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import make_database, start_server
+
+TOKEN = "fuzz-token"
+SEED = 20261216
+MAX_EXAMPLES = 25  # per operation and phase: ~1,500 requests, about a minute here
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory):
+    tmp = tmp_path_factory.mktemp("fuzz")
+    with make_database("sqlite", tmp) as url:
+        live = start_server(url, tmp, POLSEARCH_API_TOKEN=TOKEN)
+        try:
+            yield live
+        finally:
+            live.stop()
+
+
+def test_no_request_gets_a_5xx_or_an_undocumented_answer(server, tmp_path):
+    cli = Path(sys.executable).with_name("schemathesis")
+    command = [str(cli) if cli.exists() else shutil.which("schemathesis") or "schemathesis", "--no-color", "run",
+               f"{server.url}/openapi.json", "--header", f"Authorization: Bearer {TOKEN}",
+               "--seed", str(SEED), "--max-examples", str(MAX_EXAMPLES), "--checks", "all",
+               "--exclude-checks", "positive_data_acceptance", "--request-timeout", "30"]
+    run = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=540)
+    report = run.stdout[-6000:] + run.stderr[-2000:]
+    assert run.returncode == 0, report
+    assert "generated" in report and "passed" in report, report
