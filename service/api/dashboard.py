@@ -39,7 +39,7 @@ class Summary(BaseModel):
     states: dict[str, int]
 
 
-class CurveSeries(BaseModel):
+class CurvePoints(BaseModel):
     """One downsampled series: parallel lists, one entry per kept iteration."""
 
     index: list[int]
@@ -54,7 +54,7 @@ class Curve(BaseModel):
     job_id: int
     iterations: int
     max_points: int
-    series: dict[str, CurveSeries]
+    series: dict[str, CurvePoints]
 
 
 @router.get("/v1/dashboard/summary", response_model=Summary, tags=["dashboard"], responses=errors())

@@ -29,24 +29,39 @@ def _value_schema(default: Any, description: str) -> dict[str, Any]:
         return schema
     if isinstance(default, float):  # a float parameter takes an integer too
         return {**schema, "type": "number", "default": default}
+    if isinstance(default, list):
+        items = {"type": kind[type(default[0])]} if default and type(default[0]) in (int, float, str, bool) else {}
+        return {**schema, "type": "array", "items": items, "default": default}
     if type(default) in kind:
         return {**schema, "type": kind[type(default)], "default": default}
     return schema
 
 
-def _variants(entries: list[dict[str, Any]], title: str) -> dict[str, Any]:
-    """``oneOf`` one object per entry: ``{"name": const, "params": {its parameters only}}``."""
-    variants = []
+def _component_name(kind: str, name: str) -> str:
+    """``Algorithm_cmaes``, ``Objective_helicopter_hover``: a schema name that generated clients turn into a class."""
+    return f"{kind}_" + "".join(c if c.isalnum() else "_" for c in name)
+
+
+def _variants(entries: list[dict[str, Any]], kind: str, components: dict[str, Any]) -> dict[str, Any]:
+    """One component per entry (``{"name": const, "params": its parameters only}``), joined by a discriminator."""
+    mapping = {}
     for entry in entries:
+        component = _component_name(kind, entry["name"])
         params = {p["name"]: _value_schema(p.get("default"), p.get("description", "")) for p in entry["parameters"]}
         required = [p["name"] for p in entry["parameters"] if p.get("required")]
-        variants.append({
-            "type": "object", "title": f"{title} {entry['name']}", "additionalProperties": False,
+        components[f"{component}_params"] = {"type": "object", "title": f"{component}_params",
+                                              "additionalProperties": False, "properties": params,
+                                              **({"required": required} if required else {})}
+        components[component] = {
+            "type": "object", "title": component, "additionalProperties": False,
+            "description": entry.get("summary", ""),
             "required": ["name", *(["params"] if required else [])],
-            "properties": {"name": {"const": entry["name"], "type": "string"},
-                           "params": {"type": "object", "additionalProperties": False, "properties": params,
-                                      **({"required": required} if required else {})}}})
-    return {"oneOf": variants, "description": f"one of the registered {title.lower()}s, with its parameters"}
+            "properties": {"name": {"type": "string", "enum": [entry["name"]]},
+                           "params": {"$ref": f"#/components/schemas/{component}_params"}}}
+        mapping[entry["name"]] = f"#/components/schemas/{component}"
+    return {"oneOf": [{"$ref": ref} for ref in mapping.values()],
+            "discriminator": {"propertyName": "name", "mapping": mapping},
+            "description": f"one of the registered {kind.lower()}s (by name), with its parameters"}
 
 
 def service_openapi(app: FastAPI, registry: ObjectiveRegistry) -> dict[str, Any]:
@@ -54,8 +69,8 @@ def service_openapi(app: FastAPI, registry: ObjectiveRegistry) -> dict[str, Any]
     if app.openapi_schema is None:
         schema = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
         components = schema["components"]["schemas"]
-        components["AlgorithmSpec"] = _variants(optimizers.describe(), "Algorithm")
-        components["ObjectiveSpec"] = _variants(registry.describe(), "Objective")
+        components["AlgorithmSpec"] = _variants(optimizers.describe(), "Algorithm", components)
+        components["ObjectiveSpec"] = _variants(registry.describe(), "Objective", components)
         links = {operation["operationId"]: {"operationId": operation["operationId"],
                                             "parameters": {"job_id": "$response.body#/id"}}
                  for path, item in schema["paths"].items() if "{job_id}" in path

@@ -160,12 +160,9 @@ class EvaluateRequest(BaseModel):
     with the best).
     """
 
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, json_schema_extra={"oneOf": [
-        {"required": ["job"], "properties": {"job": {"type": "integer"}, "objective": {"type": "null"},
-                                             "params": {"type": "null"}}},
-        {"required": ["objective", "params"], "properties": {"job": {"type": "null"}, "objective": {"type": "object"},
-                                                             "params": {"type": "array"}}},
-    ]})
+    # exactly one of the two forms (both at once match both alternatives)
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, json_schema_extra={
+        "oneOf": [{"required": ["job"]}, {"required": ["objective", "params"]}]})
 
     objective: ObjectiveSpec | None = None
     params: list[float] | None = Field(None, min_length=1)
