@@ -21,6 +21,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from optimizers._adam import AdamMoments
+from optimizers.base import check_interrupt
 from policies.linear import RunningStats
 from policies.mlp import MLPMean
 
@@ -36,7 +37,8 @@ class ValueBaseline(abc.ABC):
         """Values ``(N,)``."""
 
     @abc.abstractmethod
-    def fit(self, obs: np.ndarray, t: np.ndarray, targets: np.ndarray, rng: np.random.Generator) -> None:
+    def fit(self, obs: np.ndarray, t: np.ndarray, targets: np.ndarray, rng: np.random.Generator,
+            interrupt: Any = None) -> None:
         """Regress on ``targets`` (may draw minibatches from ``rng``)."""
 
     @abc.abstractmethod
@@ -72,7 +74,8 @@ class LinearFeatureBaseline(ValueBaseline):
             return np.zeros(obs.shape[0])
         return self.features(obs, t) @ self.coeffs
 
-    def fit(self, obs: np.ndarray, t: np.ndarray, targets: np.ndarray, rng: np.random.Generator) -> None:
+    def fit(self, obs: np.ndarray, t: np.ndarray, targets: np.ndarray, rng: np.random.Generator,
+            interrupt: Any = None) -> None:
         """Solve ``(X^T X + reg I) w = X^T y``; ``rng`` is not used."""
         X = self.features(obs, t)
         A, b = X.T @ X, X.T @ targets
@@ -125,7 +128,8 @@ class MLPValueFunction(ValueBaseline):
         self.params[-n_in - 1:-1] *= s0 / s1
         self.params[-1] = (s0 * self.params[-1] + mu0 - mu1) / s1
 
-    def fit(self, obs: np.ndarray, t: np.ndarray, targets: np.ndarray, rng: np.random.Generator) -> None:
+    def fit(self, obs: np.ndarray, t: np.ndarray, targets: np.ndarray, rng: np.random.Generator,
+            interrupt: Any = None) -> None:
         """Update the running statistics, then ``epochs`` passes of minibatch Adam on squared error."""
         old = self._target_scale()
         self.obs_stats.merge(RunningStats.of(obs))
@@ -136,6 +140,7 @@ class MLPValueFunction(ValueBaseline):
         y = (targets - new[0]) / new[1]
         n = x.shape[0]
         for _ in range(self.epochs):
+            check_interrupt(interrupt)
             order = rng.permutation(n)
             for start in range(0, n, self.batch_size):
                 idx = order[start:start + self.batch_size]

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import abc
 import math
+import threading
 from dataclasses import dataclass
 from typing import Any, ClassVar, Iterator, Sequence
 
@@ -32,7 +33,7 @@ import numpy as np
 from optimizers._baselines import LinearFeatureBaseline, MLPValueFunction, ValueBaseline
 from optimizers._gae import gae
 from optimizers.base import (MAX_INNER_ITERATIONS, MAX_LAYER_WIDTH, MAX_LAYERS, check_choice, check_fraction,
-                             check_positive_float, check_positive_int)
+                             check_interrupt, check_positive_float, check_positive_int)
 from policies.linear import RunningStats
 from policies.mlp import BoundGaussianPolicy, GaussianPolicy, MLPMean
 
@@ -184,6 +185,7 @@ class PolicyGradient(abc.ABC):
         self.value_batch_size = check_positive_int("value_batch_size", value_batch_size)
 
         self.rng = np.random.default_rng(self.seed)
+        self.interrupt = threading.Event()  # set from another thread: tell raises UpdateInterrupted soon after
         self.x0 = self._check_x0(x0)
         self.params = policy.initial_params(self.rng, self.x0)
         self.baseline = self._make_baseline()
@@ -288,6 +290,7 @@ class PolicyGradient(abc.ABC):
         obs = np.concatenate([tr.observations for tr in trajectories])
         actions = np.concatenate([tr.actions for tr in trajectories])
         steps = np.concatenate([np.arange(len(tr.rewards)) for tr in trajectories])
+        check_interrupt(self.interrupt)
         advantages, targets, values = self._advantages(trajectories)
 
         policy_obs = self._normalize(obs, request)
@@ -295,7 +298,8 @@ class PolicyGradient(abc.ABC):
             advantages = (advantages - advantages.mean()) / (advantages.std() + ADV_EPS)
         step_stats = self._policy_step(policy_obs, actions, advantages)
 
-        self.baseline.fit(obs, steps, targets, self.rng)
+        check_interrupt(self.interrupt)
+        self.baseline.fit(obs, steps, targets, self.rng, interrupt=self.interrupt)
         value_loss = float(np.mean((self.baseline.predict(obs, steps) - targets) ** 2))
         if self.normalize_observations:
             self.obs_stats.merge(RunningStats.of(obs))

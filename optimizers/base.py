@@ -35,6 +35,20 @@ def check_positive_int(name: str, value: Any, minimum: int = 1, maximum: int | N
     return int(value)
 
 
+class UpdateInterrupted(RuntimeError):
+    """Raised inside ``tell`` when the optimizer's ``interrupt`` event was set: the update was abandoned half-way.
+
+    The optimizer's state is then undefined: restore it from a checkpoint
+    (the service drops the interrupted iteration and keeps its last one).
+    """
+
+
+def check_interrupt(interrupt: Any) -> None:
+    """Raise :class:`UpdateInterrupted` if ``interrupt`` (a ``threading.Event`` or None) is set."""
+    if interrupt is not None and interrupt.is_set():
+        raise UpdateInterrupted("the update was interrupted")
+
+
 # Caps on the hyperparameters that scale an optimizer's memory or time: checked before anything is
 # allocated, so that no input makes one iteration unbounded (the service's operator caps are tighter).
 MAX_DIRECTIONS = 100_000

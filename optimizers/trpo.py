@@ -24,8 +24,8 @@ from typing import Any, ClassVar
 import numpy as np
 
 from optimizers._policy_gradient import PolicyGradient, RolloutRequest
-from optimizers.base import (MAX_BACKTRACKS, MAX_INNER_ITERATIONS, check_fraction, check_positive_float,
-                             check_positive_int)
+from optimizers.base import (MAX_BACKTRACKS, MAX_INNER_ITERATIONS, check_fraction, check_interrupt,
+                             check_positive_float, check_positive_int)
 from policies.mlp import GaussianPolicy
 
 __all__ = ["TRPO", "RolloutRequest", "conjugate_gradient"]
@@ -98,6 +98,7 @@ class TRPO(PolicyGradient):
         fisher = policy.fisher_operator(old, obs[sub])
 
         def fvp(v: np.ndarray) -> np.ndarray:
+            check_interrupt(self.interrupt)
             return fisher(v) + self.cg_damping * v
 
         direction = conjugate_gradient(fvp, grad, self.cg_iters)

@@ -19,7 +19,7 @@ import numpy as np
 
 from optimizers._adam import AdamMoments
 from optimizers._policy_gradient import PolicyGradient
-from optimizers.base import MAX_INNER_ITERATIONS, check_positive_float, check_positive_int
+from optimizers.base import MAX_INNER_ITERATIONS, check_interrupt, check_positive_float, check_positive_int
 from policies.mlp import GaussianPolicy
 
 
@@ -49,6 +49,7 @@ class VPG(PolicyGradient):
         logp_old, grad = self._log_prob_gradient(obs, actions, advantages)
         params = old
         for step in range(self.policy_steps):
+            check_interrupt(self.interrupt)
             if step:  # the gradient of mean(ratio * A) at params: the score weighted by the ratio
                 weights = np.exp(policy.log_prob(params, obs, actions) - logp_old) * advantages
                 grad = policy.log_prob_grad(params, obs, actions, weights / obs.shape[0])

@@ -6,6 +6,7 @@ import os
 import socket
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -14,7 +15,7 @@ from service.storage import store
 from service.config import Settings
 from service.storage.db import prepare, session_factory
 from service.engine.seeds import training_seeds, validation_seeds
-from service.pools import SerialPool
+from service.pools import LocalPool, SerialPool
 from service.engine.runner import JobRunner
 from service.launch import registry_for, run_inline
 from service.api.schemas import evaluation_public, iteration_public, job_public
@@ -133,7 +134,8 @@ def test_timestep_and_time_budgets(service):
     assert steps["progress"]["timesteps"] == 240  # 3 iterations x 4 candidates x 2 scenarios x 10 steps
     with session_factory(service[1])() as session:
         timed = store.get_job(session, job_id=by_time)
-        assert timed.stop_reason == {"max_seconds": 0.3} and 0.3 <= timed.elapsed_s < 1.0
+        # the limit may cut an iteration short (it is then dropped): the job stops within one iteration of it
+        assert timed.stop_reason == {"max_seconds": 0.3} and 0.15 <= timed.elapsed_s < 1.0
 
 
 def test_pegasus_seeds_fixed_resampled_and_held_out(service):
@@ -164,3 +166,64 @@ def test_run_inline_reports_every_iteration_and_returns_the_job(monkeypatch, tmp
     assert not os.listdir(tmp_path)  # nothing left behind
     with pytest.raises(SpecError, match="algorithm.name"):
         run_inline({**spec, "algorithm": {"name": "nope"}})
+
+
+LONG_ITERATIONS = {"algorithm": {"name": "cem", "params": {"popsize": 4}},
+                   "objective": {"name": "slow-sphere", "params": {"delay_s": 1.0}},
+                   "pegasus": {"scenarios": 3}, "seed": 0}  # one iteration: 12 s of evaluations on 2 workers: 6 s
+
+
+@pytest.fixture
+def local_pool():
+    pool = LocalPool(2)
+    yield pool
+    pool.close()
+
+
+def run_in_thread(service, pool):
+    """A runner on ``pool`` running the next job in a thread (the pool's tasks can be cut short there)."""
+    settings, engine, registry = service
+    worker = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry)
+    thread = threading.Thread(target=worker.run_next, daemon=True)
+    thread.start()
+    return worker, thread
+
+
+def wait_running(service, job_id: int, timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with session_factory(service[1])() as session:
+            if store.get_job(session, job_id=job_id).state == "running":
+                return
+        time.sleep(0.05)
+    raise AssertionError("the job did not start")
+
+
+def test_cancel_ends_a_job_within_two_seconds_mid_iteration(service, local_pool):
+    job_id = submit(service, {**LONG_ITERATIONS, "budget": {"max_iterations": 5}})
+    _, thread = run_in_thread(service, local_pool)
+    wait_running(service, job_id)
+    time.sleep(1.0)  # well inside the first iteration
+    with session_factory(service[1])() as session:
+        store.cancel_job(session, job_id=job_id)
+    cancelled_at = time.monotonic()
+    thread.join(10)
+    latency = time.monotonic() - cancelled_at
+    with session_factory(service[1])() as session:
+        job = store.get_job(session, job_id=job_id)
+        state, iterations = job.state, job.iterations
+        rows = store.list_iterations(session, job_id=job_id)[1]
+    assert not thread.is_alive() and latency < 2.0, latency
+    assert state == "cancelled" and iterations == rows == 0  # the interrupted iteration left nothing behind
+
+
+def test_max_seconds_ends_a_job_within_an_iteration(service, local_pool):
+    job_id = submit(service, {**LONG_ITERATIONS, "budget": {"max_seconds": 1.0}})
+    started = time.monotonic()
+    _, thread = run_in_thread(service, local_pool)
+    thread.join(15)
+    with session_factory(service[1])() as session:
+        job = store.get_job(session, job_id=job_id)
+        state, reason, iterations = job.state, job.stop_reason, job.iterations
+    assert not thread.is_alive() and time.monotonic() - started < 5.0
+    assert state == "succeeded" and reason == {"max_seconds": 1.0} and iterations == 0

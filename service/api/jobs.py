@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from typing import Literal
 
 from fastapi import APIRouter, Query, Response
@@ -15,6 +16,9 @@ from service.api.schemas import (Best, EvaluationPublic, IterationPublic, JobPub
 from service.spec import JobSpec, build
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
+
+# How long deleting a running job waits for its runner to stop it (a cancel takes effect within ~1 s).
+DELETE_WAIT_S = 5.0
 
 State = Literal[JOB_STATES]  # type: ignore[valid-type]
 
@@ -78,6 +82,15 @@ def cancel_job(job_id: JobIdDep, session: SessionDep) -> JobPublic:
 
 @router.delete("/{job_id}", status_code=204, dependencies=WriteAccess, responses=errors(404, 409))
 def delete_job(job_id: JobIdDep, session: SessionDep) -> Response:
-    """Delete a job that is not running, with all its rows (409 while it runs)."""
+    """Delete a job with all its rows; a running one is cancelled first (409 if it has not stopped in time)."""
+    if store.get_job(session, job_id=job_id).state == "running":
+        try:
+            store.cancel_job(session, job_id=job_id)  # its runner drops the iteration within moments
+        except store.Conflict:  # it has just ended by itself
+            pass
+        deadline = time.monotonic() + DELETE_WAIT_S
+        while store.get_job(session, job_id=job_id).state == "running" and time.monotonic() < deadline:
+            session.rollback()  # a fresh snapshot for the next look
+            time.sleep(0.1)
     store.delete_job(session, job_id=job_id)
     return Response(status_code=204)

@@ -48,6 +48,13 @@ class MeteredPool:
     def close(self) -> None:
         self.pool.close()
 
+    def cancel_batches(self) -> None:
+        """End the running batch now (pools that cannot, e.g. ``SerialPool``, finish it)."""
+        getattr(self.pool, "cancel_batches", lambda: None)()
+
+    def resume_batches(self) -> None:
+        getattr(self.pool, "resume_batches", lambda: None)()
+
     def _metered(self, count: int, run: Callable[[], list[Any]]) -> list[Any]:
         POOL_BUSY.set(min(count, self.pool.size))
         try:

@@ -114,6 +114,46 @@ class _Heartbeat(threading.Thread):
                 log.exception("heartbeat of job %s failed", self.job_id, extra=_context(self.job_id, self.runner_id))
 
 
+class _Interrupter(threading.Thread):
+    """Ends a running iteration within moments of a cancel request, of ``max_seconds``, or of the runner's stop.
+
+    Polls every ``interval`` seconds; when one happens it records why
+    (``reason``), sets ``halt`` (what the iteration strategies watch), ends
+    the pool's batch and interrupts the optimizer's update. The interrupted
+    iteration is not written: the job keeps its last complete one.
+    """
+
+    def __init__(self, runner: JobRunner, job_id: int, job: RunningJob, interval: float = 0.25) -> None:
+        super().__init__(daemon=True, name=f"interrupter-{job_id}")
+        self.runner, self.job_id, self.job, self.interval = runner, job_id, job, interval
+        self.halt, self.done = threading.Event(), threading.Event()
+        self.iteration_started: float | None = None
+        self.reason: JobEnd | None = None
+
+    def run(self) -> None:
+        while not self.done.wait(self.interval):
+            try:
+                self.reason = self._reason()
+            except Exception:  # a database hiccup: look again at the next poll
+                log.exception("cancel check of job %s failed", self.job_id,
+                              extra=_context(self.job_id, self.runner.runner_id))
+                continue
+            if self.reason is not None or self.runner.stop.is_set():
+                self.halt.set()
+                self.runner.pool.cancel_batches()
+                interrupt = getattr(self.job.optimizer, "interrupt", None)
+                if interrupt is not None:
+                    interrupt.set()
+                return
+
+    def _reason(self) -> JobEnd | None:
+        limit, started = self.job.spec.budget.max_seconds, self.iteration_started
+        if limit is not None and started is not None and self.job.progress.elapsed_s + time.monotonic() - started >= limit:
+            return JobEnd("succeeded", stop_reason={"max_seconds": limit})
+        with self.runner.sessions() as session:
+            return JobEnd("cancelled") if store.cancel_requested(session, job_id=self.job_id) else None
+
+
 class _RunnerBeat(threading.Thread):
     """Calls ``beat`` every ``interval`` seconds until halted: the runner's sign of life in ``runners``."""
 
@@ -233,10 +273,20 @@ class JobRunner:
             objective.load_state_dict(checkpoint.objective_state or {})
             progress.next_index, progress.last_incumbent = checkpoint.iteration + 1, last_row.incumbent
         running = RunningJob(spec, objective, optimizer, Scenarios(spec.seed, spec.pegasus), progress)
+        interrupter = _Interrupter(self, job_id, running)
         strategy_class = (EpisodicIteration if optimizers.kind(spec.algorithm.name) == optimizers.EPISODIC
                           else TrajectoryIteration)
-        iterate = strategy_class(self.pool, self.stop, self.settings)
+        iterate = strategy_class(self.pool, interrupter.halt, self.settings)
+        self.pool.resume_batches()
+        interrupter.start()
+        try:
+            self._iterate_until_the_end(job_id, heartbeat, running, iterate, interrupter)
+        finally:
+            interrupter.done.set()
 
+    def _iterate_until_the_end(self, job_id: int, heartbeat: _Heartbeat, running: RunningJob, iterate: Any,
+                               interrupter: _Interrupter) -> None:
+        spec, optimizer, progress = running.spec, running.optimizer, running.progress
         while True:
             if self.stop.is_set() or heartbeat.lost:
                 with self.sessions() as session:
@@ -249,9 +299,14 @@ class JobRunner:
                 self._finish(job_id, end)
                 return
             started, index = time.monotonic(), progress.next_index
+            interrupter.iteration_started = started
             outcome = iterate(index, running)
-            if outcome is None:  # shutting down: the pool may have been closed under this batch
-                continue
+            interrupter.iteration_started = None
+            if outcome is None:  # interrupted: the iteration is dropped, the job keeps its last complete one
+                if interrupter.reason is not None:
+                    self._finish(job_id, interrupter.reason)
+                    return
+                continue  # the runner stops: the loop gives the job back
             if isinstance(outcome, JobEnd):
                 self._finish(job_id, outcome)
                 return

@@ -21,6 +21,7 @@ from __future__ import annotations
 import threading
 from typing import Any
 
+from optimizers.base import UpdateInterrupted
 from service.engine.job import RunningJob
 from service.engine.progress import IterationOutcome, JobEnd
 from service.engine.rows import evaluation_row, mean_or_none
@@ -28,7 +29,7 @@ from simulators.trajectory_sources import collect_chunk, score_mean_policy, traj
 
 
 class TrajectoryIteration:
-    """``iterate(index, job)``: one batch of rollouts, one update, the incumbent scored; None when stopped meanwhile."""
+    """``iterate(index, job)``: one batch of rollouts, one update, the incumbent scored; None when halted meanwhile."""
 
     def __init__(self, pool: Any, stop: threading.Event, settings: Any) -> None:
         self.pool, self.stop, self.settings = pool, stop, settings
@@ -51,6 +52,8 @@ class TrajectoryIteration:
         trajectories = [tr for outcome in chunks for tr in outcome.value]
         try:
             stats = optimizer.tell(request, trajectories)
+        except UpdateInterrupted:  # cancelled or out of time mid-update: this iteration is dropped
+            return None
         except ValueError as exc:  # e.g. a simulator that produced non-finite observations
             return JobEnd("failed", error=f"unusable rollouts: {exc}")
 

@@ -132,13 +132,23 @@ class DispatchingPool(WorkerPool):
     ``map`` revives dead slots, then alternates ``_dispatch`` (queued tasks to
     free slots) and ``_collect`` (answers, deaths, timeouts) until every task
     has an outcome; ``close`` kills busy slots when a map runs in another
-    thread, then shuts the pool down. Subclasses set ``_map_lock``,
-    ``_slots_lock`` and ``_closed`` and implement the slot operations.
+    thread, then shuts the pool down; ``cancel_batches`` ends the running
+    batch (and any later one) at once but keeps the pool. Subclasses set
+    ``_map_lock``, ``_slots_lock`` and ``_closed`` and implement the slot
+    operations.
     """
 
     _map_lock: threading.Lock
     _slots_lock: threading.Lock
     _closed: bool
+
+    @property
+    def _cancelled(self) -> threading.Event:
+        """Set by :meth:`cancel_batches` until :meth:`resume_batches` (created on first use)."""
+        event = self.__dict__.get("_cancel_event")
+        if event is None:
+            event = self.__dict__.setdefault("_cancel_event", threading.Event())
+        return event
 
     def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[TaskOutcome]:
         items = list(items)
@@ -150,13 +160,33 @@ class DispatchingPool(WorkerPool):
             try:
                 self._revive()
                 while queue or self._busy():
+                    if self._cancelled.is_set():  # start nothing more; the running tasks die with their slots
+                        queue.clear()
+                        if not self._busy():
+                            break
                     self._dispatch(fn, items, queue, outcomes)
                     self._collect(outcomes)
             except PoolClosed:
                 pass
             finally:
                 self._after_map()
-            return [o if o is not None else failed_outcome("pool was closed") for o in outcomes]
+            missing = "batch cancelled" if self._cancelled.is_set() else "pool was closed"
+            return [o if o is not None else failed_outcome(missing) for o in outcomes]
+
+    def cancel_batches(self) -> None:
+        """End the batch a map runs in another thread now, and refuse to start tasks until :meth:`resume_batches`.
+
+        Queued tasks are not started and running ones are killed with their
+        slots (replaced before the next batch): the map returns within moments,
+        with those outcomes failed. For a job that is cancelled mid-iteration.
+        """
+        self._cancelled.set()
+        if self._map_lock.locked():
+            self._kill_all()
+
+    def resume_batches(self) -> None:
+        """Run batches again after :meth:`cancel_batches` (the next job)."""
+        self._cancelled.clear()
 
     def close(self) -> None:
         with self._slots_lock:
