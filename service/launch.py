@@ -54,9 +54,11 @@ def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, workers: int | Non
         pool = service_pool(settings, backend, workers, ray_address=ray_address)
         runner = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry, backend=backend)
         thread = threading.Thread(target=runner.run_forever, name="job-runner", daemon=True)
-    # POST /v1/evaluate runs in a pool of its own: an objective that crashes or hangs
-    # must not take the API down, and it need not wait for the runner's batch.
-    evaluate_pool = service_pool(settings, backend, 1, ray_address=ray_address)
+    # POST /v1/evaluate and replays run in a pool of their own: an objective that crashes or hangs
+    # must not take the API down, and they need not wait for the runner's batch. It is one local
+    # process whatever the backend: a Ray actor of its own would compete with the runner's for the
+    # CPUs of a one-machine Ray, and never be placed (the API builds every objective here anyway).
+    evaluate_pool = service_pool(settings, "local", 1)
     if thread is not None:
         thread.start()
     try:

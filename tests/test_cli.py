@@ -11,6 +11,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -233,3 +234,44 @@ def test_progress_bar_redraws_one_line_on_a_terminal() -> None:
     last = text.rsplit("\r", 1)[1]
     assert last.startswith("[##########] 100% | iter 10 | evals 100/100 | best -0.125")
     assert "succeeded" in last
+
+
+@pytest.mark.parametrize("workers", [None, "1"])
+def test_serve_with_the_ray_backend_starts_runs_a_hover_job_and_evaluates(tmp_path, workers) -> None:
+    pytest.importorskip("ray")
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    env = _env(POLSEARCH_DATABASE_URL=f"sqlite:///{tmp_path / 'ray.db'}", POLSEARCH_AUTO_MIGRATE="true",
+               POLSEARCH_POLL_S="0.1", PYTHONPATH=str(ROOT), RAY_ADDRESS="")
+    log = open(tmp_path / "serve.log", "wb")
+    command = [*POLSEARCH, "serve", "--port", str(port), "--backend", "ray", *(["--workers", workers] if workers else [])]
+    proc = subprocess.Popen(command, cwd=tmp_path, env=env, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 120
+        while True:
+            assert proc.poll() is None, (tmp_path / "serve.log").read_text()[-3000:]
+            assert time.monotonic() < deadline, (tmp_path / "serve.log").read_text()[-3000:]
+            try:
+                if httpx.get(f"{url}/healthz", timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.5)
+        hover = {"name": "ray-hover", "algorithm": {"name": "cmaes", "params": {"popsize": 4, "sigma0": 0.05}},
+                 "objective": {"name": "helicopter-hover", "params": {"duration_s": 1.0}},
+                 "pegasus": {"scenarios": 2, "validation": 1}, "budget": {"max_iterations": 2}, "seed": 1}
+        job = polsearch("submit", _write(tmp_path, hover, "hover.json"), "--wait", url=url, token=None, timeout=240)
+        assert job.returncode == 0, job.stderr + (tmp_path / "serve.log").read_text()[-3000:]
+        scored = httpx.post(f"{url}/v1/evaluate", timeout=60,
+                            json={"objective": hover["objective"], "params": json.loads(job.stdout)["params"],
+                                  "scenarios": [3]})
+        assert scored.status_code == 200 and scored.json()["value"] is not None, scored.text
+        workers_listed = httpx.get(f"{url}/v1/workers").json()["items"]
+        assert [w["backend"] for w in workers_listed] == ["ray"]
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        log.close()
