@@ -15,7 +15,9 @@ job or study, statement caches), then the modes run ``--repeats`` times,
 interleaved, each time on a fresh job or study; the medians are printed.
 
 Usage: ``python bench/asktell.py [--evaluations 300] [--repeats 3]``. Prints
-the rates and their ratios; asserts nothing.
+the rates and their ratios; asserts nothing. ``--clients 32 [--seconds 60]``
+instead runs that many concurrent clients on one job and prints the request
+latency (p50, p99) and what they told.
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ sys.path.insert(0, str(ROOT))
 
 import optimizers  # noqa: E402
 from service.cli.client import Client  # noqa: E402
+from tests.asktell_load import load_job, percentiles_ms, run_clients  # noqa: E402
 
 DIMENSION = 12
 
@@ -127,11 +130,38 @@ def optuna_study(tmp: Path) -> Callable[[int], float] | None:
     return rate
 
 
+def concurrent(clients: int, seconds: float) -> None:
+    """``clients`` threads on one external job of a runner-less server on SQLite: latency and counts."""
+    with tempfile.TemporaryDirectory(prefix="polsearch-bench-") as tmp_name:
+        server, url = start_server(Path(tmp_name))
+        try:
+            job_id = httpx.post(f"{url}/v1/jobs", json=load_job("bench-load")).raise_for_status().json()["id"]
+            logs = run_clients(url, job_id, clients=clients, duration_s=seconds)
+            job = httpx.get(f"{url}/v1/jobs/{job_id}").json()
+        finally:
+            server.terminate()
+            server.wait(30)
+    figures = percentiles_ms(logs)
+    told = sum(len(log.told) for log in logs)
+    errors = [e for log in logs for e in log.errors]
+    print(f"{clients} clients, {seconds:g} s, one external CMA-ES job (popsize 16), SQLite, a runner-less server")
+    print(f"  requests {figures['requests']:.0f} ({figures['requests'] / seconds:.0f}/s), "
+          f"latency p50 {figures['p50_ms']:.1f} ms, p99 {figures['p99_ms']:.1f} ms")
+    print(f"  trials told {told}, iterations completed {job['progress']['iterations']}, "
+          f"evaluations {job['progress']['evaluations']}, errors {len(errors)}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--evaluations", type=int, default=300, help="evaluations per mode (default %(default)s)")
     parser.add_argument("--repeats", type=int, default=3, help="interleaved runs of each mode (default %(default)s)")
+    parser.add_argument("--clients", type=int, default=None,
+                        help="instead: N concurrent clients on one job; prints request latency p50/p99")
+    parser.add_argument("--seconds", type=float, default=60.0, help="how long the --clients load runs")
     args = parser.parse_args()
+    if args.clients is not None:
+        concurrent(args.clients, args.seconds)
+        return
     popsize = len(optimizers.make("cmaes", DIMENSION, np.zeros(DIMENSION), 0).ask())
     runs: dict[str, list[tuple[float, float]]] = {"rest n=1": [], f"rest n={popsize}": [], "optuna": []}
     with tempfile.TemporaryDirectory(prefix="polsearch-bench-") as tmp_name:
