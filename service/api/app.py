@@ -9,6 +9,7 @@ the job's state a 409. None of them changes stored data.
 from __future__ import annotations
 
 import functools
+import logging
 from typing import Any
 
 from fastapi import Depends, FastAPI, Request
@@ -18,6 +19,7 @@ from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 from sqlalchemy import Engine
+from sqlalchemy.exc import OperationalError
 
 from common.jsonable import jsonable
 
@@ -31,6 +33,26 @@ from service.spec.registry import ObjectiveRegistry
 from service.api.security import BodySizeLimit, limit_active_jobs, require_token
 from service.spec import SpecError
 from service.storage.store import Conflict, NotFound
+
+
+log = logging.getLogger("polsearch.api")
+
+
+def database_problem(exc: OperationalError) -> str:
+    """What a client may know of a database failure: its kind, never its text (hosts, users, SQL)."""
+    text = str(exc.orig if exc.orig is not None else exc).lower()
+    if "readonly" in text or "read-only" in text or "read only" in text:
+        return "the database is read-only"
+    if "full" in text or "no space" in text:
+        return "the database's disk is full"
+    return "the database is unavailable"
+
+
+async def _database_error(_request: Request, exc: OperationalError) -> JSONResponse:
+    """503: the database could not do it (the transaction was rolled back, nothing stored changed)."""
+    log.error("database error: %s", exc)
+    return JSONResponse(status_code=503, content={
+        "detail": f"{database_problem(exc)}: nothing was changed; retry later (the service log has the details)"})
 
 
 async def _http_error(request: Request, exc: StarletteHTTPException) -> Response:
@@ -91,6 +113,7 @@ def create_app(*, settings: Settings, engine: Engine, registry: ObjectiveRegistr
     app.include_router(metrics.router)
     app.openapi = functools.partial(service_openapi, app, registry)
     app.add_exception_handler(StarletteHTTPException, _http_error)
+    app.add_exception_handler(OperationalError, _database_error)
     app.add_exception_handler(RequestValidationError, _schema_error)
     app.add_exception_handler(SpecError, _spec_error)
     app.add_exception_handler(NotFound, _not_found)

@@ -24,13 +24,14 @@ _ERROR_MEANINGS = {
     400: "the request cannot be parsed", 401: "missing or wrong API token (when POLSEARCH_API_TOKEN is set)",
     404: "no such job (or trial)", 409: "the job's state does not allow it", 413: "the body is over the size limit",
     429: "over a limit of the service (running jobs, replays flying); retry later",
-    503: "a dependency is unavailable (the database, the evaluation worker)",
+    503: "the database is unavailable, read-only or full, or the evaluation worker failed: nothing was changed",
 }
 
 
 def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
-    """The ``responses`` of a route that may answer ``codes`` (besides 401 and 422, which every route documents)."""
-    return {code: {"model": ErrorResponse, "description": _ERROR_MEANINGS[code]} for code in sorted({401, *codes})}
+    """The ``responses`` of a route that may answer ``codes``, besides 401, 503 (the database) and 422 (FastAPI's)."""
+    return {code: {"model": ErrorResponse, "description": _ERROR_MEANINGS[code]}
+            for code in sorted({401, 503, *codes})}
 
 
 def as_utc(value: dt.datetime | None) -> dt.datetime | None:
