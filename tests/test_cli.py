@@ -275,3 +275,52 @@ def test_serve_with_the_ray_backend_starts_runs_a_hover_job_and_evaluates(tmp_pa
         except subprocess.TimeoutExpired:
             proc.kill()
         log.close()
+
+
+def test_worker_with_the_ray_backend_on_an_existing_cluster_runs_a_hover_job(tmp_path) -> None:
+    pytest.importorskip("ray")
+    ray_cli = Path(sys.executable).with_name("ray")
+    head_port = free_port()
+    address = f"127.0.0.1:{head_port}"
+    ray_env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "PYTHONPATH": str(ROOT)}
+    started = subprocess.run([str(ray_cli), "start", "--head", "--port", str(head_port), "--num-cpus", "2",
+                              "--include-dashboard", "false", "--disable-usage-stats"],
+                             env=ray_env, capture_output=True, text=True, timeout=180)
+    assert started.returncode == 0, started.stdout[-2000:] + started.stderr[-2000:]
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    env = _env(POLSEARCH_DATABASE_URL=f"sqlite:///{tmp_path / 'ray.db'}", POLSEARCH_AUTO_MIGRATE="true",
+               POLSEARCH_POLL_S="0.1", PYTHONPATH=str(ROOT))
+    processes = []
+    try:
+        for command in (["serve", "--port", str(port), "--no-runner"],
+                        ["worker", "--backend", "ray", "--ray-address", address]):
+            processes.append(subprocess.Popen([*POLSEARCH, *command], cwd=tmp_path, env=env,
+                                              stdout=open(tmp_path / f"{command[0]}.log", "wb"),
+                                              stderr=subprocess.STDOUT))
+        deadline = time.monotonic() + 120
+        while True:
+            assert all(p.poll() is None for p in processes), (tmp_path / "worker.log").read_text()[-3000:]
+            assert time.monotonic() < deadline, (tmp_path / "worker.log").read_text()[-3000:]
+            try:
+                listed = httpx.get(f"{url}/v1/workers", timeout=2).json()["items"]
+                if [w["backend"] for w in listed] == ["ray"]:
+                    break
+            except (httpx.HTTPError, ValueError, KeyError):
+                pass
+            time.sleep(0.5)
+        hover = {"name": "ray-worker-hover", "algorithm": {"name": "cmaes", "params": {"popsize": 4, "sigma0": 0.05}},
+                 "objective": {"name": "helicopter-hover", "params": {"duration_s": 1.0}},
+                 "pegasus": {"scenarios": 2}, "budget": {"max_iterations": 2}, "seed": 1}
+        job = polsearch("submit", _write(tmp_path, hover, "hover.json"), "--wait", url=url, token=None, timeout=240)
+        assert job.returncode == 0, job.stderr + (tmp_path / "worker.log").read_text()[-3000:]
+        assert listed[0]["workers"] == 2  # the cluster's CPUs, one actor each
+    finally:
+        for process in processes:
+            process.send_signal(signal.SIGINT)
+        for process in processes:
+            try:
+                process.wait(30)
+            except subprocess.TimeoutExpired:
+                process.kill()
+        subprocess.run([str(ray_cli), "stop", "--force"], env=ray_env, capture_output=True, timeout=120)
