@@ -180,6 +180,17 @@ def start_server(database_url: str, tmp: Path, **env: str) -> LiveServer:
     return LiveServer(database_url, tmp, env)
 
 
+@contextmanager
+def sqlite_server(tmp: Path, **env: str) -> Iterator[LiveServer]:
+    """A live server on a fresh SQLite file under ``tmp`` (extra settings in ``env``), stopped afterwards."""
+    with make_database("sqlite", tmp) as url:
+        server = start_server(url, tmp, **env)
+        try:
+            yield server
+        finally:
+            server.stop()
+
+
 @pytest.fixture(scope="module", params=DATABASES)
 def database_url(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     """An empty database per module: SQLite file, or a fresh PostgreSQL schema."""

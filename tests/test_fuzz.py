@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import make_database, start_server
+from tests.conftest import sqlite_server
 
 TOKEN = "fuzz-token"
 SEED = 20261216
@@ -27,13 +27,8 @@ MAX_EXAMPLES = 25  # per operation and phase: ~1,500 requests, about a minute he
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory):
-    tmp = tmp_path_factory.mktemp("fuzz")
-    with make_database("sqlite", tmp) as url:
-        live = start_server(url, tmp, POLSEARCH_API_TOKEN=TOKEN)
-        try:
-            yield live
-        finally:
-            live.stop()
+    with sqlite_server(tmp_path_factory.mktemp("fuzz"), POLSEARCH_API_TOKEN=TOKEN) as live:
+        yield live
 
 
 def test_no_request_gets_a_5xx_or_an_undocumented_answer(server, tmp_path):

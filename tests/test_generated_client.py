@@ -13,7 +13,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.conftest import make_database, start_server
+from tests.conftest import sqlite_server
 
 TOKEN = "generated-client-token"
 PACKAGE = "polsearch_generated"
@@ -21,13 +21,8 @@ PACKAGE = "polsearch_generated"
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory):
-    tmp = tmp_path_factory.mktemp("generated")
-    with make_database("sqlite", tmp) as url:
-        live = start_server(url, tmp, POLSEARCH_API_TOKEN=TOKEN)
-        try:
-            yield live
-        finally:
-            live.stop()
+    with sqlite_server(tmp_path_factory.mktemp("generated"), POLSEARCH_API_TOKEN=TOKEN) as live:
+        yield live
 
 
 def generate(url: str, into: Path) -> str:

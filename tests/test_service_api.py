@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import time
 
 import httpx
 import pytest
@@ -109,17 +110,19 @@ def test_cancel_running_job(client):
     assert client.get(f"/v1/jobs/{job_id}/iterations").status_code == 404
 
 
-def test_cancel_queued_job_at_once_and_running_job_cannot_be_deleted(client):
+def test_cancel_queued_job_at_once_and_deleting_a_running_job_cancels_it_first(client):
     slow = {"algorithm": {"name": "cem", "params": {"popsize": 4}},
             "objective": {"name": "slow-sphere", "params": {"delay_s": 0.05}},
             "budget": {"max_iterations": 10_000}, "seed": 2}
     running = client.post("/v1/jobs", json=slow).raise_for_status().json()["id"]
     queued = client.post("/v1/jobs", json=slow).raise_for_status().json()["id"]
     wait_for(client, running, states=("running",))
-    assert client.delete(f"/v1/jobs/{running}").status_code == 409
     assert client.post(f"/v1/jobs/{queued}/cancel").json()["state"] == "cancelled"
-    client.post(f"/v1/jobs/{running}/cancel").raise_for_status()
-    assert wait_for(client, running, timeout_s=10)["state"] == "cancelled"
+    started = time.monotonic()
+    assert client.delete(f"/v1/jobs/{running}").status_code == 204  # its runner stopped it within the wait
+    assert time.monotonic() - started < 5.0
+    assert client.get(f"/v1/jobs/{running}").status_code == 404
+    assert client.get(f"/v1/jobs/{running}/iterations").status_code == 404
     assert client.get(f"/v1/jobs/{queued}").json()["progress"]["iterations"] == 0
 
 

@@ -213,6 +213,7 @@ def test_cancel_ends_a_job_within_two_seconds_mid_iteration(service, local_pool)
         job = store.get_job(session, job_id=job_id)
         state, iterations = job.state, job.iterations
         rows = store.list_iterations(session, job_id=job_id)[1]
+    print(f"\ncancel latency mid-iteration: {latency:.2f} s")
     assert not thread.is_alive() and latency < 2.0, latency
     assert state == "cancelled" and iterations == rows == 0  # the interrupted iteration left nothing behind
 
