@@ -13,13 +13,16 @@ keys, ``episodic_names()`` those of the episodic kind.
 from __future__ import annotations
 
 import difflib
+import functools
 import importlib
 import inspect
 from typing import Any
 
 from common.docstrings import parameter_docs
 from common.jsonable import jsonable
-from optimizers.base import NON_FINITE_POLICY, Optimizer
+import numpy as np
+
+from optimizers.base import NON_FINITE_POLICY, Optimizer, recorded_rules
 
 # name -> "module:Class"; modules are imported on first use.
 _REGISTRY: dict[str, str] = {
@@ -114,8 +117,36 @@ def make(name: str, dim: int, x0: Any = None, seed: int = 0, *, policy: Any = No
     return cls(policy, x0, seed, **params)
 
 
+@functools.cache
+def parameter_rules(name: str) -> dict[str, dict[str, Any]]:
+    """``{hyperparameter: JSON schema}`` of what algorithm ``name``'s constructor checks, read off the checks.
+
+    The constructor runs once with its defaults (a 2-D problem; a small MLP
+    policy for a trajectory algorithm). A list's per-item check (``x[0]``)
+    becomes the list's ``items``; a parameter only checked when it is set
+    (a None default) has no rule.
+    """
+    if kind(name) == TRAJECTORY:
+        from policies.mlp import GaussianMLP  # only to build the probe: optimizers stay free of policy imports
+
+        policy = GaussianMLP(2, 1, (4,))
+        build = lambda: make(name, policy.n_mean_params, None, 0, policy=policy)  # noqa: E731
+    else:
+        build = lambda: make(name, 2, np.zeros(2), 0)  # noqa: E731
+    with recorded_rules() as rules:
+        build()
+    out: dict[str, dict[str, Any]] = {}
+    for key, schema in rules.items():
+        base, bracket, _ = key.partition("[")
+        if bracket:
+            out.setdefault(base, {"type": "array", "items": schema})
+        else:
+            out.setdefault(key, schema)
+    return out
+
+
 def describe() -> list[dict[str, Any]]:
-    """Each algorithm with its summary, kind and hyperparameters (default and description).
+    """Each algorithm with its summary, kind and hyperparameters (default, description, and the rule it is checked by).
 
     A trajectory optimizer's list ends with its ``policy_parameters``: what a
     job spec sets to choose the policy the job builds for it.
@@ -123,12 +154,13 @@ def describe() -> list[dict[str, Any]]:
     out = []
     for name in names():
         cls = get_class(name)
-        docs = parameter_docs(cls)
+        docs, rules = parameter_docs(cls), parameter_rules(name)
         params = [
             {
                 "name": pname,
                 "default": jsonable(p.default),
                 "description": docs.get(pname, ""),
+                **({"schema": rules[pname]} if pname in rules else {}),
             }
             for pname, p in hyperparameters(cls).items()
         ]

@@ -164,9 +164,7 @@ class PolicyGradient(abc.ABC):
             raise ValueError(f"rollout_chunks must be <= batch_timesteps ({self.batch_timesteps}), "
                              f"got {rollout_chunks!r}")
         self.gamma = check_fraction("gamma", gamma)
-        self.gae_lambda = check_positive_float("gae_lambda", gae_lambda, allow_zero=True)
-        if self.gae_lambda > 1:
-            raise ValueError(f"gae_lambda must be in [0, 1], got {gae_lambda!r}")
+        self.gae_lambda = check_fraction("gae_lambda", gae_lambda, allow_zero=True)
         for name, flag in (("standardize_advantages", standardize_advantages),
                            ("normalize_observations", normalize_observations),
                            ("learn_log_std", learn_log_std)):

@@ -27,15 +27,8 @@ from typing import Any
 import numpy as np
 
 from optimizers._adam import AdamMoments
-from optimizers.base import MAX_DIRECTIONS, Optimizer, check_choice, check_positive_float, check_positive_int
-
-
-def check_decay(name: str, value: Any) -> float:
-    """Return ``value`` as a float in [0, 1), or raise ``ValueError`` naming ``name``."""
-    value = check_positive_float(name, value, allow_zero=True)
-    if value >= 1:
-        raise ValueError(f"{name} must be in [0, 1), got {value!r}")
-    return value
+from optimizers.base import (MAX_DIRECTIONS, Optimizer, check_choice, check_decay, check_positive_float,
+                             check_positive_int)
 
 
 def random_orthonormal_directions(rng: np.random.Generator, dim: int, n: int) -> np.ndarray:

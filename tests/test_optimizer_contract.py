@@ -161,3 +161,42 @@ def test_trajectory_optimizer_needs_a_policy():
 def test_unknown_algorithm_suggests_a_name():
     with pytest.raises(ValueError, match="did you mean 'cmaes'"):
         optimizers.make("cmaess", 3)
+
+
+def _violations(rule: dict) -> list:
+    """Values just outside a parameter's JSON-schema rule (one per bound it has)."""
+    if rule.get("type") == "array":
+        return [[bad] for bad in _violations(rule["items"])]
+    bad = []
+    if "enum" in rule:
+        bad.append("not-one-of-them")
+    if "minimum" in rule:
+        bad.append(rule["minimum"] - (1 if rule["type"] == "integer" else 1e-3))
+    if "exclusiveMinimum" in rule:
+        bad.append(rule["exclusiveMinimum"])
+    if "maximum" in rule:
+        bad.append(rule["maximum"] + (1 if rule["type"] == "integer" else 0.5))
+    if "exclusiveMaximum" in rule:
+        bad.append(rule["exclusiveMaximum"])
+    return bad
+
+
+@pytest.mark.parametrize("name", optimizers.names())
+def test_the_published_parameter_rules_are_what_the_constructor_enforces(name):
+    """GET /v1/algorithms and the OpenAPI schema publish these rules: each bound must be a real refusal."""
+    from policies.mlp import GaussianMLP
+
+    rules = {k: v for k, v in optimizers.parameter_rules(name).items() if k != "dim"}
+    assert rules, name
+    policy = GaussianMLP(2, 1, (4,))
+    for param, rule in rules.items():
+        for value in _violations(rule):
+            kwargs = {param: value}
+            with pytest.raises(ValueError, match=param):
+                if optimizers.kind(name) == optimizers.TRAJECTORY:
+                    optimizers.make(name, policy.n_mean_params, None, 0, policy=policy, **kwargs)
+                else:
+                    optimizers.make(name, 2, np.zeros(2), 0, **kwargs)
+    described = {p["name"]: p.get("schema") for d in optimizers.describe() if d["name"] == name
+                 for p in d["parameters"]}
+    assert all(described[p] == rule for p, rule in rules.items())

@@ -1,13 +1,17 @@
 """The service's OpenAPI schema: FastAPI's, made as specific as the service's rules.
 
 - ``algorithm`` of a job spec is one of the registered algorithms, each with
-  its own ``params`` (name, type from the default, description) and nothing else;
+  its own ``params`` and nothing else: each one's type and the range or
+  choices its constructor checks (``optimizers.parameter_rules``), its default
+  and description;
 - ``objective`` likewise, one per registered objective (plugins included);
 - ``POST /v1/jobs`` links its answer's ``id`` to every ``/v1/jobs/{job_id}``
   operation, so generated clients and stateful fuzzers can follow it.
 
-Value ranges are in each parameter's description (and ``GET /v1/algorithms``);
-the service checks them when it builds the job and answers 422 naming the field.
+Rules across fields (an ``x0`` as long as the objective's dimension, ``top_directions``
+at most ``num_directions``) and the ranges of objective parameters are in the
+descriptions; the service checks them when it builds the job and answers 422
+naming the field.
 """
 
 from __future__ import annotations
@@ -37,6 +41,15 @@ def _value_schema(default: Any, description: str) -> dict[str, Any]:
     return schema
 
 
+def _with_rule(schema: dict[str, Any], rule: dict[str, Any] | None) -> dict[str, Any]:
+    """``schema`` narrowed by the rule the constructor checks (a per-item rule of a list goes to its items)."""
+    if not rule:
+        return schema
+    if schema.get("type") == "array" and rule.get("type") != "array":
+        return {**schema, "items": {**schema.get("items", {}), **rule}}
+    return {**schema, **rule}
+
+
 def _component_name(kind: str, name: str) -> str:
     """``Algorithm_cmaes``, ``Objective_helicopter_hover``: a schema name that generated clients turn into a class."""
     return f"{kind}_" + "".join(c if c.isalnum() else "_" for c in name)
@@ -47,7 +60,8 @@ def _variants(entries: list[dict[str, Any]], kind: str, components: dict[str, An
     mapping = {}
     for entry in entries:
         component = _component_name(kind, entry["name"])
-        params = {p["name"]: _value_schema(p.get("default"), p.get("description", "")) for p in entry["parameters"]}
+        params = {p["name"]: _with_rule(_value_schema(p.get("default"), p.get("description", "")), p.get("schema"))
+                  for p in entry["parameters"]}
         required = [p["name"] for p in entry["parameters"] if p.get("required")]
         components[f"{component}_params"] = {"type": "object", "title": f"{component}_params",
                                               "additionalProperties": False, "properties": params,
