@@ -18,7 +18,7 @@ from fastapi import APIRouter, Response
 from service.engine import asktell
 from service.api.dependencies import (MAX_REQUEST_INTEGER, JobIdDep, RegistryDep, SessionsDep, SettingsDep,
                                       WriteAccess)
-from service.api.schemas import as_utc, errors
+from service.api.schemas import JsonInt, as_utc, errors
 from service.spec import SpecError
 
 router = APIRouter(prefix="/v1/jobs", tags=["ask/tell"])
@@ -36,7 +36,7 @@ class _Body(BaseModel):
 class AskRequest(_Body):
     """How many trials to lease, and for how long (default: the service's ``POLSEARCH_TRIAL_LEASE_S``)."""
 
-    n: int = Field(1, ge=1, le=MAX_ASK, strict=True, description="trials wanted at most")
+    n: JsonInt = Field(1, ge=1, le=MAX_ASK, strict=True, description="trials wanted at most")
     lease_s: float | None = Field(None, gt=0, le=MAX_LEASE_S, description="lease length in seconds")
 
 
@@ -69,13 +69,13 @@ class TellResult(_Body):
         {"required": ["error"], "properties": {"error": {"type": "string"}, "value": {"type": "null"}}},
     ]})
 
-    trial_id: int = Field(ge=0, le=MAX_REQUEST_INTEGER, strict=True)
+    trial_id: JsonInt = Field(ge=0, le=MAX_REQUEST_INTEGER, strict=True)
     value: float | None = None
     error: str | None = Field(None, min_length=1, max_length=MAX_ERROR_LENGTH)
-    steps: int = Field(0, ge=0, le=MAX_REQUEST_INTEGER, strict=True,
+    steps: JsonInt = Field(0, ge=0, le=MAX_REQUEST_INTEGER, strict=True,
                        description="simulator steps it took (counts toward max_timesteps)")
     metrics: dict[str, Any] = Field(default_factory=dict, description="JSON extras stored with the evaluation")
-    lease: int | None = Field(None, ge=1, le=MAX_REQUEST_INTEGER, strict=True,
+    lease: JsonInt | None = Field(None, ge=1, le=MAX_REQUEST_INTEGER, strict=True,
                               description="the lease number ask gave (flags late tells)")
 
     @model_validator(mode="after")

@@ -3,15 +3,24 @@
 from __future__ import annotations
 
 import datetime as dt
-from typing import Any, Generic, TypeVar
+from typing import Annotated, Any, Generic, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 from service.engine.progress import progress_dict
 from service.storage.models import EvaluationModel, IterationModel, JobModel, RunnerModel
 from service.spec import ObjectiveSpec
 
 T = TypeVar("T")
+
+
+def _integral(value: Any) -> Any:
+    """A float with no fraction as the int it is (JSON Schema's integers include 3.0), anything else unchanged."""
+    return int(value) if isinstance(value, float) and value.is_integer() else value
+
+
+# An integer field of a request that takes 3.0 as 3, as JSON Schema does, and still refuses "3", 3.5 and true.
+JsonInt = Annotated[int, BeforeValidator(_integral)]
 
 
 class ErrorResponse(BaseModel):
