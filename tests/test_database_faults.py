@@ -84,3 +84,66 @@ def test_a_read_only_database_is_a_clear_503_and_leaves_the_file_intact(tmp_path
     engine.dispose()
     with sqlite3.connect(path) as db:
         assert db.execute("PRAGMA integrity_check").fetchone() == ("ok",)
+
+
+def capped(engine, pages: int) -> None:
+    """Every new connection of ``engine`` may grow the file to ``pages`` pages at most: SQLite's "disk is full"."""
+    from sqlalchemy import event
+
+    @event.listens_for(engine, "connect")
+    def _cap(dbapi_connection, _record):  # noqa: ANN001 - DBAPI objects
+        dbapi_connection.execute(f"PRAGMA max_page_count = {pages}")
+
+
+def test_a_full_disk_mid_job_keeps_the_job_consistent_and_it_resumes_to_the_same_result(tmp_path):
+    import sqlite3
+
+    from sqlalchemy.exc import OperationalError
+
+    from service.api.app import database_problem
+    from service.config import Settings
+    from service.engine.runner import JobRunner
+    from service.launch import registry_for
+    from service.pools import SerialPool
+    from service.spec import JobSpec
+    from service.storage import store
+    from service.storage.db import make_engine, prepare, session_factory
+
+    spec = {**SPEC, "objective": {"name": "sphere", "params": {"dimension": 3}}, "budget": {"max_iterations": 6}}
+    results = {}
+    for label in ("full-disk", "reference"):
+        path = tmp_path / f"{label}.db"
+        settings = Settings(database_url=f"sqlite:///{path}", auto_migrate=True, lease_s=0.2, heartbeat_s=0.05)
+        prepare(settings).dispose()
+        engine = make_engine(settings.database_url)
+        sessions, registry = session_factory(engine), registry_for(settings)
+        with sessions() as session:
+            job_id = store.create_job(session, name=label, spec=JobSpec.model_validate(spec).model_dump()).id
+        if label == "full-disk":
+            first = JobRunner(settings=settings, engine=engine, pool=SerialPool(), registry=registry,
+                              on_iteration=lambda event: event["iteration"]["index"] == 1 and first.stop.set())
+            first.run_next()  # two iterations, then the runner stops and gives the job back
+            with sqlite3.connect(path) as db:
+                pages = db.execute("PRAGMA page_count").fetchone()[0]
+            full = make_engine(settings.database_url)
+            capped(full, pages)  # from now on the file cannot grow: the disk is full
+            with pytest.raises(OperationalError) as refused, full.begin() as connection:
+                connection.exec_driver_sql("CREATE TABLE filler (b BLOB)")  # needs a page the cap refuses
+            assert database_problem(refused.value) == "the database's disk is full"  # what a 503 would say
+            runner = JobRunner(settings=settings, engine=full, pool=SerialPool(), registry=registry)
+            with pytest.raises(OperationalError):  # iteration 2's transaction cannot be written
+                runner.run_next()
+            with sessions() as session:  # nothing half-written: counters, rows and checkpoint agree
+                job = store.get_job(session, job_id=job_id)
+                assert job.iterations == store.list_iterations(session, job_id=job_id)[1] == 2
+                assert store.latest_checkpoint(session, job_id=job_id).iteration == 1
+            full.dispose()
+            time.sleep(0.5)  # the failed runner's lease runs out
+        runner = JobRunner(settings=settings, engine=engine, pool=SerialPool(), registry=registry)
+        runner.run_next()  # with room again, the job runs (resumes) to its end
+        with sessions() as session:
+            job = store.get_job(session, job_id=job_id)
+            rows, _ = store.list_evaluations(session, job_id=job_id, limit=1000)
+            results[label] = (job.state, job.best_value, [(r.iteration, r.index, r.value) for r in rows])
+        engine.dispose()
+    assert results["full-disk"][0] == "succeeded" and results["full-disk"] == results["reference"]
