@@ -174,9 +174,10 @@ class EvaluateRequest(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, json_schema_extra={
         "oneOf": [{"required": ["job"]}, {"required": ["objective", "params"]}]})
 
-    objective: ObjectiveSpec | None = None
-    params: list[float] | None = Field(None, min_length=1)
-    job: int | None = Field(None, ge=1, le=10**18, description="score this job's best parameters")
+    # Absent, not null, when unused (the schema says so: a null would be a third form).
+    objective: ObjectiveSpec = Field(None, description="the objective to score params on")  # type: ignore[assignment]
+    params: list[float] = Field(None, min_length=1, description="the parameters to score")  # type: ignore[assignment]
+    job: int = Field(None, ge=1, le=10**18, description="score this job's best parameters")  # type: ignore[assignment]
     scenarios: list[int] = Field(default_factory=lambda: [0], min_length=1)
 
     @model_validator(mode="after")
