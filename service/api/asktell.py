@@ -9,16 +9,16 @@ population is complete. Both need the API token when one is set.
 from __future__ import annotations
 
 import datetime as dt
-from typing import Any
+from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 from fastapi import APIRouter, Response
 
 from service.engine import asktell
 from service.api.dependencies import (MAX_REQUEST_INTEGER, JobIdDep, RegistryDep, SessionsDep, SettingsDep,
                                       WriteAccess)
-from service.api.schemas import JsonInt, as_utc, errors
+from service.api.schemas import JsonInt, as_utc, errors, integral
 from service.spec import SpecError
 
 router = APIRouter(prefix="/v1/jobs", tags=["ask/tell"])
@@ -75,8 +75,8 @@ class TellResult(_Body):
     steps: JsonInt = Field(0, ge=0, le=MAX_REQUEST_INTEGER, strict=True,
                        description="simulator steps it took (counts toward max_timesteps)")
     metrics: dict[str, Any] = Field(default_factory=dict, description="JSON extras stored with the evaluation")
-    lease: JsonInt | None = Field(None, ge=1, le=MAX_REQUEST_INTEGER, strict=True,
-                              description="the lease number ask gave (flags late tells)")
+    lease: Annotated[int, Field(ge=1, le=MAX_REQUEST_INTEGER), BeforeValidator(integral)] | None = Field(
+        None, strict=True, description="the lease number ask gave (flags late tells)")
 
     @model_validator(mode="after")
     def _value_or_error(self) -> TellResult:

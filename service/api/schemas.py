@@ -14,13 +14,13 @@ from service.spec import ObjectiveSpec
 T = TypeVar("T")
 
 
-def _integral(value: Any) -> Any:
+def integral(value: Any) -> Any:
     """A float with no fraction as the int it is (JSON Schema's integers include 3.0), anything else unchanged."""
     return int(value) if isinstance(value, float) and value.is_integer() else value
 
 
 # An integer field of a request that takes 3.0 as 3, as JSON Schema does, and still refuses "3", 3.5 and true.
-JsonInt = Annotated[int, BeforeValidator(_integral)]
+JsonInt = Annotated[int, BeforeValidator(integral)]
 
 
 class ErrorResponse(BaseModel):
