@@ -18,10 +18,10 @@ import importlib
 import inspect
 from typing import Any
 
-from common.docstrings import parameter_docs
-from common.jsonable import jsonable
 import numpy as np
 
+from common.docstrings import parameter_docs
+from common.jsonable import jsonable
 from optimizers.base import NON_FINITE_POLICY, Optimizer, recorded_rules
 
 # name -> "module:Class"; modules are imported on first use.
@@ -127,7 +127,7 @@ def parameter_rules(name: str) -> dict[str, dict[str, Any]]:
     (a None default) has no rule.
     """
     if kind(name) == TRAJECTORY:
-        from policies.mlp import GaussianMLP  # only to build the probe: optimizers stay free of policy imports
+        from policies.mlp import GaussianMLP  # here: this registry imports no algorithm's dependencies up front
 
         policy = GaussianMLP(2, 1, (4,))
         build = lambda: make(name, policy.n_mean_params, None, 0, policy=policy)  # noqa: E731
@@ -135,13 +135,12 @@ def parameter_rules(name: str) -> dict[str, dict[str, Any]]:
         build = lambda: make(name, 2, np.zeros(2), 0)  # noqa: E731
     with recorded_rules() as rules:
         build()
+    names = hyperparameters(get_class(name))
     out: dict[str, dict[str, Any]] = {}
     for key, schema in rules.items():
         base, bracket, _ = key.partition("[")
-        if bracket:
-            out.setdefault(base, {"type": "array", "items": schema})
-        else:
-            out.setdefault(key, schema)
+        if base in names:  # not the constructor's own arguments (dim)
+            out.setdefault(base, {"type": "array", "items": schema} if bracket else schema)
     return out
 
 

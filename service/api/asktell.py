@@ -75,6 +75,7 @@ class TellResult(_Body):
     steps: JsonInt = Field(0, ge=0, le=MAX_REQUEST_INTEGER, strict=True,
                        description="simulator steps it took (counts toward max_timesteps)")
     metrics: dict[str, Any] = Field(default_factory=dict, description="JSON extras stored with the evaluation")
+    # JsonInt spelled out: inside an Optional, bounds given to Field would reach the schema as "ge"/"le"
     lease: Annotated[int, Field(ge=1, le=MAX_REQUEST_INTEGER), BeforeValidator(integral)] | None = Field(
         None, strict=True, description="the lease number ask gave (flags late tells)")
 

@@ -49,11 +49,12 @@ class MeteredPool:
         self.pool.close()
 
     def cancel_batches(self) -> None:
-        """End the running batch now (pools that cannot, e.g. ``SerialPool``, finish it)."""
-        getattr(self.pool, "cancel_batches", lambda: None)()
+        """``pool.cancel_batches``."""
+        self.pool.cancel_batches()
 
     def resume_batches(self) -> None:
-        getattr(self.pool, "resume_batches", lambda: None)()
+        """``pool.resume_batches``."""
+        self.pool.resume_batches()
 
     def _metered(self, count: int, run: Callable[[], list[Any]]) -> list[Any]:
         POOL_BUSY.set(min(count, self.pool.size))

@@ -137,7 +137,7 @@ class JobProgress:
         if budget.max_timesteps is not None and (self.timesteps >= budget.max_timesteps or
                                                  self.timesteps + upcoming_timesteps > budget.max_timesteps):
             reached["max_timesteps"] = budget.max_timesteps
-        if budget.max_seconds is not None and self.elapsed_s >= budget.max_seconds:
+        if self.out_of_time(budget):
             reached["max_seconds"] = budget.max_seconds
         if budget.target is not None and self.last_incumbent is not None and self.last_incumbent >= budget.target:
             reached["target"] = budget.target
@@ -146,6 +146,10 @@ class JobProgress:
         if not reached:
             reached.update({f"optimizer:{k}": v for k, v in optimizer.stop_reasons().items()})
         return jsonable(reached) or None
+
+    def out_of_time(self, budget: Any, running_s: float = 0.0) -> bool:
+        """Whether ``max_seconds`` is reached, counting ``running_s`` of an iteration in progress."""
+        return budget.max_seconds is not None and self.elapsed_s + running_s >= budget.max_seconds
 
     def verdict(self, budget: Any, optimizer: Any, settings: Any, *, cancelled: bool = False,
                 upcoming_timesteps: int = 0) -> JobEnd | None:

@@ -147,9 +147,9 @@ class _Interrupter(threading.Thread):
                 return
 
     def _reason(self) -> JobEnd | None:
-        limit, started = self.job.spec.budget.max_seconds, self.iteration_started
-        if limit is not None and started is not None and self.job.progress.elapsed_s + time.monotonic() - started >= limit:
-            return JobEnd("succeeded", stop_reason={"max_seconds": limit})
+        budget, started = self.job.spec.budget, self.iteration_started
+        if started is not None and self.job.progress.out_of_time(budget, time.monotonic() - started):
+            return JobEnd("succeeded", stop_reason={"max_seconds": budget.max_seconds})
         with self.runner.sessions() as session:
             return JobEnd("cancelled") if store.cancel_requested(session, job_id=self.job_id) else None
 

@@ -82,6 +82,15 @@ class WorkerPool(abc.ABC):
     def close(self) -> None:
         """End the workers, killing any that are still busy; calling it again does nothing."""
 
+    def cancel_batches(self) -> None:
+        """End the batch a map runs in another thread as soon as possible, until :meth:`resume_batches`.
+
+        A pool that cannot cut a batch short (this default, :class:`SerialPool`) lets it finish.
+        """
+
+    def resume_batches(self) -> None:
+        """Run batches normally again after :meth:`cancel_batches`."""
+
     def starmap(self, fn: Callable[..., Any], items: Iterable[Sequence[Any]]) -> list[TaskOutcome]:
         """``fn(*args)`` for every tuple ``args`` in ``items``, e.g. ``(objective, theta, seeds)``."""
         return self.map(functools.partial(pool_worker.call_with_args, fn), items)
@@ -134,21 +143,14 @@ class DispatchingPool(WorkerPool):
     has an outcome; ``close`` kills busy slots when a map runs in another
     thread, then shuts the pool down; ``cancel_batches`` ends the running
     batch (and any later one) at once but keeps the pool. Subclasses set
-    ``_map_lock``, ``_slots_lock`` and ``_closed`` and implement the slot
-    operations.
+    ``_map_lock``, ``_slots_lock``, ``_closed`` and ``_cancelled`` (an Event)
+    and implement the slot operations.
     """
 
     _map_lock: threading.Lock
     _slots_lock: threading.Lock
     _closed: bool
-
-    @property
-    def _cancelled(self) -> threading.Event:
-        """Set by :meth:`cancel_batches` until :meth:`resume_batches` (created on first use)."""
-        event = self.__dict__.get("_cancel_event")
-        if event is None:
-            event = self.__dict__.setdefault("_cancel_event", threading.Event())
-        return event
+    _cancelled: threading.Event  # set by cancel_batches until resume_batches
 
     def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[TaskOutcome]:
         items = list(items)

@@ -115,6 +115,7 @@ class LocalPool(DispatchingPool):
         self._map_lock = threading.Lock()
         self._slots_lock = threading.Lock()  # guards _workers and _closed
         self._closed = False
+        self._cancelled = threading.Event()
         self._start_failures = 0
         self._workers: list[_Worker] = [_Worker(self._ctx, slot, self._preload) for slot in range(workers)]
         self._finalizer = weakref.finalize(self, _release_all, self._workers)

@@ -195,6 +195,7 @@ class RayPool(DispatchingPool):
         self._map_lock = threading.Lock()
         self._slots_lock = threading.Lock()  # guards _slots and _closed
         self._closed = False
+        self._cancelled = threading.Event()
         self._start_failures = 0
         self._slots: list[_Slot] = []
         self._owns_ray = False
