@@ -1,8 +1,11 @@
 """The per-step work of one hover episode, as a tight closure over plain floats.
 
 Kept apart from the Gymnasium wrapper so that both ``HoverEnv.step`` and the
-fast ``HoverEnv.rollout`` loop share one implementation of the dynamics
-interface, observation, cost and termination.
+``HoverEnv.rollout`` loop share one implementation of the dynamics
+interface, observation, cost and termination. :meth:`Episode.fly_linear`
+runs a whole episode of the linear hover controller in the C loop of
+``simulators/_hover_loop.c``, which mirrors this code line for line (this
+module is the reference it is tested against).
 """
 
 from __future__ import annotations
@@ -10,6 +13,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
+from simulators import _hover_loop
 from simulators._jsbsim import FT, STICK_HIGH, STICK_LOW, STICKS, node
 
 STATE = ("position/from-start-neu-n-ft", "position/from-start-neu-e-ft", "position/h-agl-ft",
@@ -18,6 +24,9 @@ STATE = ("position/from-start-neu-n-ft", "position/from-start-neu-e-ft", "positi
          "attitude/phi-rad", "attitude/theta-rad", "attitude/psi-rad",
          "propulsion/engine/rotor-rpm")
 REWARD_TERMS = ("position", "velocity", "attitude", "control", "control_rate")
+# Termination reasons; the C loop reports the index.
+REASONS = ("", "non-finite state", "left the safety box", "attitude beyond limits", "too low",
+           "rotor rpm out of range")
 
 
 def ned_to_body(phi: float, theta: float, psi: float) -> tuple[tuple[float, float, float], ...]:
@@ -50,7 +59,8 @@ class Episode:
     """
 
     def __init__(self, fdm, *, trim, target_ned_m, dt: float, weights, cost_cap: float,
-                 limits: Limits, actuator_delay: int, noise):
+                 limits: Limits, actuator_delay: int, noise: np.ndarray | None):
+        noise_array, noise = noise, (None if noise is None else noise.tolist())
         reads = [node(fdm, name).get_double_value for name in STATE]
         writes = [node(fdm, name).set_double_value for name in STICKS]
         run = fdm.run
@@ -155,7 +165,7 @@ class Episode:
             p0, p1, p2, p3 = u0, u1, u2, u3
             cost = terms[0] + terms[1] + terms[2] + terms[3] + terms[4]
             if not (isfinite(cost) and isfinite(rpm) and isfinite(h)):
-                return values, cap, "non-finite state"
+                return values, cap, REASONS[1]
             sum_e2 += e2
             sum_yaw2 += yaw * yaw
             totals[0] += terms[0]
@@ -164,13 +174,13 @@ class Episode:
             totals[3] += terms[3]
             totals[4] += terms[4]
             if e2 > max_e2:
-                return values, cap, "left the safety box"
+                return values, cap, REASONS[2]
             if phi > att_lim or phi < -att_lim or theta > att_lim or theta < -att_lim:
-                return values, cap, "attitude beyond limits"
+                return values, cap, REASONS[3]
             if h < h_min:
-                return values, cap, "too low"
+                return values, cap, REASONS[4]
             if rpm < rpm_low or rpm > rpm_high:
-                return values, cap, "rotor rpm out of range"
+                return values, cap, REASONS[5]
             return values, (cost if cost < cap else cap), ""
 
         def last_terms():
@@ -194,5 +204,26 @@ class Episode:
             figures.update({"total_cost_" + name: t for name, t in zip(REWARD_TERMS, totals)})
             return figures
 
+        config = (t00, t01, t02, t10, t11, t12, t20, t21, t22, psi_trim, k0, k1, k2, k3, *STICK_LOW,
+                  *STICK_HIGH, tn, te, td, wp, wv, wa, wu, wr, cap, dt, FT, max_e2, att_lim, h_min,
+                  rpm_low, rpm_high)
+
+        def fly_linear(controller, max_steps: int):
+            """The whole episode of ``controller`` (a LinearHoverController) in the C loop: (total, steps, reason).
+
+            ``total`` is the sum of minus each step's cost as :meth:`HoverEnv.rollout`
+            adds it, without the crash penalty; :meth:`metrics` then reports the episode.
+            """
+            nonlocal steps, saturated, sum_e2, sum_yaw2, totals
+            if steps:
+                raise RuntimeError("fly_linear runs a whole episode from its start")
+            total, steps, reason, saturated, sum_e2, sum_yaw2, sums = _hover_loop.fly(
+                run, tuple(reads), tuple(writes),
+                (*config, controller.position_limit_m, controller.integral_limit_ms, controller.action_limit,
+                 actuator_delay),
+                noise_array, controller.theta.tolist(), controller.integral, max_steps)
+            totals = list(sums)
+            return total, steps, REASONS[reason]
+
         self.tick, self.observe, self.metrics = tick, observe, metrics
-        self.last_terms, self.steps = last_terms, step_count
+        self.last_terms, self.steps, self.fly_linear = last_terms, step_count, fly_linear

@@ -8,6 +8,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 
+from policies.hover import LinearHoverController
 from simulators._hover_episode import REWARD_TERMS, Episode, Limits
 from simulators._jsbsim import FT, new_fdm
 from simulators._trim import HoverTrim, hold_in_hover, initialize, set_wind, trim_hover
@@ -207,8 +208,8 @@ class HoverEnv(gymnasium.Env):
         uvw = rng.normal(0.0, INITIAL_STD[1] * self.initial_noise, 3) / FT
         pqr = rng.normal(0.0, INITIAL_STD[2] * self.initial_noise, 3)
         turbulence_seed = int(rng.integers(0, 2**31 - 1))
-        self._noise = (rng.standard_normal((self.max_steps + 1, 12)) * NOISE_STD * self.sensor_noise
-                       ).tolist() if self.sensor_noise > 0 else None
+        noise = (rng.standard_normal((self.max_steps + 1, 12)) * NOISE_STD * self.sensor_noise
+                 if self.sensor_noise > 0 else None)
 
         wind = wind_ned(self.wind_mps, wind_dir)
         height_ft = self.height_m / FT
@@ -232,7 +233,7 @@ class HoverEnv(gymnasium.Env):
                         *self.rpm_range)
         self._episode = Episode(fdm, trim=trim, target_ned_m=target, dt=self.dt, weights=self.weights,
                                 cost_cap=self.cost_cap, limits=limits,
-                                actuator_delay=self.actuator_delay, noise=self._noise)
+                                actuator_delay=self.actuator_delay, noise=noise)
         obs = np.array(self._episode.observe())
         return obs, {"trim_controls": trim.controls, "wind_dir_deg": float(wind_dir)}
 
@@ -275,6 +276,21 @@ class HoverEnv(gymnasium.Env):
             if reason:
                 total -= self._crash_penalty(steps)
                 break
+        self.fdm = None
+        return total, steps, self._episode.metrics(reason)
+
+    def fly(self, controller: LinearHoverController, seed: int | None = None) -> tuple[float, int, dict[str, Any]]:
+        """:meth:`rollout` of the linear hover controller, with the whole episode in C: same result, faster.
+
+        The loop of ``simulators/_hover_loop.c`` calls the same JSBSim bindings
+        and does the same arithmetic as :meth:`rollout` with
+        ``controller.act_values`` (tested equal), without Python between two
+        simulator steps.
+        """
+        self.reset(seed=seed)
+        total, steps, reason = self._episode.fly_linear(controller, self.max_steps)
+        if reason:
+            total -= self._crash_penalty(steps)
         self.fdm = None
         return total, steps, self._episode.metrics(reason)
 

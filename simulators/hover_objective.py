@@ -91,7 +91,7 @@ class HelicopterHover(Objective):
     def evaluate(self, theta: np.ndarray, seed: int) -> ScenarioResult:
         """Episode return of the gains ``theta`` on scenario ``seed``, with hover metrics."""
         controller = LinearHoverController(np.asarray(theta, dtype=float), integral=self.integral)
-        total, steps, info = self.env().rollout(controller.act_values, int(seed))
+        total, steps, info = self.env().fly(controller, int(seed))
         metrics = {name: info[name] for name in METRICS}
         metrics["termination"] = info["termination"]
         return ScenarioResult(value=float(total), steps=steps, metrics=metrics)
