@@ -1,8 +1,13 @@
-"""Evaluations per second of a hover job through the service vs the same evaluations on a bare pool.
+"""Evaluations per second of a hover job through the service vs the same episodes without the service.
 
 Side by side, in one run, on the same job (``examples/hover-cmaes.json`` with
 its budget set to ``--evaluations``):
 
+0. bare: a framework-free loop of ``--workers`` plain processes flying the
+   episodes the job flies (every candidate's gains on every scenario seed it
+   was scored on, dealt round-robin), ``HoverEnv.fly`` with
+   ``LinearHoverController``, no optimizer, pool, service or database, and no
+   wait between iterations: the physical limit of the machine for this work;
 1. direct: the runner's own loop without service and database: the job's
    optimizer and objective built from the spec, each iteration's candidates
    (and the incumbent on training + validation scenarios, as the runner
@@ -12,9 +17,10 @@ its budget set to ``--evaluations``):
    database (temporary SQLite file, or ``--database-url``), the job submitted
    and followed through ``service.cli.client.Client``.
 
-The same seeds give the same candidates, so both runs do exactly the same
+The same seeds give the same candidates, so all runs do exactly the same
 evaluations (the script checks that the best values agree). Printed:
-evaluations per second of each and their ratio (target >= 0.9), and the
+evaluations per second of each and the ratios service/bare (target >= 0.9,
+issue 15) and service/direct (target >= 0.9), and the
 database (and bookkeeping) time per iteration: the job's wall time between
 ``started_at`` and ``finished_at`` minus the sum of its iterations'
 ``wall_s`` (which the runner measures around ask, evaluation and tell,
@@ -30,6 +36,7 @@ import argparse
 import datetime as dt
 import json
 import math
+import multiprocessing
 import os
 import socket
 import statistics
@@ -49,7 +56,8 @@ import numpy as np  # noqa: E402
 
 from service.cli.client import Client  # noqa: E402
 from service.config import Settings  # noqa: E402
-from service.engine.tasks import EvaluationTask, evaluate_task  # noqa: E402
+from service.engine.episodic import iteration_tasks  # noqa: E402
+from service.engine.tasks import evaluate_task  # noqa: E402
 from service.engine.seeds import training_seeds, validation_seeds  # noqa: E402
 from service.spec.registry import ObjectiveRegistry  # noqa: E402
 from service.pools import LocalPool  # noqa: E402
@@ -69,6 +77,7 @@ def run_direct(spec: dict[str, Any], workers: int) -> dict[str, Any]:
     held_out = validation_seeds(parsed.seed, pegasus.validation)
     evaluations = iterations = 0
     pool_s = 0.0
+    episodes: list[tuple[tuple[float, ...], int]] = []
     with LocalPool(workers, timeout_s=Settings().eval_timeout_s) as pool:  # workers started before the clock
         start = time.perf_counter()
         while evaluations < budget.max_evaluations and not optimizer.done:
@@ -76,13 +85,13 @@ def run_direct(spec: dict[str, Any], workers: int) -> dict[str, Any]:
                                                                               iterations)
             incumbent = optimizer.mean.copy()
             X = optimizer.ask()
-            tasks = [EvaluationTask(objective, tuple(map(float, x)), tuple(train)) for x in X]
-            tasks.append(EvaluationTask(objective, tuple(map(float, incumbent)), tuple(train + held_out)))
+            tasks = iteration_tasks(objective, X, incumbent, train, held_out)
             t0 = time.perf_counter()
+            episodes.extend((task.theta, seed) for task in tasks for seed in task.seeds)
             outcomes = pool.map(evaluate_task, tasks)
             pool_s += time.perf_counter() - t0
             values, results = [], []
-            for outcome in outcomes[:-1]:
+            for outcome in outcomes[1:]:
                 values.append(mean_value(outcome.value) if outcome.ok else math.nan)
                 if outcome.ok:
                     results.extend(outcome.value)
@@ -93,7 +102,39 @@ def run_direct(spec: dict[str, Any], workers: int) -> dict[str, Any]:
         wall_s = time.perf_counter() - start
     _, best_value = optimizer.best
     return {"evaluations": evaluations, "iterations": iterations, "wall_s": wall_s, "pool_s": pool_s,
-            "best": float(best_value)}
+            "best": float(best_value), "episodes": episodes, "objective": objective}
+
+
+def _fly_share(params: dict[str, Any], integral: bool, share: list[tuple[tuple[float, ...], int]],
+               start: Any, done: Any) -> None:
+    """One bare process: wait for the start signal, fly its share of the episodes, report the total return."""
+    from policies.hover import LinearHoverController
+    from simulators.helicopter import HoverEnv
+
+    env = HoverEnv(**params)
+    start.wait()
+    total = sum(env.fly(LinearHoverController(np.asarray(gains), integral=integral), seed)[0]
+                for gains, seed in share)
+    done.put(total)
+
+
+def run_bare(objective: Any, episodes: list[tuple[tuple[float, ...], int]], workers: int) -> dict[str, Any]:
+    """``workers`` plain processes (started and imported before the clock) fly ``episodes`` round-robin."""
+    context = multiprocessing.get_context("spawn")
+    start, done = context.Event(), context.Queue()
+    processes = [context.Process(target=_fly_share, args=(objective.params, objective.integral,
+                                                          episodes[i::workers], start, done))
+                 for i in range(workers)]
+    for process in processes:
+        process.start()
+    time.sleep(5.0)          # imports and JSBSim start-up happen before the clock
+    t0 = time.perf_counter()
+    start.set()
+    totals = [done.get() for _ in processes]
+    wall_s = time.perf_counter() - t0
+    for process in processes:
+        process.join()
+    return {"episodes": len(episodes), "wall_s": wall_s, "total": sum(totals)}
 
 
 def _free_port() -> int:
@@ -171,27 +212,36 @@ def main() -> None:
     print(f"job {spec.get('name')}: {args.evaluations} evaluations, {pegasus.get('scenarios')} training + "
           f"{pegasus.get('validation')} validation scenarios, {args.workers} workers; "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at start")
-    ratios = []
+    ratios, bare_ratios = [], []
     for rep in range(args.repeat):
         direct = run_direct(spec, args.workers)
+        bare = run_bare(direct["objective"], direct["episodes"], args.workers)
         service = run_service(spec, args.workers, args.database_url)
         direct_rate = direct["evaluations"] / direct["wall_s"]
         service_rate = service["evaluations"] / service["wall_s"]
+        bare_rate = direct["evaluations"] / bare["wall_s"]      # the same episodes as the job's evaluations
         ratios.append(service_rate / direct_rate)
+        bare_ratios.append(service_rate / bare_rate)
         db_ms = 1000 * (service["wall_s"] - service["compute_s"]) / service["iterations"]
         same = "identical" if service["best"] == direct["best"] else "DIFFERENT"
         tag = f"[{rep + 1}/{args.repeat}]"
+        print(f"{tag} {'bare ' + str(args.workers) + '-process loop:':34s} {bare_rate:6.2f} evaluations/s "
+              f"({bare['episodes']} episodes in {bare['wall_s']:.1f} s, "
+              f"{bare['episodes'] / bare['wall_s']:.1f} episodes/s)")
         print(f"{tag} {'direct pool (no service, no DB):':34s} {direct_rate:6.2f} evaluations/s "
               f"({direct['evaluations']} in {direct['wall_s']:.1f} s, {direct['iterations']} iterations, "
               f"{1000 * direct['wall_s'] / direct['iterations']:.0f} ms/iteration)")
         print(f"{tag} {'service (' + service['database'] + '):':34s} {service_rate:6.2f} "
               f"evaluations/s ({service['evaluations']} in {service['wall_s']:.1f} s, {service['iterations']} "
               f"iterations, {1000 * service['wall_s'] / service['iterations']:.0f} ms/iteration)")
+        print(f"{tag} ratio service/bare: {bare_ratios[-1]:.3f} (target >= 0.9); "
+              f"direct/bare: {direct_rate / bare_rate:.3f}")
         print(f"{tag} ratio service/direct: {ratios[-1]:.3f} (target >= 0.9); "
               f"database + bookkeeping per iteration: {db_ms:.1f} ms; best value {same} "
               f"(direct {direct['best']:.6g}, service {service['best']:.6g})")
     if args.repeat > 1:
-        print(f"median ratio service/direct over {args.repeat} pairs: {statistics.median(ratios):.3f}")
+        print(f"median ratio service/direct over {args.repeat} pairs: {statistics.median(ratios):.3f}, "
+              f"service/bare: {statistics.median(bare_ratios):.3f}")
 
 
 if __name__ == "__main__":

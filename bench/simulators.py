@@ -3,7 +3,9 @@
     python bench/simulators.py [--hover-episodes 6] [--mujoco-episodes 300] [--env Hopper-v5]
 
 (a) ``bench/simulators_hover.py``: HoverEnv steps/s with the linear hover
-controller vs a bare ``fdm.run()`` loop on the same model (target >= 0.6).
+controller vs a bare ``fdm.run()`` loop on the same model: the objective's
+path ``HoverEnv.fly`` (the C loop) including the per-episode reset (target
+>= 0.9), and the Python loop ``HoverEnv.rollout`` it is tested against.
 (b) ``bench/simulators_mujoco.py``: linear-policy rollout steps/s of
 ``GymnasiumObjective.evaluate`` vs the same episode loop through
 ``gymnasium.make`` (target >= 1.2) and vs bare ``mj_step`` x frame_skip
@@ -28,7 +30,7 @@ sys.path.append(str(BENCH))
 import simulators_hover  # noqa: E402
 import simulators_mujoco  # noqa: E402
 
-HOVER_TARGET = 0.6
+HOVER_TARGET = 0.9
 MUJOCO_TARGET = 1.2
 
 
@@ -53,11 +55,13 @@ def main() -> None:
     mujoco = simulators_mujoco.measure(args.env, args.mujoco_episodes)
     simulators_mujoco.report(mujoco)
 
+    fly, fly_with_reset = hover.ratio(hover.fly)
     rollout, rollout_with_reset = hover.ratio(hover.rollout)
     vs_make = mujoco.ratio("gymnasium.make")
     print("\nsummary (ratios of steps per CPU second, measured above)")
-    print(f"  (a) HoverEnv.rollout / bare fdm.run():      {rollout:.2f}  target >= {HOVER_TARGET}  "
-          f"{verdict(rollout, HOVER_TARGET)}   (with a reset per episode {rollout_with_reset:.2f})")
+    print(f"  (a) HoverEnv.fly with reset / bare fdm.run(): {fly_with_reset:.2f}  target >= {HOVER_TARGET}  "
+          f"{verdict(fly_with_reset, HOVER_TARGET)}   (stepping only {fly:.2f}; the Python loop "
+          f"HoverEnv.rollout {rollout_with_reset:.2f}, stepping only {rollout:.2f})")
     print(f"  (b) {args.env} polsearch / gymnasium.make: {vs_make:.2f}  target >= {MUJOCO_TARGET}  "
           f"{verdict(vs_make, MUJOCO_TARGET)}   (returns and steps identical: {mujoco.identical})")
     print(f"      {args.env} polsearch / bare mj_step:   {mujoco.ratio('bare mj_step'):.2f}  (reported)")

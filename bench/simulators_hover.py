@@ -5,10 +5,14 @@ hover, in the same turbulence, one after the other on each scenario seed (so a
 busy machine slows them alike), timed in CPU seconds of this process
 (``time.process_time``) so that other processes on a shared machine weigh less.
 The bare loop only calls ``fdm.run()``.
-Printed: steps/s of each and the ratios to the bare loop (target >= 0.6), for
-``HoverEnv.step`` (the Gymnasium path: arrays and info dicts every step) and
-``HoverEnv.rollout`` (the objective's tight loop), stepping only and including
-the per-episode set-up (fresh JSBSim instance + cached trim).
+Printed: steps/s of each and the ratios to the bare loop, for
+``HoverEnv.step`` (the Gymnasium path: arrays and info dicts every step),
+``HoverEnv.rollout`` (the Python loop, the reference) and ``HoverEnv.fly``
+(the objective's path: the same episode in the C loop of
+``simulators/_hover_loop.c``; target >= 0.9 including the reset), stepping
+only and including the per-episode set-up; and that set-up's parts: loading a
+fresh JSBSim instance, and the rest (3 s held-down rotor spin-up, initial
+conditions; the trim is cached per wind).
 
     python bench/simulators_hover.py [--turbulence light] [--episodes 6] [--duration 30]
 """
@@ -26,6 +30,7 @@ from pathlib import Path
 sys.path[0] = str(Path(__file__).resolve().parents[1])
 
 from policies.hover import LinearHoverController  # noqa: E402
+from simulators._jsbsim import new_fdm  # noqa: E402
 from simulators.helicopter import HoverEnv  # noqa: E402
 
 
@@ -54,6 +59,23 @@ def step_seconds(env: HoverEnv, controller: LinearHoverController, seed: int):
     return steps, t2 - t1, t2 - t0
 
 
+def fly_seconds(env: HoverEnv, controller: LinearHoverController, seed: int):
+    """(steps, seconds stepping, seconds including reset) of ``env.fly``."""
+    t0 = time.process_time()
+    env.reset(seed=seed)
+    t1 = time.process_time()
+    steps = env.fly(controller, seed)[1]
+    t2 = time.process_time()
+    return steps, (t2 - t1) - (t1 - t0), t2 - t1     # fly resets itself: subtract one reset
+
+
+def load_seconds(dt: float) -> float:
+    """Seconds to load one fresh JSBSim instance of the model (part of every reset)."""
+    t0 = time.process_time()
+    new_fdm(dt)
+    return time.process_time() - t0
+
+
 def rollout_seconds(env: HoverEnv, controller: LinearHoverController, seed: int):
     """(steps, seconds stepping, seconds including reset) of ``env.rollout``."""
     t0 = time.process_time()
@@ -75,6 +97,9 @@ class HoverSpeed:
     bare: float
     step: tuple[float, float]
     rollout: tuple[float, float]
+    fly: tuple[float, float]
+    reset_ms: float
+    load_ms: float
 
     def ratio(self, path: tuple[float, float]) -> tuple[float, float]:
         """``path``'s rates over the bare loop's."""
@@ -90,15 +115,23 @@ def measure(turbulence: str = "light", episodes: int = 6, duration_s: float = 30
     bare = [0, 0.0]
     step = [0, 0.0, 0.0]
     tight = [0, 0.0, 0.0]
+    fast = [0, 0.0, 0.0]
+    reset_s = load_s = 0.0
     for seed in range(episodes):
         bare[0] += env.max_steps
         bare[1] += bare_seconds(env, seed)
         for totals, result in ((step, step_seconds(env, controller, seed)),
-                               (tight, rollout_seconds(env, controller, seed))):
+                               (tight, rollout_seconds(env, controller, seed)),
+                               (fast, fly_seconds(env, controller, seed))):
             for i, x in enumerate(result):
                 totals[i] += x
+        t0 = time.process_time()
+        env.reset(seed=seed)
+        reset_s += time.process_time() - t0
+        load_s += load_seconds(env.dt)
     return HoverSpeed(turbulence, episodes, duration_s, env.dt, bare[0] / bare[1],
-                      (step[0] / step[1], step[0] / step[2]), (tight[0] / tight[1], tight[0] / tight[2]))
+                      (step[0] / step[1], step[0] / step[2]), (tight[0] / tight[1], tight[0] / tight[2]),
+                      (fast[0] / fast[1], fast[0] / fast[2]), 1000 * reset_s / episodes, 1000 * load_s / episodes)
 
 
 def report(speed: HoverSpeed) -> None:
@@ -107,10 +140,15 @@ def report(speed: HoverSpeed) -> None:
           f"dt={speed.dt:.5f} s")
     print(f"bare fdm.run() loop          : {speed.bare:8.0f} steps/s")
     for label, path in (("HoverEnv.step + controller", speed.step),
-                        ("HoverEnv.rollout (objective)", speed.rollout)):
+                        ("HoverEnv.rollout (Python loop)", speed.rollout),
+                        ("HoverEnv.fly (objective, C)", speed.fly)):
         stepping, with_reset = speed.ratio(path)
-        print(f"{label:29s}: {path[0]:8.0f} steps/s  ratio {stepping:.2f}"
-              f"   with reset per episode {path[1]:8.0f} steps/s  ratio {with_reset:.2f}   (target >= 0.6)")
+        print(f"{label:30s}: {path[0]:8.0f} steps/s  ratio {stepping:.2f}"
+              f"   with reset per episode {path[1]:8.0f} steps/s  ratio {with_reset:.2f}")
+    episode_ms = 1000 * round(speed.duration_s / speed.dt) / speed.bare
+    print(f"reset per episode: {speed.reset_ms:.1f} ms (loading a fresh instance {speed.load_ms:.1f} ms, spin-up "
+          f"and initial conditions {speed.reset_ms - speed.load_ms:.1f} ms) against {episode_ms:.1f} ms of bare "
+          f"stepping: at most {episode_ms / (episode_ms + speed.reset_ms):.2f} with the reset")
 
 
 def main() -> None:

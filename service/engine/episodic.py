@@ -1,7 +1,7 @@
 """One iteration of an episodic job (every algorithm told one return per candidate)::
 
-    X = opt.ask() -> pool: every candidate on the training scenarios, and the
-    incumbent (the optimizer's mean) on training and validation scenarios
+    X = opt.ask() -> pool: the incumbent (the optimizer's mean) on training and
+    validation scenarios, and every candidate on the training scenarios
     -> opt.tell(X, training values) -> objective.update(results)
 
 The runner counts and writes what it returns (:class:`IterationOutcome`).
@@ -33,14 +33,12 @@ class EpisodicIteration:
         train, held_out = job.scenarios.training(index), job.scenarios.validation
         incumbent = optimizer.mean.copy()
         X = optimizer.ask()
-        tasks = [EvaluationTask(objective, tuple(map(float, x)), tuple(train)) for x in X]
-        tasks.append(EvaluationTask(objective, tuple(map(float, incumbent)), tuple(train + held_out)))
-        outcomes = self.pool.map(evaluate_task, tasks)
+        outcomes = self.pool.map(evaluate_task, iteration_tasks(objective, X, incumbent, train, held_out))
         if self.stop.is_set():  # shutting down: the pool may have been closed under this batch
             return None
 
         rows, train_results, told = [], [], []
-        for i, (x, outcome) in enumerate(zip(X, outcomes[:-1])):
+        for i, (x, outcome) in enumerate(zip(X, outcomes[1:])):
             row = evaluation_row(i, x, outcome.value if outcome.ok else None, seeds=train,
                                  wall_s=outcome.wall_s or 0.0,
                                  error=None if outcome.ok else outcome.error or "evaluation failed")
@@ -51,7 +49,7 @@ class EpisodicIteration:
                 told.append(mean_value(results, training=True))
             else:
                 told.append(math.nan)
-        incumbent_value, validation_value, incumbent_error = _incumbent_values(outcomes[-1], len(train))
+        incumbent_value, validation_value, incumbent_error = _incumbent_values(outcomes[0], len(train))
 
         metadata = objective.metadata()  # what the candidates of this iteration were evaluated with
         optimizer.tell(X, np.array(told, dtype=float))
@@ -63,6 +61,19 @@ class EpisodicIteration:
             stats["incumbent_error"] = incumbent_error
         return IterationOutcome(rows, stats, incumbent=incumbent_value, validation=validation_value,
                                 metadata=metadata)
+
+
+def iteration_tasks(objective: Any, X: np.ndarray, incumbent: np.ndarray, train: list[int],
+                    held_out: list[int]) -> list[EvaluationTask]:
+    """The pool's tasks of one iteration: the incumbent on training + validation seeds first, then each candidate.
+
+    The incumbent's task is the longest (it has the held-out seeds too): handed
+    out first, it ends with the candidates instead of after them, so that no
+    worker idles at the end of the iteration.
+    """
+    tasks = [EvaluationTask(objective, tuple(map(float, incumbent)), tuple(train + held_out))]
+    tasks.extend(EvaluationTask(objective, tuple(map(float, x)), tuple(train)) for x in X)
+    return tasks
 
 
 def _incumbent_values(outcome: Any, n_train: int) -> tuple[float | None, float | None, str | None]:
