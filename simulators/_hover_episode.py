@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from simulators import _hover_loop
+from simulators._hover_loop import fly as fly_in_c
 from simulators._jsbsim import FT, STICK_HIGH, STICK_LOW, STICKS, node
 
 STATE = ("position/from-start-neu-n-ft", "position/from-start-neu-e-ft", "position/h-agl-ft",
@@ -217,7 +217,7 @@ class Episode:
             nonlocal steps, saturated, sum_e2, sum_yaw2, totals
             if steps:
                 raise RuntimeError("fly_linear runs a whole episode from its start")
-            total, steps, reason, saturated, sum_e2, sum_yaw2, sums = _hover_loop.fly(
+            total, steps, reason, saturated, sum_e2, sum_yaw2, sums = fly_in_c(
                 run, tuple(reads), tuple(writes),
                 (*config, controller.position_limit_m, controller.integral_limit_ms, controller.action_limit,
                  actuator_delay),

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from policies.hover import LinearHoverController
-from simulators import _hover_loop
+from simulators._hover_loop import fly as fly_in_c
 from simulators.helicopter import HoverEnv
 from simulators.hover_objective import HelicopterHover
 
@@ -76,13 +76,13 @@ def test_fly_rejects_malformed_arguments_with_a_clear_error():
     getters = tuple(lambda: 0.0 for _ in range(13))
     setters = tuple(lambda x: None for _ in range(4))
     with pytest.raises(ValueError, match="config must hold 42 numbers"):
-        _hover_loop.fly(fdm.run, getters, setters, (0.0,) * 5, None, (0.0,) * 12, False, 10)
+        fly_in_c(fdm.run, getters, setters, (0.0,) * 5, None, (0.0,) * 12, False, 10)
     with pytest.raises(ValueError, match="getters must be a tuple of 13"):
-        _hover_loop.fly(fdm.run, getters[:3], setters, (0.0,) * 42, None, (0.0,) * 12, False, 10)
+        fly_in_c(fdm.run, getters[:3], setters, (0.0,) * 42, None, (0.0,) * 12, False, 10)
     with pytest.raises(ValueError, match="gains must hold 12 numbers"):
-        _hover_loop.fly(fdm.run, getters, setters, (0.0,) * 42, None, (0.0,) * 15, False, 10)
+        fly_in_c(fdm.run, getters, setters, (0.0,) * 42, None, (0.0,) * 15, False, 10)
     with pytest.raises(ValueError, match="noise must be float64 of shape"):
-        _hover_loop.fly(fdm.run, getters, setters, (0.0,) * 42, np.zeros((3, 12)), (0.0,) * 12, False, 10)
+        fly_in_c(fdm.run, getters, setters, (0.0,) * 42, np.zeros((3, 12)), (0.0,) * 12, False, 10)
 
 
 def test_an_exception_inside_the_loop_propagates():
@@ -96,5 +96,5 @@ def test_an_exception_inside_the_loop_propagates():
     getters = (broken,) * 13
     setters = tuple(lambda x: None for _ in range(4))
     with pytest.raises(RuntimeError, match="sensor failed"):
-        _hover_loop.fly(env.fdm.run, getters, setters, (0.0,) * 41 + (0.0,), None, (0.0,) * 12, False, 10)
+        fly_in_c(env.fdm.run, getters, setters, (0.0,) * 41 + (0.0,), None, (0.0,) * 12, False, 10)
     assert math.isfinite(env.fly(LinearHoverController(LinearHoverController.default_gains()), 0)[0])
