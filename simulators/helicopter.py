@@ -57,8 +57,10 @@ class HoverEnv(gymnasium.Env):
     task is to stay at the target point, at the trim attitude, with gentle
     control. Every episode uses a fresh JSBSim instance, so a scenario seed and
     a policy give a bit-identical return in any process. :meth:`rollout` runs a
-    whole episode in a tight loop (same dynamics, reward and termination as
-    :meth:`step`) for objectives that need speed.
+    whole episode of any controller in a tight Python loop (same dynamics, reward
+    and termination as :meth:`step`); :meth:`fly` runs the linear hover
+    controller's episode in C with the same result, at nearly JSBSim's own
+    step rate (the ``helicopter-hover`` objective's path).
 
     ## Action Space
     ``Box(-1, 1, (4,), float64)``: offsets from the trim sticks. The command
