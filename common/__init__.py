@@ -1,1 +1,1 @@
-"""Helpers every layer may use: JSON-safe values and docstring parameter sections (no project imports)."""
+"""Helpers every layer may use: JSON-safe values, docstring parameter sections, parameter checks (no project imports)."""

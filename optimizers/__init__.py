@@ -22,7 +22,8 @@ import numpy as np
 
 from common.docstrings import parameter_docs
 from common.jsonable import jsonable
-from optimizers.base import NON_FINITE_POLICY, Optimizer, recorded_rules
+from common.checks import recorded_rules
+from optimizers.base import NON_FINITE_POLICY, Optimizer
 
 # name -> "module:Class"; modules are imported on first use.
 _REGISTRY: dict[str, str] = {

@@ -14,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from optimizers.base import Optimizer, check_choice, check_fraction, check_positive_float, check_positive_int
+from common.checks import check_choice, check_fraction, check_positive_float, check_positive_int
+from optimizers.base import Optimizer
 
 COVARIANCES = ("diagonal", "full")
 

@@ -32,8 +32,8 @@ import numpy as np
 
 from optimizers._baselines import LinearFeatureBaseline, MLPValueFunction, ValueBaseline
 from optimizers._gae import gae
-from optimizers.base import (MAX_INNER_ITERATIONS, MAX_LAYER_WIDTH, MAX_LAYERS, check_choice, check_fraction,
-                             check_interrupt, check_positive_float, check_positive_int)
+from common.checks import check_choice, check_fraction, check_positive_float, check_positive_int
+from optimizers.base import MAX_INNER_ITERATIONS, MAX_LAYER_WIDTH, MAX_LAYERS, check_interrupt
 from policies.linear import RunningStats
 from policies.mlp import BoundGaussianPolicy, GaussianPolicy, MLPMean
 

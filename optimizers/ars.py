@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from optimizers.base import MAX_DIRECTIONS, Optimizer, check_choice, check_positive_float, check_positive_int
+from common.checks import check_choice, check_positive_float, check_positive_int
+from optimizers.base import MAX_DIRECTIONS, Optimizer
 
 
 class ARS(Optimizer):

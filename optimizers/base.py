@@ -12,12 +12,12 @@ Returns are *maximized*. A loop looks like pycma's::
 from __future__ import annotations
 
 import abc
-import contextlib
-import contextvars
 import math
-from typing import Any, ClassVar, Iterator
+from typing import Any, ClassVar
 
 import numpy as np
+
+from common.checks import check_positive_int
 
 NON_FINITE_POLICY = (
     "NaN and +/-inf returns are treated as the worst outcome: each is replaced by "
@@ -25,42 +25,6 @@ NON_FINITE_POLICY = (
     "before the update (0.0 when no return of the batch is finite), and they never "
     "become the best."
 )
-
-
-# While :func:`recorded_rules` runs, each check below notes the JSON schema of what it accepts.
-_RULES: contextvars.ContextVar[dict[str, dict[str, Any]] | None] = contextvars.ContextVar("rules", default=None)
-
-
-@contextlib.contextmanager
-def recorded_rules() -> Iterator[dict[str, dict[str, Any]]]:
-    """Collect ``{parameter: JSON schema}`` of the checks an optimizer's constructor runs inside the block.
-
-    The schemas come from the checks themselves, so what ``GET /v1/algorithms``
-    and the OpenAPI schema promise is what a constructor enforces.
-    """
-    rules: dict[str, dict[str, Any]] = {}
-    token = _RULES.set(rules)
-    try:
-        yield rules
-    finally:
-        _RULES.reset(token)
-
-
-def _rule(name: str, schema: dict[str, Any]) -> None:
-    rules = _RULES.get()
-    if rules is not None:
-        rules.setdefault(name, schema)
-
-
-def check_positive_int(name: str, value: Any, minimum: int = 1, maximum: int | None = None) -> int:
-    """Return ``value`` as an int in ``[minimum, maximum]``, or raise ``ValueError`` naming ``name``."""
-    _rule(name, {"type": "integer", "minimum": minimum, **({} if maximum is None else {"maximum": maximum})})
-    bounds = f">= {minimum}" if maximum is None else f"in [{minimum}, {maximum}]"
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name} must be an integer {bounds}, got {value!r}")
-    if value < minimum or (maximum is not None and value > maximum):
-        raise ValueError(f"{name} must be an integer {bounds}, got {value!r}")
-    return int(value)
 
 
 class UpdateInterrupted(RuntimeError):
@@ -85,44 +49,6 @@ MAX_BACKTRACKS = 100
 MAX_MEMORY = 100_000
 MAX_LAYER_WIDTH = 4_096
 MAX_LAYERS = 8
-
-
-def check_positive_float(name: str, value: Any, *, allow_zero: bool = False) -> float:
-    """Return ``value`` as a finite float > 0 (or >= 0), or raise ``ValueError``."""
-    _rule(name, {"type": "number", "minimum": 0} if allow_zero else {"type": "number", "exclusiveMinimum": 0})
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ValueError(f"{name} must be a finite number {bound}, got {value!r}")
-    return value
-
-
-def check_fraction(name: str, value: Any, *, allow_zero: bool = False) -> float:
-    """Return ``value`` as a float in (0, 1] (or [0, 1]), or raise ``ValueError``."""
-    _rule(name, {"type": "number", "minimum" if allow_zero else "exclusiveMinimum": 0, "maximum": 1})
-    value = check_positive_float(name, value, allow_zero=allow_zero)
-    if value > 1:
-        raise ValueError(f"{name} must be in {'[0' if allow_zero else '(0'}, 1], got {value!r}")
-    return value
-
-
-def check_decay(name: str, value: Any) -> float:
-    """Return ``value`` as a float in [0, 1) (a moving average's decay), or raise ``ValueError`` naming ``name``."""
-    _rule(name, {"type": "number", "minimum": 0, "exclusiveMaximum": 1})
-    value = check_positive_float(name, value, allow_zero=True)
-    if value >= 1:
-        raise ValueError(f"{name} must be in [0, 1), got {value!r}")
-    return value
-
-
-def check_choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
-    """Return ``value`` if it is one of ``choices``, or raise ``ValueError``."""
-    _rule(name, {"type": "string", "enum": list(choices)})
-    if value not in choices:
-        raise ValueError(f"{name} must be one of {', '.join(map(repr, choices))}, got {value!r}")
-    return value
 
 
 def sanitize_returns(returns: np.ndarray) -> np.ndarray:

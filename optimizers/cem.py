@@ -6,7 +6,7 @@ import math
 from typing import Any
 
 from optimizers._gaussian import GaussianSearchOptimizer, elite_weights
-from optimizers.base import check_choice, check_fraction, check_positive_float
+from common.checks import check_choice, check_fraction, check_positive_float
 
 NOISE_SCHEDULES = ("none", "constant", "decaying")
 

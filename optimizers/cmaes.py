@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from optimizers.base import Optimizer, check_positive_float, check_positive_int
+from common.checks import check_positive_float, check_positive_int
+from optimizers.base import Optimizer
 
 with warnings.catch_warnings():
     # pycma warns at import when matplotlib is missing; its plotting is not used here.

@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 
 from optimizers._adam import AdamMoments
-from optimizers.base import (MAX_DIRECTIONS, Optimizer, check_choice, check_decay, check_positive_float,
-                             check_positive_int)
+from common.checks import check_choice, check_decay, check_positive_float, check_positive_int
+from optimizers.base import MAX_DIRECTIONS, Optimizer
 
 
 def random_orthonormal_directions(rng: np.random.Generator, dim: int, n: int) -> np.ndarray:

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from optimizers._gaussian import GaussianSearchOptimizer, exponential_weights
-from optimizers.base import check_positive_float
+from common.checks import check_positive_float
 
 
 class PI2(GaussianSearchOptimizer):

@@ -7,7 +7,8 @@ from typing import Any
 import numpy as np
 
 from optimizers._gaussian import GaussianSearchOptimizer, exponential_weights, shifted_weights
-from optimizers.base import MAX_MEMORY, check_choice, check_positive_float, check_positive_int
+from common.checks import check_choice, check_positive_float, check_positive_int
+from optimizers.base import MAX_MEMORY
 
 TRANSFORMS = ("exponential", "shifted")
 

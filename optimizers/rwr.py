@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from optimizers._gaussian import GaussianSearchOptimizer, exponential_weights, shifted_weights
-from optimizers.base import check_choice, check_positive_float
+from common.checks import check_choice, check_positive_float
 
 TRANSFORMS = ("exponential", "shifted")
 EXPLORATIONS = ("adapted", "maximum_likelihood")

@@ -24,8 +24,8 @@ from typing import Any, ClassVar
 import numpy as np
 
 from optimizers._policy_gradient import PolicyGradient, RolloutRequest
-from optimizers.base import (MAX_BACKTRACKS, MAX_INNER_ITERATIONS, check_fraction, check_interrupt,
-                             check_positive_float, check_positive_int)
+from common.checks import check_fraction, check_positive_float, check_positive_int
+from optimizers.base import MAX_BACKTRACKS, MAX_INNER_ITERATIONS, check_interrupt
 from policies.mlp import GaussianPolicy
 
 __all__ = ["TRPO", "RolloutRequest", "conjugate_gradient"]

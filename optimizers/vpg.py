@@ -19,7 +19,8 @@ import numpy as np
 
 from optimizers._adam import AdamMoments
 from optimizers._policy_gradient import PolicyGradient
-from optimizers.base import MAX_INNER_ITERATIONS, check_interrupt, check_positive_float, check_positive_int
+from common.checks import check_positive_float, check_positive_int
+from optimizers.base import MAX_INNER_ITERATIONS, check_interrupt
 from policies.mlp import GaussianPolicy
 
 

@@ -12,7 +12,11 @@ from typing import Callable
 
 import numpy as np
 
+from common.checks import check_choice, check_number, check_positive_float, check_positive_int
 from simulators.objective import Objective, ScenarioResult
+
+MAX_DIMENSION = 1_000_000
+"""A static sanity bound on ``dimension``; the service's operator cap (``POLSEARCH_MAX_DIMENSION``) is lower."""
 
 
 def sphere(x: np.ndarray) -> float:
@@ -59,15 +63,11 @@ class BenchmarkFunction(Objective):
 
     def __init__(self, function: str = "sphere", dimension: int = 10, shift: float = 0.0,
                  noise: float = 0.0, x0: float = 3.0) -> None:
-        if function not in FUNCTIONS:
-            raise ValueError(f"function must be one of {', '.join(FUNCTIONS)}, got {function!r}")
-        if isinstance(dimension, bool) or not isinstance(dimension, int) or dimension < 1:
-            raise ValueError(f"dimension must be an integer >= 1, got {dimension!r}")
-        for pname, v in (("shift", shift), ("noise", noise), ("x0", x0)):
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-                raise ValueError(f"{pname} must be a finite number, got {v!r}")
-        if noise < 0:
-            raise ValueError(f"noise must be >= 0, got {noise!r}")
+        check_choice("function", function, tuple(FUNCTIONS))
+        check_positive_int("dimension", dimension, 1, MAX_DIMENSION)
+        check_number("shift", shift)
+        check_positive_float("noise", noise, allow_zero=True)
+        check_number("x0", x0)
         self.name = function
         self.function = function
         self.dimension = dimension

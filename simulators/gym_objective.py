@@ -26,11 +26,11 @@ a :class:`policies.linear.LinearPolicy`.
 
 from __future__ import annotations
 
-import math
 from typing import Any, Iterable, Sequence
 
 import numpy as np
 
+from common.checks import check_bool, check_choice, check_number, check_positive_int
 from policies.linear import LinearPolicy, RunningStats, parameter_count
 from simulators.locomotion import check_env_id, get_env, max_episode_steps
 from simulators.mujoco_episode import episode_runner
@@ -61,19 +61,13 @@ class GymnasiumObjective(Objective):
                  normalize_obs: bool | None = None, episode_steps: int | None = None,
                  reward_shift: float | None = None) -> None:
         check_env_id(env_id)
-        if policy not in POLICIES:
-            raise ValueError(f"policy must be one of {', '.join(map(repr, POLICIES))}, got {policy!r}")
-        for pname, flag in (("bias", bias), ("normalize_obs", True if normalize_obs is None else normalize_obs)):
-            if not isinstance(flag, (bool, np.bool_)):
-                raise ValueError(f"{pname} must be true or false, got {flag!r}")
+        check_choice("policy", policy, POLICIES)
+        check_bool("bias", bias)
+        check_bool("normalize_obs", True if normalize_obs is None else normalize_obs)
         if episode_steps is None:
             episode_steps = max_episode_steps(env_id)
-        if isinstance(episode_steps, bool) or not isinstance(episode_steps, (int, np.integer)) \
-                or not 1 <= episode_steps <= MAX_EPISODE_STEPS:
-            raise ValueError(f"episode_steps must be an integer in [1, {MAX_EPISODE_STEPS}], "
-                             f"got {episode_steps!r}")
-        if reward_shift is not None and not _finite_number(reward_shift):
-            raise ValueError(f"reward_shift must be a finite number, got {reward_shift!r}")
+        check_positive_int("episode_steps", episode_steps, 1, MAX_EPISODE_STEPS)
+        check_number("reward_shift", 0.0 if reward_shift is None else reward_shift)
         env = get_env(env_id)
         self.env_id = env_id
         self.policy = policy
@@ -164,10 +158,6 @@ class GymnasiumObjective(Objective):
                                     rng=np.random.default_rng(seed),
                                     max_episode_steps=self.episode_steps,
                                     timesteps=timesteps, episodes=episodes)
-
-
-def _finite_number(value: Any) -> bool:
-    return not isinstance(value, bool) and isinstance(value, (int, float, np.number)) and math.isfinite(value)
 
 
 def policy_from_metadata(metadata: dict[str, Any], theta: Sequence[float]) -> LinearPolicy:

@@ -8,6 +8,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 
+from common.checks import check_choice, check_number, check_positive_float, check_positive_int
 from policies.hover import LinearHoverController
 from simulators._hover_episode import REWARD_TERMS, Episode, Limits
 from simulators._jsbsim import FT, new_fdm
@@ -34,6 +35,11 @@ NOISE_STD = np.repeat([0.1, 0.05, 0.01, 0.005], 3)
 INITIAL_STD = (0.1, 0.1, 0.01)
 
 OBS_DIM = 15
+# Bounds on the work one episode can be asked for.
+MAX_DURATION_S = 3600.0
+MAX_DT = 0.05                 # s; longer steps make the simulation unstable
+MAX_EPISODE_STEPS = 432_000   # one hour at 120 Hz
+MAX_ACTUATOR_DELAY = 1024     # steps (the C loop's queue)
 _INFO_KEYS = tuple("cost_" + name for name in REWARD_TERMS)
 
 
@@ -155,32 +161,28 @@ class HoverEnv(gymnasium.Env):
                  cost_cap: float = 1000.0, max_position_error_m: float = 30.0,
                  max_attitude_rad: float = 1.0, min_height_m: float = 10.0 * FT,
                  rpm_range: tuple[float, float] = (250.0, 420.0)):
-        _check_positive("duration_s", duration_s)
-        _check_positive("dt", dt)
-        if dt > 0.05:
-            raise ValueError(f"dt must be at most 0.05 s for a stable simulation, got {dt!r}")
-        _check_positive("height_m", height_m)
+        check_positive_float("duration_s", duration_s, maximum=MAX_DURATION_S)
+        check_positive_float("dt", dt, maximum=MAX_DT)
+        if round(duration_s / dt) > MAX_EPISODE_STEPS:
+            raise ValueError(f"duration_s / dt must be at most {MAX_EPISODE_STEPS} steps, got "
+                             f"{duration_s!r} / {dt!r}")
+        check_positive_float("min_height_m", min_height_m)
+        check_positive_float("height_m", height_m)
         if height_m <= min_height_m:
             raise ValueError(f"height_m must be above min_height_m={min_height_m}, got {height_m!r}")
-        _check_nonnegative("wind_mps", wind_mps)
-        if wind_dir_deg is not None and (isinstance(wind_dir_deg, bool) or not isinstance(
-                wind_dir_deg, (int, float, np.number)) or not math.isfinite(wind_dir_deg)):
-            raise ValueError(f"wind_dir_deg must be a finite number or None, got {wind_dir_deg!r}")
-        if turbulence not in TURBULENCE:
-            raise ValueError(f"turbulence must be one of {', '.join(TURBULENCE)}, got {turbulence!r}")
-        _check_nonnegative("sensor_noise", sensor_noise)
-        if not isinstance(actuator_delay, (int, np.integer)) or isinstance(actuator_delay, bool) \
-                or actuator_delay < 0:
-            raise ValueError(f"actuator_delay must be a non-negative integer, got {actuator_delay!r}")
-        _check_nonnegative("initial_noise", initial_noise)
+        check_positive_float("wind_mps", wind_mps, allow_zero=True)
+        check_number("wind_dir_deg", 0.0 if wind_dir_deg is None else wind_dir_deg)
+        check_choice("turbulence", turbulence, tuple(TURBULENCE))
+        check_positive_float("sensor_noise", sensor_noise, allow_zero=True)
+        check_positive_int("actuator_delay", actuator_delay, minimum=0, maximum=MAX_ACTUATOR_DELAY)
+        check_positive_float("initial_noise", initial_noise, allow_zero=True)
         for name, value in (("w_position", w_position), ("w_velocity", w_velocity),
                             ("w_attitude", w_attitude), ("w_control", w_control),
                             ("w_control_rate", w_control_rate)):
-            _check_nonnegative(name, value)
-        _check_positive("cost_cap", cost_cap)
-        _check_positive("max_position_error_m", max_position_error_m)
-        _check_positive("max_attitude_rad", max_attitude_rad)
-        _check_positive("min_height_m", min_height_m)
+            check_positive_float(name, value, allow_zero=True)
+        check_positive_float("cost_cap", cost_cap)
+        check_positive_float("max_position_error_m", max_position_error_m)
+        check_positive_float("max_attitude_rad", max_attitude_rad)
         if len(rpm_range) != 2 or not 0 <= rpm_range[0] < 324.0 < rpm_range[1]:
             raise ValueError(f"rpm_range must be (low, high) around 324 rpm, got {rpm_range!r}")
 
@@ -304,14 +306,3 @@ class HoverEnv(gymnasium.Env):
         """Release the JSBSim instance."""
         self.fdm = None
 
-
-def _check_positive(name: str, value: float) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) \
-            or not math.isfinite(value) or value <= 0:
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-
-
-def _check_nonnegative(name: str, value: float) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) \
-            or not math.isfinite(value) or value < 0:
-        raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")

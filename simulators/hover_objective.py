@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from common.checks import check_bool
 from policies.hover import LinearHoverController
 from simulators._jsbsim import FT
 from simulators.helicopter import KNOT, HoverEnv
@@ -60,8 +61,7 @@ class HelicopterHover(Objective):
                  sensor_noise: float = 0.0, actuator_delay: int = 0, integral: bool = False,
                  initial_noise: float = 1.0, w_position: float = 4.0, w_velocity: float = 0.1,
                  w_attitude: float = 1.0, w_control: float = 10.0, w_control_rate: float = 0.01):
-        if not isinstance(integral, (bool, np.bool_)):
-            raise ValueError(f"integral must be true or false, got {integral!r}")
+        check_bool("integral", integral)
         self.params: dict[str, Any] = dict(
             duration_s=duration_s, dt=dt, height_m=height_m, wind_mps=wind_mps,
             wind_dir_deg=wind_dir_deg, turbulence=turbulence, sensor_noise=sensor_noise,

@@ -19,6 +19,8 @@ from typing import Any
 import gymnasium
 from gymnasium.envs.registration import EnvSpec, load_env_creator
 
+from common.checks import note_rule
+
 MUJOCO_PACKAGE = "gymnasium.envs.mujoco."
 
 _ENVS: dict[str, gymnasium.Env] = {}
@@ -35,6 +37,7 @@ def _is_mujoco(spec: EnvSpec) -> bool:
 
 def check_env_id(env_id: Any) -> EnvSpec:
     """The registry spec of ``env_id``, or ``ValueError`` unless it is a Gymnasium MuJoCo id."""
+    note_rule("env_id", {"type": "string", "enum": mujoco_ids()})
     if not isinstance(env_id, str):
         raise ValueError(f"env_id must be a string, got {type(env_id).__name__}")
     if ":" in env_id:

@@ -167,3 +167,15 @@ def test_metrics_are_scraped_in_the_prometheus_format(client, engine):
     assert {"polsearch_evaluations", "polsearch_failed_evaluations", "polsearch_runners_live",
             "polsearch_http_request_duration_seconds_bucket", "polsearch_evaluation_seconds_count",
             "polsearch_pool_busy_workers", "polsearch_trials_leased_total"} <= names
+
+
+def test_the_openapi_schema_carries_the_objective_rules(client):
+    schemas = client.get("/openapi.json", headers=AUTH).json()["components"]["schemas"]
+    hover = schemas["Objective_helicopter_hover_params"]["properties"]
+    assert hover["turbulence"]["enum"] == ["none", "light", "moderate", "severe"]
+    assert hover["duration_s"]["maximum"] == 3600.0 and hover["duration_s"]["exclusiveMinimum"] == 0
+    assert hover["wind_dir_deg"]["type"] == ["number", "null"]       # its default is null
+    gym = schemas["Objective_gymnasium_params"]["properties"]
+    assert "Hopper-v5" in gym["env_id"]["enum"]
+    assert gym["episode_steps"]["type"] == ["integer", "null"]
+    assert schemas["Objective_external_params"]["properties"]["dimension"]["minimum"] == 1

@@ -13,6 +13,7 @@ import pytest
 import optimizers
 from policies.mlp import GaussianMLP
 from simulators.benchmarks import BenchmarkFunction
+from tests.schema_rules import violations
 
 ALGORITHMS = optimizers.episodic_names()
 DIM = 5
@@ -163,24 +164,6 @@ def test_unknown_algorithm_suggests_a_name():
         optimizers.make("cmaess", 3)
 
 
-def _violations(rule: dict) -> list:
-    """Values just outside a parameter's JSON-schema rule (one per bound it has)."""
-    if rule.get("type") == "array":
-        return [[bad] for bad in _violations(rule["items"])]
-    bad = []
-    if "enum" in rule:
-        bad.append("not-one-of-them")
-    if "minimum" in rule:
-        bad.append(rule["minimum"] - (1 if rule["type"] == "integer" else 1e-3))
-    if "exclusiveMinimum" in rule:
-        bad.append(rule["exclusiveMinimum"])
-    if "maximum" in rule:
-        bad.append(rule["maximum"] + (1 if rule["type"] == "integer" else 0.5))
-    if "exclusiveMaximum" in rule:
-        bad.append(rule["exclusiveMaximum"])
-    return bad
-
-
 @pytest.mark.parametrize("name", optimizers.names())
 def test_the_published_parameter_rules_are_what_the_constructor_enforces(name):
     """GET /v1/algorithms and the OpenAPI schema publish these rules: each bound must be a real refusal."""
@@ -190,7 +173,7 @@ def test_the_published_parameter_rules_are_what_the_constructor_enforces(name):
     assert rules, name
     policy = GaussianMLP(2, 1, (4,))
     for param, rule in rules.items():
-        for value in _violations(rule):
+        for value in violations(rule):
             kwargs = {param: value}
             with pytest.raises(ValueError, match=param):
                 if optimizers.kind(name) == optimizers.TRAJECTORY:

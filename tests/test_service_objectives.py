@@ -8,6 +8,7 @@ import pytest
 from service.config import Settings
 from service.spec.registry import BUILTIN, ObjectiveRegistry, PluginObjective
 from service.spec import JobSpec, SpecError, build
+from tests.schema_rules import violations
 
 
 def test_builtins_are_registered_and_described():
@@ -56,3 +57,20 @@ def test_settings_parse_plugins():
     assert Settings(plugins=" a=m.x:F , b=n:G ").plugin_entries() == {"a": "m.x:F", "b": "n:G"}
     with pytest.raises(ValueError, match="name=module:factory"):
         Settings(plugins="nonsense").plugin_entries()
+
+
+@pytest.mark.parametrize("name", sorted(BUILTIN))
+def test_the_published_objective_rules_are_what_the_constructor_enforces(name):
+    """GET /v1/objectives and the OpenAPI schema publish these rules: each bound must be a real refusal."""
+    registry = ObjectiveRegistry(entry_points=False)
+    entry = registry.get(name)
+    rules = entry.parameter_rules()
+    assert rules, name
+    required = {"dimension": 3} if name == "external" else {}
+    for param, rule in rules.items():
+        for value in violations(rule):
+            with pytest.raises(ValueError, match=param):
+                registry.build(name, {**required, param: value})
+    described = {p["name"]: p.get("schema") for p in entry.describe()["parameters"]}
+    assert all(described[p] == rule for p, rule in rules.items())
+

@@ -4,14 +4,15 @@
   its own ``params`` and nothing else: each one's type and the range or
   choices its constructor checks (``optimizers.parameter_rules``), its default
   and description;
-- ``objective`` likewise, one per registered objective (plugins included);
+- ``objective`` likewise, one per registered objective (plugins included; the ranges
+  and choices of the built-in ones, read off their constructors' checks);
 - ``POST /v1/jobs`` links its answer's ``id`` to every ``/v1/jobs/{job_id}``
   operation, so generated clients and stateful fuzzers can follow it.
 
 Rules across fields (an ``x0`` as long as the objective's dimension, ``top_directions``
-at most ``num_directions``) and the ranges of objective parameters are in the
-descriptions; the service checks them when it builds the job and answers 422
-naming the field.
+at most ``num_directions``, a hover ``height_m`` above ``min_height_m``) have no JSON
+Schema keyword; the service checks them when it builds the job and answers 422 naming
+the field.
 """
 
 from __future__ import annotations
@@ -41,10 +42,15 @@ def _value_schema(default: Any, description: str) -> dict[str, Any]:
     return schema
 
 
-def _with_rule(schema: dict[str, Any], rule: dict[str, Any] | None) -> dict[str, Any]:
-    """``schema`` narrowed by the rule the constructor checks (a per-item rule of a list goes to its items)."""
+def _with_rule(schema: dict[str, Any], rule: dict[str, Any] | None, nullable: bool = False) -> dict[str, Any]:
+    """``schema`` narrowed by the rule the constructor checks (a per-item rule of a list goes to its items).
+
+    ``nullable``: the parameter's default is null, which it accepts besides what the rule allows.
+    """
     if not rule:
         return schema
+    if nullable:
+        rule = {**rule, "type": [rule["type"], "null"], **({"enum": [*rule["enum"], None]} if "enum" in rule else {})}
     if schema.get("type") == "array" and rule.get("type") != "array":
         return {**schema, "items": {**schema.get("items", {}), **rule}}
     return {**schema, **rule}
@@ -60,7 +66,8 @@ def _variants(entries: list[dict[str, Any]], kind: str, components: dict[str, An
     mapping = {}
     for entry in entries:
         component = _component_name(kind, entry["name"])
-        params = {p["name"]: _with_rule(_value_schema(p.get("default"), p.get("description", "")), p.get("schema"))
+        params = {p["name"]: _with_rule(_value_schema(p.get("default"), p.get("description", "")), p.get("schema"),
+                                        nullable=p.get("default") is None and not p.get("required"))
                   for p in entry["parameters"]}
         required = [p["name"] for p in entry["parameters"] if p.get("required")]
         components[f"{component}_params"] = {"type": "object", "title": f"{component}_params",

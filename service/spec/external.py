@@ -13,6 +13,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from common.checks import check_bool, check_choice, check_positive_int
 from simulators.objective import Objective, ScenarioResult
 
 MAX_DIMENSION = 1_000_000  # a static sanity bound; the operator's cap is POLSEARCH_MAX_DIMENSION
@@ -34,12 +35,9 @@ class ExternalObjective(Objective):
 
     def __init__(self, dimension: int, bounds: Sequence[Any] | None = None, x0: Sequence[float] | None = None,
                  direction: str = "maximize", pegasus: bool = False) -> None:
-        if isinstance(dimension, bool) or not isinstance(dimension, int) or not 1 <= dimension <= MAX_DIMENSION:
-            raise ValueError(f"dimension must be an integer in [1, {MAX_DIMENSION}], got {dimension!r}")
-        if direction not in ("maximize", "minimize"):
-            raise ValueError(f"direction must be 'maximize' or 'minimize', got {direction!r}")
-        if not isinstance(pegasus, bool):
-            raise ValueError(f"pegasus must be true or false, got {pegasus!r}")
+        check_choice("direction", direction, ("maximize", "minimize"))
+        check_bool("pegasus", pegasus)
+        check_positive_int("dimension", dimension, 1, MAX_DIMENSION)
         self.dimension, self.direction, self.pegasus = dimension, direction, pegasus
         self.bounds = None if bounds is None else _bounds(bounds, dimension)
         self._x0 = None if x0 is None else _vector("x0", x0, dimension)

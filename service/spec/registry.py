@@ -29,6 +29,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from common.checks import recorded_rules
 from common.docstrings import parameter_docs, summary
 from common.jsonable import jsonable
 from optimizers import unknown_name_message
@@ -47,6 +48,8 @@ BUILTIN: dict[str, tuple[str, dict[str, Any]]] = {
     "external": ("service.spec.external:ExternalObjective", {}),
 }
 DIRECTIONS = ("maximize", "minimize")
+# (target, fixed arguments) -> the rules its constructor checks, read once per process.
+_RULES: dict[tuple[str, tuple[tuple[str, Any], ...]], dict[str, dict[str, Any]]] = {}
 
 
 class ParameterError(ValueError):
@@ -142,6 +145,28 @@ class ObjectiveEntry:
             and p.kind in (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
         }
 
+    def parameter_rules(self) -> dict[str, dict[str, Any]]:
+        """``{parameter: JSON schema}`` of what a built-in objective's constructor checks (a plugin's: none).
+
+        Read off the checks (``common.checks``) while the constructor runs once
+        with its defaults, a required parameter given as None (so that its own
+        check, run after the others, records its rule and fails). Plugins are
+        not built to describe them.
+        """
+        if self.source != "builtin":
+            return {}
+        key = (self.target, tuple(sorted(self.fixed.items())))
+        if key not in _RULES:
+            allowed = self.parameters()
+            required = {n: None for n, p in allowed.items() if p.default is inspect.Parameter.empty}
+            with recorded_rules() as rules:
+                try:
+                    self.factory()(**self.fixed, **required)
+                except ValueError:
+                    pass
+            _RULES[key] = {n: rule for n, rule in rules.items() if n in allowed}
+        return _RULES[key]
+
     def accepts_any_keyword(self) -> bool:
         """True when the factory takes ``**kwargs`` (then unknown names are its own business)."""
         return any(p.kind is inspect.Parameter.VAR_KEYWORD for p in inspect.signature(self.factory()).parameters.values())
@@ -169,7 +194,7 @@ class ObjectiveEntry:
         return Maximized(objective) if direction == "minimize" else objective
 
     def describe(self) -> dict[str, Any]:
-        """Name, origin, summary and parameters (default, description, required); ``error`` if it cannot load."""
+        """Name, origin, summary and parameters (default, description, required, checked rule); ``error`` if it cannot load."""
         out: dict[str, Any] = {"name": self.name, "source": self.source, "summary": "", "parameters": [],
                                "search_scale": None, "available": True, "error": None}
         try:
@@ -177,9 +202,11 @@ class ObjectiveEntry:
             docs = parameter_docs(factory)
             out["summary"] = summary(factory)
             out["search_scale"] = getattr(factory, "scale_description", None)
+            rules = self.parameter_rules()
             out["parameters"] = [
                 {"name": n, "default": None if p.default is inspect.Parameter.empty else jsonable(p.default),
-                 "required": p.default is inspect.Parameter.empty, "description": docs.get(n, "")}
+                 "required": p.default is inspect.Parameter.empty, "description": docs.get(n, ""),
+                 **({"schema": rules[n]} if n in rules else {})}
                 for n, p in self.parameters().items()
             ]
         except Exception as exc:  # a broken plugin is reported, never fatal
