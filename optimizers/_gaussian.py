@@ -122,8 +122,8 @@ class GaussianSearchOptimizer(Optimizer):
                  covariance: str, covariance_rate: float, min_std: float, max_std: float | None,
                  tol_std: float, bounds: Any) -> None:
         super().__init__(dim, x0, seed, bounds=bounds)
-        self.popsize = (self._default_popsize() if popsize is None
-                        else check_positive_int("popsize", popsize, self.min_popsize))
+        self.popsize = check_positive_int("popsize", self._default_popsize() if popsize is None else popsize,
+                                          self.min_popsize)
         self.sigma0 = check_positive_float("sigma0", sigma0)
         self.covariance = check_choice("covariance", covariance, COVARIANCES)
         self.covariance_rate = check_fraction("covariance_rate", covariance_rate)

@@ -60,13 +60,11 @@ class ARS(Optimizer):
         self.step_size = check_positive_float("step_size", step_size)
         self.noise = check_positive_float("noise", noise)
         self.num_directions = check_positive_int("num_directions", num_directions, maximum=MAX_DIRECTIONS)
-        if top_directions is None:
-            self.top_directions = self.num_directions
-        else:
-            self.top_directions = check_positive_int("top_directions", top_directions)
-            if self.top_directions > self.num_directions:
-                raise ValueError(
-                    f"top_directions must be <= num_directions ({self.num_directions}), got {top_directions!r}")
+        self.top_directions = check_positive_int(
+            "top_directions", self.num_directions if top_directions is None else top_directions)
+        if self.top_directions > self.num_directions:
+            raise ValueError(
+                f"top_directions must be <= num_directions ({self.num_directions}), got {top_directions!r}")
         self.version = check_choice("version", version, ("v1", "v2"))
         if not isinstance(shift_rewards, bool):
             raise ValueError(f"shift_rewards must be true or false, got {shift_rewards!r}")

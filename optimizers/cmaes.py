@@ -10,6 +10,7 @@ The state is pycma's own checkpoint (``pickle_dumps``), base64-encoded.
 from __future__ import annotations
 
 import base64
+import math
 import pickle
 import warnings
 from typing import Any
@@ -82,7 +83,9 @@ class CMAES(Optimizer):
                  tolfun: float = 1e-11, tolx: float = 1e-11, bounds: Any = None) -> None:
         super().__init__(dim, x0, seed, bounds=bounds)
         self.sigma0 = check_positive_float("sigma0", sigma0)
-        self.popsize = None if popsize is None else check_positive_int("popsize", popsize, minimum=2)
+        # None leaves pycma its default, 4 + floor(3 ln dim), which the same check accepts
+        check_positive_int("popsize", 4 + int(3 * math.log(self.dim)) if popsize is None else popsize, minimum=2)
+        self.popsize = None if popsize is None else int(popsize)
         for pname, flag in (("active", active), ("diagonal", diagonal)):
             if not isinstance(flag, bool):
                 raise ValueError(f"{pname} must be true or false, got {flag!r}")

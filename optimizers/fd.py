@@ -110,8 +110,8 @@ class FiniteDifferences(Optimizer):
         self.difference = check_choice("difference", difference, ("central", "forward"))
         self.epsilon = check_positive_float("epsilon", epsilon)
         self.directions = check_choice("directions", directions, ("random", "axes"))
-        self.num_directions = self.dim if num_directions is None else check_positive_int("num_directions", num_directions,
-                                                                                              maximum=MAX_DIRECTIONS)
+        self.num_directions = check_positive_int("num_directions", self.dim if num_directions is None else num_directions,
+                                                 maximum=MAX_DIRECTIONS)
         if self.directions == "axes" and self.num_directions > self.dim:
             raise ValueError(f"num_directions must be <= dim ({self.dim}) with directions='axes', got {num_directions!r}")
         self.step = check_choice("step", step, ("line_search", "fixed", "normalized"))
