@@ -4,9 +4,10 @@ It fails on any 5xx, any answer outside the documented statuses, content
 types or headers (a 405's ``Allow``), any body that does not match its
 schema, and the other conformance checks. One check is left out:
 ``positive_data_acceptance``. It wants every schema-valid request accepted, and
-some rules cannot be written in the schema: an ``x0`` as long as the objective's
-dimension, trial ids that appear once per tell, value ranges of
-hyperparameters. The service refuses those with a 422 that names the field.
+some rules span fields and JSON Schema cannot write them: an ``x0`` as long as
+the objective's dimension, trial ids that appear once per tell, ``top_directions``
+at most ``num_directions``, a hover ``height_m`` above ``min_height_m``, a dimension
+within the operator's cap. The service refuses those with a 422 that names the field.
 """
 
 from __future__ import annotations
