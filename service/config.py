@@ -37,6 +37,7 @@ class Settings(BaseSettings):
     poll_s: float = Field(0.5, gt=0, description="how often an idle runner looks for queued jobs")
     keep_checkpoints: int = Field(2, ge=1, description="optimizer checkpoints kept per job (the newest ones)")
     max_dimension: int = Field(5000, ge=1, description="largest accepted parameter dimension")
+    max_study_jobs: int = Field(200, ge=1, description="most jobs (arms x seeds) one study may create")
     max_population: int = Field(10_000, ge=1, description="largest accepted population (candidates per iteration)")
     max_population_x_dimension: int = Field(
         1_000_000, ge=1, description="largest accepted population times dimension (numbers stored per iteration)")

@@ -24,7 +24,7 @@ from sqlalchemy.exc import OperationalError
 from common.jsonable import jsonable
 
 from service.api import (algorithms, asktell, dashboard, evaluate, health, jobs, metrics, objectives, replay,
-                         workers)
+                         studies, workers)
 from service.api.metrics import RequestMetrics, app_registry
 from service.api.openapi import service_openapi
 from service.config import Settings
@@ -105,6 +105,7 @@ def create_app(*, settings: Settings, engine: Engine, registry: ObjectiveRegistr
     app.include_router(algorithms.router)
     app.include_router(objectives.router)
     app.include_router(jobs.router, dependencies=[Depends(limit_active_jobs)])  # 429 on POST /v1/jobs at the cap
+    app.include_router(studies.router)
     app.include_router(asktell.router)
     app.include_router(evaluate.router)
     app.include_router(replay.router)

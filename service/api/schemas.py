@@ -8,7 +8,8 @@ from typing import Annotated, Any, Generic, TypeVar
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 from service.engine.progress import progress_dict
-from service.storage.models import EvaluationModel, IterationModel, JobModel, RunnerModel
+from service.storage.models import EvaluationModel, IterationModel, JobModel, RunnerModel, StudyModel
+from service.storage.studies import study_state
 from service.spec import ObjectiveSpec
 
 T = TypeVar("T")
@@ -31,7 +32,7 @@ class ErrorResponse(BaseModel):
 
 _ERROR_MEANINGS = {
     400: "the request cannot be parsed", 401: "missing or wrong API token (when POLSEARCH_API_TOKEN is set)",
-    404: "no such job (or trial)", 409: "the job's state does not allow it", 413: "the body is over the size limit",
+    404: "no such job (or trial, or study)", 409: "the job's (or study's jobs') state does not allow it", 413: "the body is over the size limit",
     429: "over a limit of the service (running jobs, replays flying); retry later",
     503: "the database is unavailable, read-only or full, or the evaluation worker failed: nothing was changed",
 }
@@ -145,6 +146,7 @@ class EvaluationPublic(BaseModel):
     params: list[float]
     value: float | None
     returns: list[float | None]
+    seeds: list[int | None] | None = Field(None, description="the scenario seed of each return")
     steps: int
     metrics: dict[str, Any]
     status: str
@@ -233,3 +235,125 @@ def worker_public(runner: RunnerModel, jobs: list[int]) -> WorkerPublic:
     return WorkerPublic(id=runner.id, host=runner.host, pid=runner.pid, backend=runner.backend,
                         workers=runner.workers, jobs=jobs, started_at=as_utc(runner.started_at),
                         last_heartbeat=as_utc(runner.last_heartbeat))
+
+
+class StudyJob(BaseModel):
+    """One job of a study: its arm and seed, state, progress and best so far."""
+
+    id: int
+    arm: str
+    seed: int
+    state: str
+    progress: Progress
+    best_value: float | None
+
+
+class StudyProgress(BaseModel):
+    """How far a study is: jobs by state and the mean used fraction of their budgets."""
+
+    jobs: int
+    states: dict[str, int]
+    fraction: float | None
+
+
+class StudyPublic(BaseModel):
+    """A study as the API shows it: its spec, state (that of its jobs), and its jobs."""
+
+    id: int
+    name: str
+    state: str
+    spec: dict[str, Any]
+    created_at: dt.datetime
+    progress: StudyProgress
+    arms: list[str]
+    seeds: list[int]
+    jobs: list[StudyJob]
+
+
+def study_public(study: StudyModel, jobs: list[JobModel]) -> StudyPublic:
+    """The public view of a study row and its jobs."""
+    views = []
+    for job in jobs:
+        public = job_public(job)
+        views.append(StudyJob(id=job.id, arm=job.study_arm or "", seed=job.spec["seed"], state=job.state,
+                              progress=public.progress, best_value=job.best_value))
+    fractions = [v.progress.fraction for v in views if v.progress.fraction is not None]
+    states: dict[str, int] = {}
+    for job in jobs:
+        states[job.state] = states.get(job.state, 0) + 1
+    return StudyPublic(id=study.id, name=study.name, state=study_state([job.state for job in jobs]), spec=study.spec,
+                       created_at=as_utc(study.created_at),
+                       progress=StudyProgress(jobs=len(jobs), states=states,
+                                              fraction=sum(fractions) / len(fractions) if fractions else None),
+                       arms=[arm["name"] for arm in study.spec["arms"]], seeds=list(study.spec["seeds"]), jobs=views)
+
+
+class StudyRun(BaseModel):
+    """One run (job) of an arm: its final held-out value and when its incumbent reached the target."""
+
+    seed: int
+    job_id: int
+    state: str
+    final: float | None
+    evaluations_to_target: int | None
+    timesteps_to_target: int | None
+
+
+class ArmResult(BaseModel):
+    """An arm's final held-out values over seeds: mean and IQM with 95 % bootstrap intervals."""
+
+    name: str
+    algorithm: dict[str, Any]
+    runs: list[StudyRun]
+    n: int
+    mean: float | None
+    mean_interval: list[float] | None
+    iqm: float | None
+    iqm_interval: list[float] | None
+    median: float | None
+    reached_target: int | None
+    evaluations_to_target_median: float | None
+    timesteps_to_target_median: float | None
+
+
+class PairResult(BaseModel):
+    """Arm ``a`` against arm ``b``: paired difference on common seeds, share of wins, probability of improvement."""
+
+    a: str
+    b: str
+    seeds: int
+    mean_difference: float | None
+    difference_interval: list[float] | None
+    wins: float | None
+    probability_of_improvement: float | None
+    probability_interval: list[float] | None
+
+
+class CurveBand(BaseModel):
+    """The median of the runs' held-out values and their interquartile band on a grid of one x axis."""
+
+    x: list[float]
+    median: list[float | None]
+    low: list[float | None]
+    high: list[float | None]
+    runs: list[int]
+
+
+class BootstrapSettings(BaseModel):
+    """Resamples and seed of the bootstrap (from the study spec)."""
+
+    resamples: int
+    seed: int
+
+
+class StudyResults(BaseModel):
+    """``GET /v1/studies/{id}/results`` (see ``service.analysis.study_results`` for the definitions)."""
+
+    study_id: int
+    state: str
+    target: float | None
+    level: float
+    bootstrap: BootstrapSettings
+    arms: list[ArmResult]
+    pairs: list[PairResult]
+    curves: dict[str, dict[str, CurveBand]]

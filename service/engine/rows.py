@@ -43,6 +43,7 @@ def evaluation_row(index: int, params: Sequence[float], results: Sequence[Scenar
     return (named by its scenario seed), fails the row.
     """
     row: dict[str, Any] = {"index": index, "params": [float(v) for v in params], "value": None, "returns": [],
+                           "seeds": [None if s is None else int(s) for s in seeds],
                            "steps": 0, "metrics": {}, "status": "failed", "error": None, "wall_s": float(wall_s)}
     if error is not None:
         row["error"] = error

@@ -36,14 +36,16 @@ def _draw(rng: np.random.Generator, count: int, bounds: tuple[int, int]) -> list
 class Scenarios:
     """The seeds of one job: a training set per iteration (fixed or resampled) and the validation set.
 
-    ``pegasus`` is the job spec's ``pegasus`` section (``scenarios``, ``validation``, ``resample``).
+    ``pegasus`` is the job spec's ``pegasus`` section (``scenarios``, ``validation``, ``resample`` and
+    ``validation_seed``, the seed of the held-out set when it is not the job's own: a study's jobs share one).
     """
 
     def __init__(self, seed: int, pegasus: object) -> None:
         self.seed = seed
         self.count, self.resample = pegasus.scenarios, pegasus.resample
         self.fixed = training_seeds(seed, self.count)
-        self.validation = validation_seeds(seed, pegasus.validation)
+        held_out_seed = pegasus.validation_seed
+        self.validation = validation_seeds(seed if held_out_seed is None else held_out_seed, pegasus.validation)
 
     def training(self, index: int) -> list[int]:
         """The training seeds of iteration ``index``."""

@@ -25,33 +25,38 @@ class SpecError(ValueError):
         self.message = message
 
 
-class _Strict(BaseModel):
+class Strict(BaseModel):
+    """A request model that refuses unknown fields, type coercion, NaN and inf."""
+
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
 
 
-class AlgorithmSpec(_Strict):
+class AlgorithmSpec(Strict):
     """Which optimizer to run, with its hyperparameters (see ``GET /v1/algorithms``)."""
 
     name: str = Field(min_length=1, max_length=100)
     params: dict[str, Any] = Field(default_factory=dict)
 
 
-class ObjectiveSpec(_Strict):
+class ObjectiveSpec(Strict):
     """Which registered objective to optimize, with its parameters (see ``GET /v1/objectives``)."""
 
     name: str = Field(min_length=1, max_length=100)
     params: dict[str, Any] = Field(default_factory=dict)
 
 
-class PegasusSpec(_Strict):
+class PegasusSpec(Strict):
     """PEGASUS scenarios: training seeds per candidate, held-out validation seeds, resampling."""
 
     scenarios: int = Field(8, ge=1, le=_ABSURD, description="training scenario seeds every candidate is evaluated on")
     validation: int = Field(0, ge=0, le=_ABSURD, description="held-out scenario seeds that score the incumbent")
     resample: bool = Field(False, description="draw a fresh training set each iteration instead of a fixed one")
+    validation_seed: int | None = Field(None, ge=0, le=2**32 - 1,
+                                        description="seed the held-out set is drawn from (default: the job's seed; "
+                                                    "a study gives all its jobs one)")
 
 
-class BudgetSpec(_Strict):
+class BudgetSpec(Strict):
     """When a job stops: the first limit reached (at least one is required)."""
 
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, json_schema_extra={"anyOf": [
@@ -72,7 +77,7 @@ class BudgetSpec(_Strict):
         return self
 
 
-class JobSpec(_Strict):
+class JobSpec(Strict):
     """A job as submitted to ``POST /v1/jobs`` (and ``polsearch run``)."""
 
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, json_schema_extra={"examples": [

@@ -1,4 +1,4 @@
-"""SQLAlchemy 2 ORM models: jobs, their iterations, evaluations and optimizer checkpoints; runners.
+"""SQLAlchemy 2 ORM models: jobs, their iterations, evaluations and optimizer checkpoints; runners; studies.
 
 Schema choices:
 
@@ -31,6 +31,7 @@ RUNNER_ID_LENGTH = 200
 STATUS_LENGTH = 16
 HOST_LENGTH = 255
 BACKEND_LENGTH = 16
+ARM_LENGTH = 100
 
 JOB_STATES = ("queued", "running", "succeeded", "failed", "cancelled")
 FINISHED_STATES = ("succeeded", "failed", "cancelled")
@@ -83,6 +84,24 @@ class JobModel(Base):
     lease_expires_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True)
     # True for the "external" objective: the API's ask/tell drives the job, no runner ever claims it.
     external: Mapped[bool] = mapped_column(Boolean, default=False, server_default=false())
+    # The study the job belongs to (one job per arm and seed), and its arm's name; null for a plain job.
+    study_id: Mapped[int | None] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE", name="fk_jobs_study_id"),
+                                                 nullable=True, index=True)
+    study_arm: Mapped[str | None] = mapped_column(String(ARM_LENGTH), nullable=True)
+
+
+class StudyModel(Base):
+    """A study: several arms (algorithms) on one objective over seeds, as one job per (arm, seed).
+
+    Its state and progress are those of its jobs; ``spec`` is the normalized study spec.
+    """
+
+    __tablename__ = "studies"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    name: Mapped[str] = mapped_column(String(NAME_LENGTH))
+    spec: Mapped[dict[str, Any]] = mapped_column(JSON)
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
 
 
 class IterationModel(Base):
@@ -128,6 +147,8 @@ class EvaluationModel(Base):
     # Mean return over the training scenarios; null for a failed evaluation.
     value: Mapped[float | None] = mapped_column(Float, nullable=True)
     returns: Mapped[list[float | None]] = mapped_column(JSON, default=list)
+    # The scenario seed of each return (null for rows written before seeds were recorded).
+    seeds: Mapped[list[int | None] | None] = mapped_column(JSON, nullable=True)
     steps: Mapped[int] = mapped_column(BigInteger, default=0)
     metrics: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     status: Mapped[str] = mapped_column(String(STATUS_LENGTH))

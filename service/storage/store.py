@@ -31,12 +31,17 @@ class Conflict(RuntimeError):
 
 
 # -- jobs ------------------------------------------------------------------------------
-def create_job(session: Session, *, name: str, spec: dict[str, Any]) -> JobModel:
-    """Insert a queued job; a job of the ``external`` objective starts running (ask/tell drives it)."""
+def new_job(*, name: str, spec: dict[str, Any], study_id: int | None = None, study_arm: str | None = None) -> JobModel:
+    """A job row to insert: queued, or running for the ``external`` objective (ask/tell drives it)."""
     external = spec.get("objective", {}).get("name") == EXTERNAL_OBJECTIVE
-    job = JobModel(name=name, state="running" if external else "queued", spec=spec, iterations=0, evaluations=0,
-                   failed_evaluations=0, timesteps=0, elapsed_s=0.0, cancel_requested=False, created_at=utcnow(),
-                   external=external)
+    return JobModel(name=name, state="running" if external else "queued", spec=spec, iterations=0, evaluations=0,
+                    failed_evaluations=0, timesteps=0, elapsed_s=0.0, cancel_requested=False, created_at=utcnow(),
+                    external=external, study_id=study_id, study_arm=study_arm)
+
+
+def create_job(session: Session, *, name: str, spec: dict[str, Any]) -> JobModel:
+    """Insert a queued job (see :func:`new_job`)."""
+    job = new_job(name=name, spec=spec)
     session.add(job)
     session.commit()
     return job
@@ -93,10 +98,15 @@ def delete_job(session: Session, *, job_id: int) -> None:
         session.rollback()
         get_job(session, job_id=job_id)
         raise Conflict(f"job {job_id} is running; cancel it first")
-    for model in (EvaluationModel, IterationModel, CheckpointModel, TrialModel):
-        session.execute(delete(model).where(model.job_id == job_id))
-    session.execute(delete(JobModel).where(JobModel.id == job_id))
+    delete_rows(session, job_ids=[job_id])
     session.commit()
+
+
+def delete_rows(session: Session, *, job_ids: Sequence[int]) -> None:
+    """Delete these jobs with their iterations, evaluations, checkpoints and trials (no commit, no state check)."""
+    for model in (EvaluationModel, IterationModel, CheckpointModel, TrialModel):
+        session.execute(delete(model).where(model.job_id.in_(list(job_ids))))
+    session.execute(delete(JobModel).where(JobModel.id.in_(list(job_ids))))
 
 
 # -- learning curve and evaluations ----------------------------------------------------------

@@ -1,0 +1,98 @@
+"""Plain database functions for studies: a study row and its jobs, one per (arm, seed).
+
+A study has no state column: its state is its jobs' (:func:`study_state`),
+so cancelling, finishing or resuming the jobs is all there is to it. Errors
+are :class:`~service.storage.store.NotFound` and ``Conflict``, as for jobs.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+from sqlalchemy import func, select, update
+from sqlalchemy.orm import Session
+
+from service.storage import store
+from service.storage.models import FINISHED_STATES, JobModel, StudyModel, utcnow
+
+
+def create_study(session: Session, *, name: str, spec: dict[str, Any],
+                 jobs: Sequence[tuple[str, str, dict[str, Any]]]) -> StudyModel:
+    """Insert the study and its queued jobs, given as ``(arm, job name, job spec)``, in one transaction."""
+    study = StudyModel(name=name, spec=spec, created_at=utcnow())
+    session.add(study)
+    session.flush()
+    session.add_all(store.new_job(name=job_name, spec=job_spec, study_id=study.id, study_arm=arm)
+                    for arm, job_name, job_spec in jobs)
+    session.commit()
+    return study
+
+
+def get_study(session: Session, *, study_id: int) -> StudyModel:
+    """The study ``study_id``; :class:`~service.storage.store.NotFound` if there is none."""
+    study = session.get(StudyModel, study_id)
+    if study is None:
+        raise store.NotFound(f"study {study_id} not found")
+    return study
+
+
+def list_studies(session: Session, *, limit: int = 50, offset: int = 0) -> tuple[Sequence[StudyModel], int]:
+    """Studies, newest first, with the total count."""
+    items = session.scalars(select(StudyModel).order_by(StudyModel.id.desc()).limit(limit).offset(offset)).all()
+    return items, int(session.scalar(select(func.count()).select_from(StudyModel)) or 0)
+
+
+def study_jobs(session: Session, *, study_id: int) -> Sequence[JobModel]:
+    """The study's jobs in creation order (arm by arm, seed by seed)."""
+    return session.scalars(select(JobModel).where(JobModel.study_id == study_id).order_by(JobModel.id)).all()
+
+
+def study_state(states: Sequence[str]) -> str:
+    """A study's state from its jobs': queued, running, and once all have ended failed, cancelled or succeeded."""
+    if all(state == "queued" for state in states):
+        return "queued"
+    if any(state not in FINISHED_STATES for state in states):
+        return "running"
+    for ended in ("failed", "cancelled"):
+        if ended in states:
+            return ended
+    return "succeeded"
+
+
+def cancel_study(session: Session, *, study_id: int) -> StudyModel:
+    """Cancel every job of the study that has not ended (409 when all have)."""
+    study = get_study(session, study_id=study_id)
+    open_jobs = [job.id for job in study_jobs(session, study_id=study_id) if job.state not in FINISHED_STATES]
+    cancelled = 0
+    for job_id in open_jobs:
+        try:
+            store.cancel_job(session, job_id=job_id)
+            cancelled += 1
+        except store.Conflict:  # it has just ended by itself
+            pass
+    if not cancelled:
+        raise store.Conflict(f"every job of study {study_id} has already ended")
+    return study
+
+
+def delete_study(session: Session, *, study_id: int) -> None:
+    """Delete the study with all its jobs and their rows; 409 while one of them runs.
+
+    The jobs are locked first by a conditional UPDATE (none running), as
+    :func:`~service.storage.store.delete_job` does for one job.
+    """
+    get_study(session, study_id=study_id)
+    job_ids = [job.id for job in study_jobs(session, study_id=study_id)]
+    running = session.scalar(select(func.count()).select_from(JobModel)
+                             .where(JobModel.study_id == study_id, JobModel.state == "running"))
+    if running:
+        session.rollback()
+        raise store.Conflict(f"{running} job(s) of study {study_id} are running; cancel the study first")
+    locked = session.execute(update(JobModel).where(JobModel.study_id == study_id, JobModel.state != "running")
+                             .values(state=JobModel.state).execution_options(synchronize_session=False))
+    if locked.rowcount != len(job_ids):
+        session.rollback()
+        raise store.Conflict(f"a job of study {study_id} has just started; cancel the study first")
+    store.delete_rows(session, job_ids=job_ids)
+    session.execute(StudyModel.__table__.delete().where(StudyModel.id == study_id))
+    session.commit()
