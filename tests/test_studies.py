@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import json
 import time
 
 import httpx
@@ -202,3 +203,25 @@ def test_kill_minus_nine_mid_study_resumes_every_job_to_the_same_result(tmp_path
                 assert mine["pairs"][0]["probability_interval"] == theirs["pairs"][0]["probability_interval"]
         finally:
             second.stop()
+
+
+def test_the_cli_submits_a_study_waits_prints_its_table_and_plots_it(server, tmp_path, capsys):
+    from service.cli.main import main
+
+    spec_file = tmp_path / "study.json"
+    spec_file.write_text(json.dumps({**STUDY, "name": "cli-study", "seeds": [4, 5]}))
+    assert main(["--url", server.url, "study", str(spec_file), "--wait", "--poll-s", "0.2"]) == 0
+    out = capsys.readouterr().out
+    assert "ARM" in out and "cmaes" in out and "cem" in out and "P(A > B)" in out and "cmaes - cem" in out
+    with httpx.Client(base_url=server.url, timeout=30) as client:
+        study_id = client.get("/v1/studies").json()["items"][0]["id"]
+    image = tmp_path / "study.png"
+    assert main(["--url", server.url, "plot", "--study", str(study_id), "-o", str(image)]) == 0
+    assert image.stat().st_size > 10_000 and image.read_bytes()[:4] == b"\x89PNG"
+    assert main(["--url", server.url, "study-results", str(study_id), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["study_id"] == study_id
+    assert main(["--url", server.url, "plot", "-o", str(image)]) == 2           # neither a job nor a study
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({**STUDY, "seeds": [1, 1]}))
+    assert main(["--url", server.url, "study", str(bad)]) == 2
+    assert "seeds" in capsys.readouterr().err

@@ -228,6 +228,33 @@ class Client:
                 raise TimeoutError(f"job {job_id} still {job['state']} after {timeout_s}s")
             time.sleep(poll_s)
 
+    # -- studies -----------------------------------------------------------------------------
+
+    def create_study(self, spec: dict[str, Any]) -> dict[str, Any]:
+        """``POST /v1/studies``: submit a study spec; returns the study with its queued jobs."""
+        return self._request("POST", "/v1/studies", json=spec)
+
+    def study(self, study_id: JobId) -> dict[str, Any]:
+        """``GET /v1/studies/{id}``: state, arms, jobs and progress."""
+        return self._request("GET", f"/v1/studies/{study_id}")
+
+    def study_results(self, study_id: JobId) -> dict[str, Any]:
+        """``GET /v1/studies/{id}/results``: per arm, per pair and curves, with intervals."""
+        return self._request("GET", f"/v1/studies/{study_id}/results")
+
+    def wait_study(self, study_id: JobId, *, poll_s: float = 1.0,
+                   callback: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+        """Poll the study until all its jobs have ended; return the final study (``callback`` after every poll)."""
+        if poll_s <= 0:
+            raise ValueError(f"poll_s must be > 0, got {poll_s!r}")
+        while True:
+            study = self.study(study_id)
+            if callback is not None:
+                callback(study)
+            if study["state"] in TERMINAL_STATES:
+                return study
+            time.sleep(poll_s)
+
     # -- external objectives (ask/tell) -------------------------------------------------------
 
     def ask(self, job_id: JobId, n: int = 1, *, lease_s: float | None = None) -> dict[str, Any]:

@@ -300,14 +300,72 @@ def cmd_tell(args: argparse.Namespace) -> int:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    """Save a job's learning curve, or with --replay its hover flight, as an image (needs matplotlib)."""
-    from service.cli.plotting import PlotError, plot_job
+    """Save a job's learning curve (or its hover flight), or a study's curves and profile, as an image."""
+    from service.cli.plotting import PlotError, plot_job, plot_study
 
+    if (args.id is None) == (args.study is None):
+        raise CLIError("give a job ID or --study ID")
+    if args.study is not None and args.replay is not None:
+        raise CLIError("--replay is for a job, not a study")
     try:
-        out = plot_job(args.url, args.id, args.output, replay_seed=args.replay)
+        out = (plot_study(args.url, args.study, args.output) if args.study is not None
+               else plot_job(args.url, args.id, args.output, replay_seed=args.replay))
     except PlotError as exc:
         raise CLIError(str(exc)) from None
     info(f"wrote {out}")
+    return 0
+
+
+def _interval(values: Any) -> str:
+    return "-" if not values else f"[{values[0]:.4g}, {values[1]:.4g}]"
+
+
+def results_tables(results: dict[str, Any]) -> str:
+    """A study's results as two text tables: the arms, then every pair of arms."""
+    target = results.get("target")
+    arm_rows = [(arm["name"], _cell(arm["n"]), _cell(arm["mean"]), _interval(arm["mean_interval"]),
+                 _cell(arm["iqm"]), _interval(arm["iqm_interval"]),
+                 "-" if target is None else f"{arm['reached_target']}/{len(arm['runs'])}",
+                 _cell(arm["evaluations_to_target_median"])) for arm in results["arms"]]
+    arms = table(("ARM", "N", "MEAN", "95% CI", "IQM", "95% CI", "REACHED", "EVALS TO TARGET"), arm_rows)
+    pair_rows = [(f"{p['a']} - {p['b']}", _cell(p["seeds"]), _cell(p["mean_difference"]),
+                  _interval(p["difference_interval"]), _cell(p["wins"]), _cell(p["probability_of_improvement"]),
+                  _interval(p["probability_interval"])) for p in results["pairs"]]
+    pairs = table(("PAIR", "SEEDS", "MEAN DIFF", "95% CI", "WINS", "P(A > B)", "95% CI"), pair_rows)
+    level = f"final held-out values, {results['bootstrap']['resamples']} bootstrap resamples"
+    return f"{arms}\n\n{pairs}\n({level}; target {_cell(target)})"
+
+
+def cmd_study(args: argparse.Namespace) -> int:
+    """Submit a study file; with --wait, follow it to the end and print its results table."""
+    spec = load_spec(args.study)
+    with Client(args.url) as client:
+        study = client.create_study(spec)
+        study_id = study["id"]
+        if not args.wait:
+            info(f"submitted study {study_id} ({len(study['jobs'])} jobs); follow it with `polsearch study-results "
+                 f"{study_id}`")
+            print(study_id)
+            return 0
+        info(f"submitted study {study_id} ({len(study['jobs'])} jobs); waiting for it (Ctrl-C stops waiting)")
+        try:
+            study = client.wait_study(study_id, poll_s=args.poll_s, callback=lambda s: info(
+                f"  {s['state']}: {s['progress']['states']}, {100 * (s['progress']['fraction'] or 0):.0f}% done"))
+        except KeyboardInterrupt:
+            info(f"\nstopped waiting; study {study_id} keeps running")
+            return 130
+        print(results_tables(client.study_results(study_id)))
+    return 0 if study["state"] == "succeeded" else 1
+
+
+def cmd_study_results(args: argparse.Namespace) -> int:
+    """Print a study's results table (so far), or with --json the whole results document."""
+    with Client(args.url) as client:
+        results = client.study_results(args.id)
+    if args.json:
+        print_json(results)
+    else:
+        print(results_tables(results))
     return 0
 
 
@@ -426,8 +484,20 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the trial's value, in the objective's own direction")
     p.add_argument("--error", metavar="MSG", default=None, help="report the trial as failed with this message")
 
-    p = add("plot", cmd_plot, "save a job's learning curve (or, with --replay, its hover flight) as an image")
-    p.add_argument("id", metavar="ID", help="job id")
+    p = add("study", cmd_study, "submit a study file (algorithms compared over seeds on common scenarios)")
+    p.add_argument("study", metavar="STUDY.json", help="study spec file")
+    p.add_argument("--wait", action="store_true", help="follow the study and print its results table")
+    p.add_argument("--poll-s", type=positive_float, default=2.0,
+                   help="seconds between progress polls with --wait (default %(default)s)")
+
+    p = add("study-results", cmd_study_results, "print a study's results table")
+    p.add_argument("id", metavar="ID", help="study id")
+    p.add_argument("--json", action="store_true", help="print the whole results document as JSON")
+
+    p = add("plot", cmd_plot, "save a job's learning curve (or, with --replay, its hover flight), or with "
+                              "--study a study's curves and performance profile, as an image")
+    p.add_argument("id", metavar="ID", nargs="?", default=None, help="job id")
+    p.add_argument("--study", metavar="ID", default=None, help="plot this study instead of a job")
     p.add_argument("-o", "--output", default="curve.png",
                    help="image file; its extension picks the format: png, pdf, svg, ... (default %(default)s)")
     p.add_argument("--replay", metavar="SEED", type=int, default=None,

@@ -1,8 +1,9 @@
-"""``polsearch plot``: a job's learning curve, or its hover flight, as an image file for reports.
+"""``polsearch plot``: a job's learning curve, its hover flight, or a study's curves, as an image file for reports.
 
 Needs matplotlib (the optional extra ``plot``); it is imported only when a plot
 is drawn, and its object-oriented API is used (no pyplot state, no GUI backend).
-The data come from the server: ``GET /v1/jobs/{id}``, ``/curve`` and ``/replay``.
+The data come from the server: ``GET /v1/jobs/{id}``, ``/curve`` and ``/replay``; for a
+study, ``GET /v1/studies/{id}`` and ``/results``.
 """
 
 from __future__ import annotations
@@ -48,6 +49,64 @@ def plot_job(client_or_url: Client | str, job_id: int | str, out: str | Path,
     out.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(out, dpi=DPI)
     return out
+
+
+def plot_study(client_or_url: Client | str, study_id: int | str, out: str | Path) -> Path:
+    """Save study ``study_id``'s curves per arm (median and interquartile band) and its performance profile."""
+    out = Path(out)
+    _check_file_type(out)
+    base_url = client_or_url if isinstance(client_or_url, str) else client_or_url.base_url
+    with httpx.Client(base_url=base_url.rstrip("/"), timeout=120.0) as http:
+        study = _get(http, f"/v1/studies/{study_id}")
+        results = _get(http, f"/v1/studies/{study_id}/results")
+    figure = study_figure(study, results)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(out, dpi=DPI)
+    return out
+
+
+STUDY_AXES = (("evaluations", "evaluations"), ("timesteps", "simulator steps"), ("wall_s", "wall time (s)"))
+
+
+def study_figure(study: dict[str, Any], results: dict[str, Any]) -> Any:
+    """Held-out value per arm against evaluations, steps and wall time (median, interquartile band), and
+    the performance profile: the share of an arm's runs whose final held-out value exceeds each threshold."""
+    figure = _figure_class()(figsize=(12, 8), layout="constrained")
+    panels = figure.subplots(2, 2).ravel()
+    for ax, (axis, label) in zip(panels, STUDY_AXES):
+        for arm in results["arms"]:
+            band = results["curves"][arm["name"]][axis]
+            points = [(x, m, lo, hi) for x, m, lo, hi in zip(band["x"], band["median"], band["low"], band["high"])
+                      if m is not None]
+            if not points:
+                continue
+            xs, median, low, high = zip(*points)
+            line, = ax.plot(xs, median, label=arm["name"], linewidth=1.4)
+            ax.fill_between(xs, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
+        ax.set_xlabel(label)
+        ax.set_ylabel("held-out value")
+        ax.grid(alpha=0.3)
+    panels[0].legend(fontsize="small")
+    profile = panels[3]
+    finals = [r["final"] for arm in results["arms"] for r in arm["runs"] if r["final"] is not None]
+    if finals:
+        low, high = min(finals), max(finals)
+        span = (high - low) or 1.0
+        thresholds = [low - 0.05 * span + i * 1.1 * span / 200 for i in range(201)]
+        for arm in results["arms"]:
+            values = [r["final"] for r in arm["runs"] if r["final"] is not None]
+            if values:
+                profile.step(thresholds, [sum(v > t for v in values) / len(values) for t in thresholds],
+                             where="post", label=arm["name"], linewidth=1.4)
+    profile.set_xlabel("threshold on the final held-out value")
+    profile.set_ylabel("share of runs above it")
+    profile.set_ylim(-0.02, 1.02)
+    profile.grid(alpha=0.3)
+    profile.set_title("performance profile", fontsize="medium")
+    spec = study.get("spec", {})
+    figure.suptitle(f"study {study['id']} {study['name']} ({spec.get('objective', {}).get('name')}, "
+                    f"{len(study['seeds'])} seeds, {study['state']}): median and interquartile band over seeds")
+    return figure
 
 
 def learning_curve_figure(job: dict[str, Any], curve: dict[str, Any]) -> Any:
