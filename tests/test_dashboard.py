@@ -426,3 +426,35 @@ def test_cli_plot_writes_png_files_and_reports_errors_in_one_line(matplotlib_ava
     assert error.startswith("polsearch: error: output") and "file type" in error and "\n" not in error
     assert main(["--url", server.url, "plot", "999999", "-o", str(curve)]) == 2
     assert "404" in capsys.readouterr().err
+
+
+def test_study_page_draws_bands_tables_and_the_profile(page, client):
+    spec = {"name": "dash-study", "objective": {"name": "sphere", "params": {"dimension": 3, "noise": 0.5}},
+            "pegasus": {"scenarios": 2, "validation": 2}, "budget": {"max_iterations": 4}, "seeds": [0, 1, 2],
+            "arms": [{"name": "cmaes", "algorithm": {"name": "cmaes", "params": {"popsize": 4}}},
+                     {"name": "cem", "algorithm": {"name": "cem", "params": {"popsize": 6}}}],
+            "target": -30.0, "bootstrap": 200}
+    study = client.post("/v1/studies", json=spec).raise_for_status().json()
+    for job in study["jobs"]:
+        wait_for(client, job["id"], timeout_s=120)
+    open_page(page, f"/studies/{study['id']}")
+    page.wait_for_function("document.querySelector('#state .badge').dataset.state === 'succeeded'")
+    assert points_of(page, "#curves polyline.series") == [50, 50]
+    assert page.locator("#curves polygon.band").count() == 2
+    assert page.locator("#arms tbody tr").count() == 2
+    assert page.locator("#pairs tbody tr").count() == 1
+    assert points_of(page, "#profile polyline.series") == [201, 201]
+    assert page.locator("#jobs tbody tr").count() == 6
+    results = client.get(f"/v1/studies/{study['id']}/results").json()
+    shown = page.locator('#arms tbody tr[data-arm="cem"] td').nth(3).inner_text()
+    assert float(shown) == pytest.approx(next(a for a in results["arms"] if a["name"] == "cem")["mean"], rel=1e-3)
+    page.select_option("#x-axis", "wall_s")
+    assert points_of(page, "#curves polyline.series") == [50, 50]
+    assert page.locator("#cancel").is_hidden()
+    page.screenshot(path=ARTIFACTS / "study.png", full_page=True)
+
+    open_page(page, "/")
+    link = page.locator(f'tr[data-job-id="{study["jobs"][0]["id"]}"] a.study-link')
+    assert link.get_attribute("href") == f"/studies/{study['id']}"
+    open_page(page, "/studies")
+    assert page.locator(f'tr[data-study-id="{study["id"]}"]').get_attribute("data-state") == "succeeded"

@@ -6,6 +6,8 @@ Pages (plain HTML, CSS and JavaScript from ``service/api/static``; no CDN, no bu
 - ``/jobs/{id}``          learning curve, progress, spec, best parameters, iterations, cancel
 - ``/jobs/{id}/flight``   hover flight of a helicopter job's best gains (``/v1/jobs/{id}/replay``)
 - ``/compare?ids=1,2``    learning curves of several jobs on one plot
+- ``/studies``            studies table
+- ``/studies/{id}``       one study: curves per arm with bands, arms and pairs tables, performance profile
 
 Data beyond the jobs API: ``GET /v1/dashboard/summary`` (job counts by state) and
 ``GET /v1/jobs/{id}/curve?max_points=N`` (the learning curve downsampled on the server).
@@ -21,7 +23,7 @@ from fastapi.responses import FileResponse
 from pydantic import BaseModel
 
 from service.storage import dashboard as dashboard_queries, store
-from service.api.dependencies import JobIdDep, SessionDep
+from service.api.dependencies import JobIdDep, SessionDep, StudyIdDep
 from service.api.schemas import errors
 
 STATIC_DIR = Path(__file__).resolve().parent / "static"
@@ -98,6 +100,18 @@ def flight_page(job_id: JobIdDep) -> FileResponse:
 def compare_page() -> FileResponse:
     """Learning curves of several jobs on one plot."""
     return _page("compare.html")
+
+
+@router.get("/studies", include_in_schema=False)
+def studies_page() -> FileResponse:
+    """The studies table."""
+    return _page("studies.html")
+
+
+@router.get("/studies/{study_id}", include_in_schema=False)
+def study_page(study_id: StudyIdDep) -> FileResponse:
+    """One study: curves with bands, the arms and pairwise tables, the performance profile, its jobs."""
+    return _page("study.html")
 
 
 @router.get("/static/{path:path}", include_in_schema=False)

@@ -1,4 +1,4 @@
-"""Dependencies of the route handlers: database session, settings, registry, write access, job id.
+"""Dependencies of the route handlers: database session, settings, registry, write access, job and study ids.
 
 Those that only read the request are ``async``: FastAPI runs a plain function
 dependency in a worker thread, a hand-off that costs more than such a
@@ -63,11 +63,21 @@ async def _write_access(request: Request, settings: Annotated[Settings, Depends(
     require_write_access(request, settings)
 
 
+def _path_id(text: str, what: str) -> int:
+    """The integer id in a path; anything else names no ``what`` (404, not 422)."""
+    if not (text.isascii() and text.isdigit()) or len(text) > _MAX_ID_DIGITS or int(text) > MAX_REQUEST_INTEGER:
+        raise NotFound(f"{what} {text} not found")
+    return int(text)
+
+
 async def job_id_of(job_id: str) -> int:
-    """The integer id in the path; anything else names no job (404, not 422)."""
-    if not (job_id.isascii() and job_id.isdigit()) or len(job_id) > _MAX_ID_DIGITS or int(job_id) > MAX_REQUEST_INTEGER:
-        raise NotFound(f"job {job_id} not found")
-    return int(job_id)
+    """The job id in the path (404 for anything that is not one)."""
+    return _path_id(job_id, "job")
+
+
+async def study_id_of(study_id: str) -> int:
+    """The study id in the path (404 for anything that is not one)."""
+    return _path_id(study_id, "study")
 
 
 SessionDep = Annotated[Session, Depends(get_session)]
@@ -75,5 +85,6 @@ SessionsDep = Annotated[sessionmaker[Session], Depends(get_sessions)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 RegistryDep = Annotated[ObjectiveRegistry, Depends(get_registry)]
 JobIdDep = Annotated[int, Depends(job_id_of)]
+StudyIdDep = Annotated[int, Depends(study_id_of)]
 WriteAccess = [Depends(_write_access)]
 Offset = Annotated[int, Query(ge=0, le=MAX_REQUEST_INTEGER, description="rows to skip")]

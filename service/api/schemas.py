@@ -96,6 +96,9 @@ class JobPublic(BaseModel):
     cancel_requested: bool
     # The runner ("host:pid:token", see GET /v1/workers) that holds the job while it runs.
     runner: str | None = None
+    # The study the job belongs to (GET /v1/studies/{id}), and its arm there; null for a plain job.
+    study: int | None = None
+    arm: str | None = None
 
 
 def best_public(job: JobModel) -> Best | None:
@@ -116,7 +119,7 @@ def job_public(job: JobModel) -> JobPublic:
                                           timesteps=job.timesteps, elapsed_s=job.elapsed_s,
                                           failed=job.failed_evaluations, budget=budget)),
         budget=budget, best=best_public(job), error=job.error, stop_reason=job.stop_reason,
-        cancel_requested=job.cancel_requested, runner=job.runner_id)
+        cancel_requested=job.cancel_requested, runner=job.runner_id, study=job.study_id, arm=job.study_arm)
 
 
 class IterationPublic(BaseModel):

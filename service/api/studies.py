@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import time
-from typing import Annotated
-
-from fastapi import APIRouter, Depends, HTTPException, Query, Response
+from fastapi import APIRouter, HTTPException, Query, Response
 from sqlalchemy import func, select
 
 from service.analysis.study_results import Run, study_results
-from service.api.dependencies import MAX_REQUEST_INTEGER, Offset, RegistryDep, SessionDep, SettingsDep, WriteAccess
+from service.api.dependencies import Offset, RegistryDep, SessionDep, SettingsDep, StudyIdDep, WriteAccess
 from service.api.schemas import Page, StudyPublic, StudyResults, errors, study_public
 from service.spec.study import StudySpec, check_study
 from service.storage import store, studies
@@ -19,18 +17,6 @@ router = APIRouter(prefix="/v1/studies", tags=["studies"])
 
 # How long deleting a study with running jobs waits for their runners to stop them.
 DELETE_WAIT_S = 10.0
-_MAX_ID_DIGITS = len(str(MAX_REQUEST_INTEGER))
-
-
-async def study_id_of(study_id: str) -> int:
-    """The integer id in the path; anything else names no study (404, not 422)."""
-    if not (study_id.isascii() and study_id.isdigit()) or len(study_id) > _MAX_ID_DIGITS \
-            or int(study_id) > MAX_REQUEST_INTEGER:
-        raise store.NotFound(f"study {study_id} not found")
-    return int(study_id)
-
-
-StudyIdDep = Annotated[int, Depends(study_id_of)]
 
 
 def _public(session, study) -> StudyPublic:

@@ -83,6 +83,7 @@ const PS = (() => {
     const el = document.createElement("header");
     el.innerHTML = `<a class="brand" href="/">polsearch</a>
       <nav><a href="/" class="${active === "jobs" ? "active" : ""}">Jobs</a>
+           <a href="/studies" class="${active === "studies" ? "active" : ""}">Studies</a>
            <a href="/compare" class="${active === "compare" ? "active" : ""}">Compare</a>
            <a href="/docs">API</a></nav>
       <label class="token">API token <input id="api-token" type="password" autocomplete="off" placeholder="for cancel"></label>`;
@@ -115,6 +116,12 @@ const PS = (() => {
     return match ? Number(match[1]) : null;
   }
 
+  /** The study id in a path like /studies/3. */
+  function studyIdFromPath() {
+    const match = location.pathname.match(/\/studies\/(\d+)/);
+    return match ? Number(match[1]) : null;
+  }
+
   return {api, explain, esc, num, duration, when, elapsed, finished, badge, progressBar, header, poll,
-          jobIdFromPath};
+          jobIdFromPath, studyIdFromPath};
 })();

@@ -34,7 +34,8 @@
     return `<tr data-job-id="${job.id}" data-state="${PS.esc(job.state)}">
       <td><input type="checkbox" data-select="${job.id}" ${selected.has(job.id) ? "checked" : ""}></td>
       <td class="num">${job.id}</td>
-      <td><a href="/jobs/${job.id}">${PS.esc(job.name)}</a></td>
+      <td><a href="/jobs/${job.id}">${PS.esc(job.name)}</a>${job.study === null || job.study === undefined ? "" :
+        ` <a class="study-link muted" data-study="${job.study}" href="/studies/${job.study}">study #${job.study}</a>`}</td>
       <td>${PS.badge(job.state)}</td>
       <td>${PS.esc((spec.algorithm || {}).name)}</td>
       <td>${PS.esc((spec.objective || {}).name)}</td>

@@ -1,12 +1,14 @@
 /* Small SVG line plots for the dashboard: axes with round ticks, legend, hover read-out.
  *
  * PSPlot.lines(container, options) draws into `container` (replacing what was there):
- *   series:  [{name, x: [...], y: [...], color?, dash?}]  (null / non-finite points are skipped)
+ *   series:  [{name, x: [...], y: [...], color?, dash?, low?: [...], high?: [...]}]
+ *            (null / non-finite points are skipped; with low and high, a shaded band around the line)
  *   xLabel, yLabel, height (px, default 300), equalAspect (same scale on both axes),
  *   markers: [{x, y, label, color}]  (single points, e.g. a target)
  *   hidden:  names of series drawn switched off (the legend toggles them)
  *   xFormat: function(x) -> text for the x read-out and tick labels
- * Each series is one <polyline class="series" data-series="NAME" data-points="N">.
+ * Each series is one <polyline class="series" data-series="NAME" data-points="N">; a band is one
+ * <polygon class="band" data-series="NAME">.
  */
 "use strict";
 
@@ -64,6 +66,17 @@ const PSPlot = (() => {
     return out;
   }
 
+  /** The finite (x, low, high) triples of a series' band. */
+  function bandPoints(series) {
+    const out = [];
+    const n = Math.min(series.x.length, series.low.length, series.high.length);
+    for (let i = 0; i < n; i++) {
+      const x = series.x[i], lo = series.low[i], hi = series.high[i];
+      if (x !== null && lo !== null && hi !== null && isFinite(x) && isFinite(lo) && isFinite(hi)) out.push([x, lo, hi]);
+    }
+    return out;
+  }
+
   /** Index of the point whose x is nearest to `x` (points sorted by x). */
   function nearest(pts, x) {
     let lo = 0, hi = pts.length - 1;
@@ -80,10 +93,12 @@ const PSPlot = (() => {
     const width = Math.max(320, container.clientWidth || 800);
     const height = opts.height;
     const root = svg("svg", {viewBox: `0 0 ${width} ${height}`, width, height, role: "img"}, container);
-    const all = opts.series.map((s, i) => ({...s, color: s.color || PALETTE[i % PALETTE.length], pts: points(s)}));
+    const all = opts.series.map((s, i) => ({...s, color: s.color || PALETTE[i % PALETTE.length], pts: points(s),
+                                            band: s.low && s.high ? bandPoints(s) : []}));
     const visible = all.filter((s) => !hidden.has(s.name));
     const xs = [], ys = [];
     for (const s of visible) for (const [x, y] of s.pts) { xs.push(x); ys.push(y); }
+    for (const s of visible) for (const [x, lo, hi] of s.band) { xs.push(x); ys.push(lo, hi); }
     for (const m of opts.markers) { xs.push(m.x); ys.push(m.y); }
     // The legend sits above the plot area, in as many rows as it needs.
     const layout = [];
@@ -126,6 +141,14 @@ const PSPlot = (() => {
     svg("rect", {x: MARGIN.left, y: top, width: plotW, height: plotH},
         svg("clipPath", {id: clipId}, svg("defs", {}, root)));
     const body = svg("g", {"clip-path": `url(#${clipId})`}, root);
+    for (const s of all) {
+      if (!s.band.length) continue;
+      const outline = [...s.band.map(([x, , hi]) => [x, hi]), ...s.band.slice().reverse().map(([x, lo]) => [x, lo])];
+      const band = svg("polygon", {class: "band", fill: s.color, "fill-opacity": 0.15, stroke: "none",
+                                   "data-series": s.name,
+                                   points: outline.map(([x, y]) => `${sx(x).toFixed(1)},${sy(y).toFixed(1)}`).join(" ")}, body);
+      if (hidden.has(s.name)) band.setAttribute("visibility", "hidden");
+    }
     for (const s of all) {
       const line = svg("polyline", {class: "series", stroke: s.color, "data-series": s.name,
                                     "data-points": s.pts.length,
