@@ -38,22 +38,20 @@ import json
 import math
 import multiprocessing
 import os
-import socket
 import statistics
-import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-# This file is named service.py: drop its folder from the import path so that
-# ``import service`` finds the package, not this script.
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+# This file is named service.py: its folder goes last on the import path, so that ``import service``
+# finds the package, not this script (and ``live_server`` is still found there).
+_BENCH = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _BENCH] + [str(_BENCH)]
 
-import httpx  # noqa: E402
 import numpy as np  # noqa: E402
 
+from live_server import served  # noqa: E402
 from service.cli.client import Client  # noqa: E402
 from service.config import Settings  # noqa: E402
 from service.engine.episodic import iteration_tasks  # noqa: E402
@@ -137,60 +135,25 @@ def run_bare(objective: Any, episodes: list[tuple[tuple[float, ...], int]], work
     return {"episodes": len(episodes), "wall_s": wall_s, "total": sum(totals)}
 
 
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 def _timestamp(text: str) -> dt.datetime:
     return dt.datetime.fromisoformat(text.replace("Z", "+00:00"))
 
 
 def run_service(spec: dict[str, Any], workers: int, database_url: str | None) -> dict[str, Any]:
     """``polsearch serve`` on a fresh database, the job submitted and waited for over REST."""
-    with tempfile.TemporaryDirectory(prefix="polsearch-bench-") as tmp:
-        url = database_url or f"sqlite:///{tmp}/bench.db"
-        port = _free_port()
-        env = {k: v for k, v in os.environ.items() if not k.startswith("POLSEARCH_")}
-        env.update(POLSEARCH_DATABASE_URL=url, POLSEARCH_AUTO_MIGRATE="true")
-        script = Path(sys.executable).with_name("polsearch")
-        command = [str(script)] if script.exists() else [sys.executable, "-m", "service.cli.main"]
-        log_path = Path(tmp) / "serve.log"
-        with open(log_path, "wb") as log:
-            server = subprocess.Popen([*command, "serve", "--port", str(port), "--workers", str(workers)],
-                                      cwd=tmp, env=env, stdout=log, stderr=subprocess.STDOUT)
-        try:
-            base = f"http://127.0.0.1:{port}"
-            deadline = time.monotonic() + 60
+    with served(workers, database_url) as (base, url):
+        with Client(base) as client:
+            job = client.submit(spec)
+            job = client.wait(job["id"], poll_s=1.0)
+            if job["state"] != "succeeded":
+                raise RuntimeError(f"the service job ended {job['state']}: {job['error']}")
+            rows, offset = [], 0
             while True:
-                try:
-                    if httpx.get(base + "/healthz", timeout=1).status_code == 200:
-                        break
-                except httpx.TransportError:
-                    pass
-                if server.poll() is not None or time.monotonic() > deadline:
-                    raise RuntimeError(f"polsearch serve did not start:\n{log_path.read_text()}")
-                time.sleep(0.2)
-            with Client(base) as client:
-                job = client.submit(spec)
-                job = client.wait(job["id"], poll_s=1.0)
-                if job["state"] != "succeeded":
-                    raise RuntimeError(f"the service job ended {job['state']}: {job['error']}")
-                rows, offset = [], 0
-                while True:
-                    page = client.iterations(job["id"], limit=500, offset=offset)
-                    rows.extend(page["items"])
-                    offset += len(page["items"])
-                    if not page["items"] or offset >= page["total"]:
-                        break
-        finally:
-            server.terminate()
-            try:
-                server.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                server.kill()
-                server.wait()
+                page = client.iterations(job["id"], limit=500, offset=offset)
+                rows.extend(page["items"])
+                offset += len(page["items"])
+                if not page["items"] or offset >= page["total"]:
+                    break
     wall_s = (_timestamp(job["finished_at"]) - _timestamp(job["started_at"])).total_seconds()
     compute_s = sum(row["wall_s"] for row in rows)
     return {"evaluations": job["progress"]["evaluations"], "iterations": len(rows), "wall_s": wall_s,

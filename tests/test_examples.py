@@ -1,4 +1,5 @@
-"""Every job file in ``examples/`` is a valid job spec that builds, as the server would accept it."""
+"""Every job file in ``examples/`` is a valid job spec that builds, as the server would accept it; likewise
+every study file (``study-*.json``)."""
 
 from __future__ import annotations
 
@@ -12,9 +13,11 @@ import optimizers
 from service.config import Settings
 from service.spec.registry import ObjectiveRegistry
 from service.spec import JobSpec, build
+from service.spec.study import StudySpec, check_study
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
-FILES = sorted(EXAMPLES.glob("*.json"))
+STUDIES = sorted(EXAMPLES.glob("study-*.json"))
+FILES = sorted(set(EXAMPLES.glob("*.json")) - set(STUDIES))
 HOVER_ALGORITHMS = tuple(optimizers.names())  # every registered algorithm has a hover example
 
 
@@ -44,3 +47,19 @@ def test_trpo_hover_example_starts_from_the_default_gains_with_its_stick_noise()
     np.testing.assert_array_equal(mean, built.objective.x0)
     np.testing.assert_array_equal(log_std, np.full(4, spec.algorithm.params["init_log_std"]))
     assert built.optimizer.gamma == spec.algorithm.params["gamma"]
+
+
+@pytest.mark.parametrize("path", STUDIES, ids=[p.name for p in STUDIES])
+def test_study_example_validates_and_every_arm_builds(path: Path) -> None:
+    study = StudySpec.model_validate(json.loads(path.read_text()))
+    check_study(study, ObjectiveRegistry(entry_points=False), Settings())
+    assert study.name == path.stem and len(study.arms) >= 2 and len(study.seeds) >= 5
+
+
+def test_the_hover_study_compares_the_hover_presets():
+    study = json.loads((EXAMPLES / "study-hover.json").read_text())
+    for arm in study["arms"]:
+        preset = json.loads((EXAMPLES / f"hover-{arm['name']}.json").read_text())
+        assert arm["algorithm"] == preset["algorithm"]
+    assert study["budget"] == {"max_evaluations": 1000}
+    assert study["objective"]["params"]["turbulence"] == "light"
