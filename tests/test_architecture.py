@@ -95,6 +95,8 @@ def test_no_private_name_is_imported_from_another_module():
     ("service.pools", ("service.api", "service.cli", "service.launch", "service.engine", "service.storage")),
     ("service.spec", ("service.api", "service.cli", "service.launch", "service.engine", "service.storage")),
     ("service.engine", ("service.api", "service.cli", "service.launch")),
+    ("service.analysis", ("service.api", "service.cli", "service.launch", "service.engine", "service.storage",
+                          "service.pools", "service.spec")),
 ])
 def test_lower_layers_never_import_higher_ones(lower, higher):
     def inside(module: str, package: str) -> bool:
