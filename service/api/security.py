@@ -20,11 +20,10 @@ import json
 from typing import Any, Awaitable, Callable
 
 from fastapi import HTTPException, Request
-from sqlalchemy import func, select
 
 from service.api.dependencies import require_write_access
 from service.config import Settings
-from service.storage.models import FINISHED_STATES, JobModel
+from service.storage import store
 
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 # Open even with POLSEARCH_PROTECT_READS: liveness probes and the dashboard's static pages.
@@ -59,8 +58,7 @@ def limit_active_jobs(request: Request) -> None:
         return
     settings: Settings = request.app.state.settings
     with request.app.state.sessions() as session:
-        active = session.scalar(select(func.count()).select_from(JobModel)
-                                .where(JobModel.state.not_in(FINISHED_STATES))) or 0
+        active = store.count_active_jobs(session)
     if active >= settings.max_active_jobs:
         raise HTTPException(status_code=429, detail=f"{active} jobs are queued or running, the limit is "
                                                     f"{settings.max_active_jobs} (POLSEARCH_MAX_ACTIVE_JOBS); "

@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import time
 from fastapi import APIRouter, HTTPException, Query, Response
-from sqlalchemy import func, select
+from sqlalchemy import select
+from sqlalchemy.orm import Session
 
 from service.analysis.study_results import Run, study_results
 from service.api.dependencies import Offset, RegistryDep, SessionDep, SettingsDep, StudyIdDep, WriteAccess
 from service.api.schemas import Page, StudyPublic, StudyResults, errors, study_public
 from service.spec.study import StudySpec, check_study
 from service.storage import store, studies
-from service.storage.models import FINISHED_STATES, IterationModel, JobModel
+from service.storage.models import IterationModel, StudyModel
 
 router = APIRouter(prefix="/v1/studies", tags=["studies"])
 
@@ -19,7 +20,7 @@ router = APIRouter(prefix="/v1/studies", tags=["studies"])
 DELETE_WAIT_S = 10.0
 
 
-def _public(session, study) -> StudyPublic:
+def _public(session: Session, study: StudyModel) -> StudyPublic:
     return study_public(study, studies.study_jobs(session, study_id=study.id))
 
 
@@ -30,8 +31,8 @@ def create_study(spec: StudySpec, session: SessionDep, settings: SettingsDep, re
     check_study(spec, registry, settings)
     jobs = [(arm.name, f"{spec.name}/{arm.name}/{seed}", spec.job_spec(arm, seed))
             for arm in spec.arms for seed in spec.seeds]
-    active = session.scalar(select(func.count()).select_from(JobModel).where(JobModel.state.not_in(FINISHED_STATES)))
-    if (active or 0) + len(jobs) > settings.max_active_jobs:
+    active = store.count_active_jobs(session)
+    if active + len(jobs) > settings.max_active_jobs:
         raise HTTPException(status_code=429, detail=f"{active} jobs are queued or running and the study adds "
                                                     f"{len(jobs)}; the limit is {settings.max_active_jobs} "
                                                     "(POLSEARCH_MAX_ACTIVE_JOBS)")

@@ -67,6 +67,12 @@ def list_jobs(session: Session, *, state: str | None = None, limit: int = 50,
     return items, int(session.scalar(count) or 0)
 
 
+def count_active_jobs(session: Session) -> int:
+    """How many jobs are queued or running."""
+    return int(session.scalar(select(func.count()).select_from(JobModel)
+                              .where(JobModel.state.not_in(FINISHED_STATES))) or 0)
+
+
 def cancel_job(session: Session, *, job_id: int) -> JobModel:
     """Cancel a queued job at once, or ask the runner of a running one to stop after this iteration.
 

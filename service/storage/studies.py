@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any, Sequence
 
-from sqlalchemy import func, select, update
+from sqlalchemy import delete, func, select, update
 from sqlalchemy.orm import Session
 
 from service.storage import store
@@ -94,5 +94,5 @@ def delete_study(session: Session, *, study_id: int) -> None:
         session.rollback()
         raise store.Conflict(f"a job of study {study_id} has just started; cancel the study first")
     store.delete_rows(session, job_ids=job_ids)
-    session.execute(StudyModel.__table__.delete().where(StudyModel.id == study_id))
+    session.execute(delete(StudyModel).where(StudyModel.id == study_id))
     session.commit()
