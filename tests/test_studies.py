@@ -139,6 +139,8 @@ def test_curves_are_the_median_and_quartiles_of_the_runs(finished):
     ({"objective": {"name": "sphere", "params": {"dimension": 0}}}, ["body", "objective", "params", "dimension"]),
     ({"seeds": list(range(101))}, ["body", "seeds"]),
     ({"arms": []}, ["body", "arms"]),
+    ({"arms": [{"name": f"cem{i}", "algorithm": {"name": "cem"}} for i in range(20)], "seeds": list(range(11))},
+     ["body", "arms"]),                                              # 220 jobs, over POLSEARCH_MAX_STUDY_JOBS
 ])
 def test_a_bad_study_spec_is_a_422_naming_the_field(server, change, loc):
     with httpx.Client(base_url=server.url, timeout=30) as client:
