@@ -58,12 +58,14 @@ def get_results(study_id: StudyIdDep, session: SessionDep) -> StudyResults:
     """Per arm the final held-out value with intervals, pairwise comparisons, and curves with bands (so far)."""
     study = studies.get_study(session, study_id=study_id)
     jobs = studies.study_jobs(session, study_id=study_id)
-    rows = session.scalars(select(IterationModel).where(IterationModel.job_id.in_([job.id for job in jobs]))
-                           .order_by(IterationModel.job_id, IterationModel.index)).all()
+    columns = (IterationModel.evaluations, IterationModel.timesteps, IterationModel.incumbent,
+               IterationModel.validation, IterationModel.wall_s)
+    rows = session.execute(select(IterationModel.job_id, *columns)
+                           .where(IterationModel.job_id.in_([job.id for job in jobs]))
+                           .order_by(IterationModel.job_id, IterationModel.index))
     curves: dict[int, list[dict]] = {job.id: [] for job in jobs}
-    for row in rows:
-        curves[row.job_id].append({"evaluations": row.evaluations, "timesteps": row.timesteps,
-                                   "incumbent": row.incumbent, "validation": row.validation, "wall_s": row.wall_s})
+    for job_id, *values in rows:  # plain tuples of the five columns a result needs, not ORM rows
+        curves[job_id].append(dict(zip(("evaluations", "timesteps", "incumbent", "validation", "wall_s"), values)))
     runs = [Run(arm=job.study_arm, seed=job.spec["seed"], job_id=job.id, state=job.state, curve=curves[job.id])
             for job in jobs]
     return StudyResults(study_id=study.id, state=studies.study_state([job.state for job in jobs]),
