@@ -44,10 +44,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-# This file is named service.py: its folder goes last on the import path, so that ``import service``
-# finds the package, not this script (and ``live_server`` is still found there).
+# This file is named service.py: the repository root goes first on the import path and this folder
+# last, so that ``import service`` finds the package, not this script (and ``live_server`` is still found).
 _BENCH = Path(__file__).resolve().parent
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _BENCH] + [str(_BENCH)]
+sys.path[:] = [str(_BENCH.parent)] + [p for p in sys.path if Path(p or ".").resolve() != _BENCH] + [str(_BENCH)]
 
 import numpy as np  # noqa: E402
 
