@@ -134,7 +134,8 @@ def test_two_workers_run_each_queued_job_once_and_are_listed(tmp_path):
 
 
 def test_kill_minus_nine_of_a_worker_the_other_takes_over_after_the_lease(tmp_path):
-    kill_after = random.Random().randint(1, ITERATIONS - 4)
+    # at most half-way: on a loaded machine the kill must still come while the job runs
+    kill_after = random.Random().randint(1, ITERATIONS // 2 - 1)
     print(f"killing the holder after iteration {kill_after}")
     with make_database("postgresql", tmp_path) as url:
         upgrade(url)
@@ -164,8 +165,9 @@ def test_kill_minus_nine_of_a_worker_the_other_takes_over_after_the_lease(tmp_pa
                 killed_at = time.monotonic()
                 with sessions() as session:
                     held = store.get_job(session, job_id=job_id)
+                    assert held.state == "running" and held.runner_id == lost_id, f"killed too late: {held.state}"
+                    assert held.iterations < ITERATIONS, "killed too late"
                     lease_left = (held.lease_expires_at - store.db_now(session)).total_seconds()
-                    assert held.runner_id == lost_id and held.iterations < ITERATIONS, "killed too late"
                 assert 0 < lease_left <= LEASE_S
 
                 taken = wait_for(client, job_id, timeout_s=LEASE_S + 10, until=lambda j: j["runner"] != lost_id)
