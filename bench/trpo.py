@@ -211,7 +211,7 @@ def print_summary(results: list[dict[str, Any]]) -> None:
               f"{finals.mean():>9.1f} +- {se:<6.1f} {ref:>6.0f} +- {ref_std:<4.0f} {finals.mean() / ref:>6.2f} "
               f"{reached_text:>14} {np.mean([r['wall_s'] for r in runs]):>7.0f} "
               f"{np.mean([r['steps_per_s'] for r in runs]):>7.0f}  {', '.join(f'{v:.1f}' for v in finals)}")
-    print(f"\nshare of wall time per phase (mean over seeds):")
+    print("\nshare of wall time per phase (mean over seeds):")
     print(f"{'task':<15} {'alg':<5} " + " ".join(f"{p:>14}" for p in PHASES))
     for (env_id, algorithm), runs in sorted(groups.items()):
         shares = [np.array([r["phases_s"][p] for p in PHASES]) / r["wall_s"] for r in runs]
