@@ -73,10 +73,6 @@ def _finite(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
-def _clean(value: float | None) -> float | None:
-    return None if value is None or not math.isfinite(value) else float(value)
-
-
 def _median(values: list[int]) -> float | None:
     return float(np.median(values)) if values else None
 
@@ -163,9 +159,6 @@ def study_results(spec: dict[str, Any], runs: Sequence[Run]) -> dict[str, Any]:
             for arm in spec["arms"]]
     pairs = [_pair(a, b, by_arm[a], by_arm[b], rng, resamples) for a, b in combinations(by_arm, 2)]
     curves = {name: {axis: _curve(arm_runs, axis) for axis in AXES} for name, arm_runs in by_arm.items()}
-    for arm in arms:
-        for key in ("mean", "iqm", "median"):
-            arm[key] = _clean(arm[key])
     return {"target": target, "level": statistics.LEVEL,
             "bootstrap": {"resamples": resamples, "seed": spec.get("bootstrap_seed", 0)},
             "arms": arms, "pairs": pairs, "curves": curves}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as dt
+from collections import Counter
 from typing import Annotated, Any, Generic, TypeVar
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
@@ -281,9 +282,7 @@ def study_public(study: StudyModel, jobs: list[JobModel]) -> StudyPublic:
         views.append(StudyJob(id=job.id, arm=job.study_arm or "", seed=job.spec["seed"], state=job.state,
                               progress=public.progress, best_value=job.best_value))
     fractions = [v.progress.fraction for v in views if v.progress.fraction is not None]
-    states: dict[str, int] = {}
-    for job in jobs:
-        states[job.state] = states.get(job.state, 0) + 1
+    states = dict(Counter(job.state for job in jobs))
     return StudyPublic(id=study.id, name=study.name, state=study_state([job.state for job in jobs]), spec=study.spec,
                        created_at=as_utc(study.created_at),
                        progress=StudyProgress(jobs=len(jobs), states=states,

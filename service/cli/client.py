@@ -215,18 +215,7 @@ class Client:
         final job). ``timeout_s`` raises ``TimeoutError`` when the job has not
         finished after that many seconds (the job keeps running).
         """
-        if poll_s <= 0:
-            raise ValueError(f"poll_s must be > 0, got {poll_s!r}")
-        deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        while True:
-            job = self.job(job_id)
-            if callback is not None:
-                callback(job)
-            if job["state"] in TERMINAL_STATES:
-                return job
-            if deadline is not None and time.monotonic() >= deadline:
-                raise TimeoutError(f"job {job_id} still {job['state']} after {timeout_s}s")
-            time.sleep(poll_s)
+        return _poll_until_ended(lambda: self.job(job_id), f"job {job_id}", poll_s, callback, timeout_s)
 
     # -- studies -----------------------------------------------------------------------------
 
@@ -243,17 +232,10 @@ class Client:
         return self._request("GET", f"/v1/studies/{study_id}/results")
 
     def wait_study(self, study_id: JobId, *, poll_s: float = 1.0,
-                   callback: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
-        """Poll the study until all its jobs have ended; return the final study (``callback`` after every poll)."""
-        if poll_s <= 0:
-            raise ValueError(f"poll_s must be > 0, got {poll_s!r}")
-        while True:
-            study = self.study(study_id)
-            if callback is not None:
-                callback(study)
-            if study["state"] in TERMINAL_STATES:
-                return study
-            time.sleep(poll_s)
+                   callback: Callable[[dict[str, Any]], None] | None = None,
+                   timeout_s: float | None = None) -> dict[str, Any]:
+        """Poll the study until all its jobs have ended; return the final study (as :meth:`wait` for a job)."""
+        return _poll_until_ended(lambda: self.study(study_id), f"study {study_id}", poll_s, callback, timeout_s)
 
     # -- external objectives (ask/tell) -------------------------------------------------------
 
@@ -400,3 +382,20 @@ def _run_trial(fn: Callable[..., Any], trial: dict[str, Any], seeded: bool) -> d
         return {**result, "error": f"fn returned a non-finite value ({value})"}
     result["value"] = value
     return result
+
+
+def _poll_until_ended(fetch: Callable[[], dict[str, Any]], what: str, poll_s: float,
+                      callback: Callable[[dict[str, Any]], None] | None, timeout_s: float | None) -> dict[str, Any]:
+    """``fetch()`` every ``poll_s`` until its ``state`` is terminal; ``TimeoutError`` after ``timeout_s``."""
+    if poll_s <= 0:
+        raise ValueError(f"poll_s must be > 0, got {poll_s!r}")
+    deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    while True:
+        item = fetch()
+        if callback is not None:
+            callback(item)
+        if item["state"] in TERMINAL_STATES:
+            return item
+        if deadline is not None and time.monotonic() >= deadline:
+            raise TimeoutError(f"{what} still {item['state']} after {timeout_s}s")
+        time.sleep(poll_s)

@@ -83,16 +83,12 @@ def delete_study(session: Session, *, study_id: int) -> None:
     """
     get_study(session, study_id=study_id)
     job_ids = [job.id for job in study_jobs(session, study_id=study_id)]
-    running = session.scalar(select(func.count()).select_from(JobModel)
-                             .where(JobModel.study_id == study_id, JobModel.state == "running"))
-    if running:
-        session.rollback()
-        raise store.Conflict(f"{running} job(s) of study {study_id} are running; cancel the study first")
     locked = session.execute(update(JobModel).where(JobModel.study_id == study_id, JobModel.state != "running")
                              .values(state=JobModel.state).execution_options(synchronize_session=False))
     if locked.rowcount != len(job_ids):
         session.rollback()
-        raise store.Conflict(f"a job of study {study_id} has just started; cancel the study first")
+        raise store.Conflict(f"{len(job_ids) - locked.rowcount} job(s) of study {study_id} are running; "
+                             "cancel the study first")
     store.delete_rows(session, job_ids=job_ids)
     session.execute(delete(StudyModel).where(StudyModel.id == study_id))
     session.commit()
