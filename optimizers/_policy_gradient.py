@@ -35,7 +35,7 @@ from optimizers._gae import gae
 from common.checks import check_choice, check_fraction, check_positive_float, check_positive_int
 from optimizers.base import MAX_INNER_ITERATIONS, MAX_LAYER_WIDTH, MAX_LAYERS, check_interrupt
 from policies.linear import RunningStats
-from policies.mlp import BoundGaussianPolicy, GaussianPolicy, MLPMean
+from policies.mlp import BoundGaussianPolicy, GaussianPolicy, MLPMean, clip_observations
 
 ADV_EPS = 1e-8
 
@@ -46,7 +46,8 @@ class RolloutRequest:
 
     ``params`` is the full policy vector (mean parameters and log-std);
     ``obs_mean``/``obs_std`` the frozen observation normalization (None when
-    off). Each entry of ``seeds`` is one independent chunk of ``timesteps``
+    off) and ``obs_clip`` the bound of the normalized observation (None: no
+    clip). Each entry of ``seeds`` is one independent chunk of ``timesteps``
     steps (see :meth:`streams`); chunks may run in parallel, and the batch
     is the concatenation of their trajectories in chunk order.
     """
@@ -57,10 +58,11 @@ class RolloutRequest:
     obs_std: np.ndarray | None
     seeds: list[int]
     timesteps: int
+    obs_clip: float | None = None
 
     def bind(self, policy: GaussianPolicy) -> BoundGaussianPolicy:
         """The stochastic policy to roll out (``sample(obs, rng)``)."""
-        return BoundGaussianPolicy(policy, self.params, self.obs_mean, self.obs_std)
+        return BoundGaussianPolicy(policy, self.params, self.obs_mean, self.obs_std, self.obs_clip)
 
     def streams(self) -> list[tuple[Iterator[int], np.random.Generator, int]]:
         """Per chunk: an endless iterator of episode scenario seeds, the action-noise generator, the steps."""
@@ -80,6 +82,7 @@ class RolloutRequest:
             "obs_std": None if self.obs_std is None else self.obs_std.tolist(),
             "seeds": list(self.seeds),
             "timesteps": self.timesteps,
+            "obs_clip": self.obs_clip,
         }
 
     @classmethod
@@ -87,7 +90,7 @@ class RolloutRequest:
         """Inverse of :meth:`to_dict`."""
         arr = lambda v: None if v is None else np.asarray(v, dtype=float)  # noqa: E731
         return cls(int(data["iteration"]), arr(data["params"]), arr(data["obs_mean"]), arr(data["obs_std"]),
-                   [int(s) for s in data["seeds"]], int(data["timesteps"]))
+                   [int(s) for s in data["seeds"]], int(data["timesteps"]), data.get("obs_clip"))
 
 
 def _seed_stream(rng: np.random.Generator) -> Iterator[int]:
@@ -124,6 +127,7 @@ class PolicyGradient(abc.ABC):
     gae_lambda: GAE lambda (0: one-step TD advantages, 1: Monte-Carlo returns minus the baseline).
     standardize_advantages: scale the batch's advantages to mean 0, std 1.
     normalize_observations: feed the policy (obs - mean) / std with running statistics, frozen during each iteration; not for affine-in-parameters means, whose gains refer to raw observations.
+    observation_clip: clip each normalized observation to +-this (Stable-Baselines3's VecNormalize clip_obs, 10 in the RL Zoo's runs); null: no clip. Needs normalize_observations.
     learn_log_std: adapt the exploration noise (log-std) too; false keeps it at the policy's init_log_std and spends every step on the mean.
     baseline: value baseline: 'linear' (rllab feature regression) or 'mlp' (tanh MLP fit by Adam).
     value_hidden_sizes: hidden layer widths of the 'mlp' baseline (at most 8 layers of at most 4096).
@@ -149,7 +153,8 @@ class PolicyGradient(abc.ABC):
     def __init__(self, policy: GaussianPolicy, x0: Any = None, seed: int = 0, *,
                  batch_timesteps: int = 5000, rollout_chunks: int = 1, gamma: float = 0.99,
                  gae_lambda: float = 0.97, standardize_advantages: bool = True,
-                 normalize_observations: bool = False, learn_log_std: bool = True, baseline: str = "linear",
+                 normalize_observations: bool = False, observation_clip: float | None = None,
+                 learn_log_std: bool = True, baseline: str = "linear",
                  value_hidden_sizes: Sequence[int] = (64, 64), value_epochs: int = 5,
                  value_learning_rate: float = 1e-3, value_batch_size: int = 64) -> None:
         if not isinstance(policy, GaussianPolicy):
@@ -176,6 +181,10 @@ class PolicyGradient(abc.ABC):
         if self.normalize_observations and not isinstance(policy.mean_function, MLPMean):
             raise ValueError("normalize_observations is only for MLP/linear GaussianMLP policies: the "
                              "parameters of an affine-in-parameters controller refer to raw observations")
+        self.observation_clip = (None if observation_clip is None
+                                 else check_positive_float("observation_clip", observation_clip))
+        if self.observation_clip is not None and not self.normalize_observations:
+            raise ValueError("observation_clip bounds normalized observations: it needs normalize_observations")
         self.baseline_kind = check_choice("baseline", baseline, ("linear", "mlp"))
         self.value_hidden_sizes = _check_sizes("value_hidden_sizes", value_hidden_sizes)
         self.value_epochs = check_positive_int("value_epochs", value_epochs, maximum=MAX_INNER_ITERATIONS)
@@ -271,7 +280,8 @@ class PolicyGradient(abc.ABC):
             norm = self.observation_normalization
             self._pending = RolloutRequest(
                 self.iteration, self.params.copy(), None if norm is None else norm[0],
-                None if norm is None else norm[1], seeds, self.batch_timesteps // self.rollout_chunks)
+                None if norm is None else norm[1], seeds, self.batch_timesteps // self.rollout_chunks,
+                self.observation_clip)
         return RolloutRequest.from_dict(self._pending.to_dict())
 
     def tell(self, request: RolloutRequest, trajectories: Sequence[Any]) -> dict[str, Any]:
@@ -351,7 +361,7 @@ class PolicyGradient(abc.ABC):
     def _normalize(self, obs: np.ndarray, request: RolloutRequest) -> np.ndarray:
         if request.obs_mean is None:
             return obs
-        return (obs - request.obs_mean) / request.obs_std
+        return clip_observations((obs - request.obs_mean) / request.obs_std, request.obs_clip)
 
     def _advantages(self, trajectories: list[Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """GAE advantages, lambda-return targets and the baseline's values, concatenated over trajectories."""

@@ -391,21 +391,29 @@ def gaussian_hover_policy(*, integral: bool = False, init_log_std: float = math.
     return GaussianPolicy(mean, init_log_std=init_log_std)
 
 
+def clip_observations(obs: np.ndarray, bound: float | None) -> np.ndarray:
+    """``obs`` clipped to ``[-bound, bound]``; unchanged when ``bound`` is None."""
+    return obs if bound is None else np.clip(obs, -bound, bound)
+
+
 class BoundGaussianPolicy:
     """A :class:`GaussianPolicy` with fixed parameters and observation normalization, acting on one observation.
 
     ``sample(obs, rng)`` draws an action (the stochastic-rollout interface of
     ``simulators.rollout.collect_trajectories``); ``act(obs)`` is the mean
     action. Observations are normalized as ``(obs - obs_mean) / obs_std``
-    before the mean function (identity when both are None).
+    before the mean function (identity when both are None), then clipped to
+    ``+-obs_clip`` when it is given.
     """
 
-    def __init__(self, policy: GaussianPolicy, params: Any, obs_mean: Any = None, obs_std: Any = None) -> None:
+    def __init__(self, policy: GaussianPolicy, params: Any, obs_mean: Any = None, obs_std: Any = None,
+                 obs_clip: float | None = None) -> None:
         self.policy = policy
         self.params = np.asarray(params, dtype=float).copy()
         self.std = np.exp(policy.split(self.params)[1])
         self.obs_mean = None if obs_mean is None else np.asarray(obs_mean, dtype=float)
         self.obs_std = None if obs_std is None else np.asarray(obs_std, dtype=float)
+        self.obs_clip = None if obs_clip is None else float(obs_clip)
 
     def _normalize(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, dtype=float)
@@ -413,7 +421,7 @@ class BoundGaussianPolicy:
             obs = obs - self.obs_mean
         if self.obs_std is not None:
             obs = obs / self.obs_std
-        return obs
+        return clip_observations(obs, self.obs_clip)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """The mean action for one observation."""

@@ -176,11 +176,13 @@ def collect_chunk(source: TrajectorySource, policy: GaussianPolicy, request: Any
 
 
 def score_mean_policy(source: TrajectorySource, policy: GaussianPolicy, params: Sequence[float],
-                      normalization: tuple[Sequence[float], Sequence[float]] | None,
+                      normalization: tuple[Sequence[float], Sequence[float], float | None] | None,
                       seeds: Sequence[int]) -> list[ScenarioResult]:
-    """The mean-action policy of ``params`` (full policy vector) scored on every scenario seed."""
-    obs_mean, obs_std = (None, None) if normalization is None else normalization
-    bound = BoundGaussianPolicy(policy, params, obs_mean, obs_std)
+    """The mean-action policy of ``params`` (full policy vector) scored on every scenario seed.
+
+    ``normalization`` is ``(obs_mean, obs_std, obs_clip)``, or None for raw observations.
+    """
+    bound = BoundGaussianPolicy(policy, params, *(normalization or ()))
     return [source.score(bound, int(s)) for s in seeds]
 
 
@@ -195,7 +197,8 @@ def mean_policy_from_metadata(metadata: dict[str, Any], params: Sequence[float])
     except (KeyError, TypeError):
         raise ValueError("metadata must have policy.kind and the policy's layout") from None
     full = np.concatenate([np.asarray(params, dtype=float), np.zeros(policy.act_dim)])
-    bound = BoundGaussianPolicy(policy, full, metadata.get("obs_mean"), metadata.get("obs_std"))
+    bound = BoundGaussianPolicy(policy, full, metadata.get("obs_mean"), metadata.get("obs_std"),
+                                metadata.get("obs_clip"))
     if spec["kind"] == "hover-controller":  # the environment clips to Box(-1, 1)
         return lambda obs: np.clip(bound.act(obs), -1.0, 1.0)
     low, high = np.asarray(spec["action_low"]), np.asarray(spec["action_high"])

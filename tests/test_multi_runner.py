@@ -37,6 +37,9 @@ SPEC = {
     "seed": 23,
 }
 OTHER_HOST = "machine-a"
+# the takeover test's job: slow enough (about 1 s an iteration) that starting the second
+# worker and seeing it heartbeat, seconds on a loaded machine, ends well before the job does
+SLOW_SPEC = {**SPEC, "objective": {"name": "slow-sphere", "params": {"dimension": 5, "delay_s": 0.08}}}
 
 
 class ApiServer(LiveServer):
@@ -147,7 +150,7 @@ def test_kill_minus_nine_of_a_worker_the_other_takes_over_after_the_lease(tmp_pa
         try:
             with httpx.Client(base_url=api.url, timeout=30) as client:
                 wait_until(lambda: lost.process.pid in live_workers(client), "the first worker listed", 60, api, lost)
-                job_id = client.post("/v1/jobs", json=SPEC).raise_for_status().json()["id"]
+                job_id = client.post("/v1/jobs", json=SLOW_SPEC).raise_for_status().json()["id"]
                 job = wait_for(client, job_id, until=lambda j: j["state"] == "running")
                 lost_id = job["runner"]
                 assert lost_id.startswith(f"{OTHER_HOST}:{lost.process.pid}:")
@@ -184,7 +187,7 @@ def test_kill_minus_nine_of_a_worker_the_other_takes_over_after_the_lease(tmp_pa
                 assert resumed["state"] == "succeeded", resumed["error"]
                 assert f"took job {job_id}\n" in survivor.log()
 
-                reference = wait_for(client, client.post("/v1/jobs", json=SPEC).raise_for_status().json()["id"],
+                reference = wait_for(client, client.post("/v1/jobs", json=SLOW_SPEC).raise_for_status().json()["id"],
                                      timeout_s=120)
                 assert reference["state"] == "succeeded", reference["error"]
                 assert resumed["best"] == reference["best"]

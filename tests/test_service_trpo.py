@@ -259,14 +259,24 @@ def test_evaluate_scores_a_trpo_jobs_best_as_the_job_did(client):
     assert [s["return"] for s in got["scenarios"]] == pytest.approx(expected, rel=1e-9)
 
 
-def test_trpo_presets_as_jobs_give_the_learning_curve_of_the_bench(client, tmp_path):
-    """examples/trpo-<task>.json submitted to the service and run by bench/trpo.py: the same curve, seed for seed."""
-    budget, seed = 2 * 2048, 4
+PRESET_BUDGET, PRESET_SEED = 2 * 2048, 4
+
+
+@pytest.fixture(scope="session")
+def bench_preset_runs(tmp_path_factory) -> pathlib.Path:
+    """bench/trpo.py's short runs of the four presets (once for both databases): the folder of their curves."""
+    log_dir = tmp_path_factory.mktemp("trpo-bench")
     bench = subprocess.run(
-        [sys.executable, str(ROOT / "bench" / "trpo.py"), "--envs", *PRESETS.values(), "--seeds", str(seed),
-         "--timesteps", str(budget), "--workers", "2", "--eval-every", "100", "--eval-episodes", "1",
-         "--log-dir", str(tmp_path)], capture_output=True, text=True, timeout=600, cwd=ROOT)
+        [sys.executable, str(ROOT / "bench" / "trpo.py"), "--envs", *PRESETS.values(), "--seeds", str(PRESET_SEED),
+         "--timesteps", str(PRESET_BUDGET), "--workers", "2", "--eval-every", "100", "--eval-episodes", "1",
+         "--log-dir", str(log_dir)], capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert bench.returncode == 0, bench.stderr
+    return log_dir
+
+
+def test_trpo_presets_as_jobs_give_the_learning_curve_of_the_bench(client, bench_preset_runs):
+    """examples/trpo-<task>.json submitted to the service and run by bench/trpo.py: the same curve, seed for seed."""
+    budget, seed = PRESET_BUDGET, PRESET_SEED
     for task, env_id in PRESETS.items():
         spec = json.loads((ROOT / "examples" / f"trpo-{task}.json").read_text())
         assert spec["budget"] == {"max_timesteps": 1_000_000} and spec["objective"]["params"]["env_id"] == env_id
@@ -274,6 +284,6 @@ def test_trpo_presets_as_jobs_give_the_learning_curve_of_the_bench(client, tmp_p
         job = wait_for(client, client.post("/v1/jobs", json=spec).raise_for_status().json()["id"])
         assert job["state"] == "succeeded", job["error"]
         rows = all_pages(client, f"/v1/jobs/{job['id']}/iterations")
-        curve = json.loads((tmp_path / f"{task}-trpo-s{seed}.json").read_text())["curve"]
+        curve = json.loads((bench_preset_runs / f"{task}-trpo-s{seed}.json").read_text())["curve"]
         assert [r["timesteps"] for r in rows] == [c[0] for c in curve] == [2048, 4096]
         assert [r["mean"] for r in rows] == pytest.approx([c[1] for c in curve], rel=1e-12, abs=1e-12), task

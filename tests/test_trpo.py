@@ -9,6 +9,7 @@ import optimizers
 from common.docstrings import parameter_docs
 from optimizers._baselines import LinearFeatureBaseline, MLPValueFunction
 from optimizers._gae import gae
+from optimizers._policy_gradient import RolloutRequest
 from optimizers.trpo import TRPO, conjugate_gradient
 from optimizers.vpg import VPG
 from policies.mlp import BoundGaussianPolicy, GaussianMLP, gaussian_hover_policy
@@ -261,6 +262,7 @@ def test_short_hover_run_improves_the_held_out_return_of_the_default_gains():
 
 @pytest.mark.parametrize("algorithm, params", [
     (TRPO, dict(baseline="mlp", normalize_observations=True, rollout_chunks=2)),
+    (TRPO, dict(baseline="mlp", normalize_observations=True, observation_clip=0.5)),
     (TRPO, dict(baseline="linear")),
     (VPG, dict(baseline="mlp", normalize_observations=True, rollout_chunks=2, learning_rate=1e-3)),
     (VPG, dict(baseline="linear", policy_steps=3)),
@@ -358,6 +360,8 @@ def test_tell_needs_the_pending_request():
     (dict(fvp_subsample=0.0), "fvp_subsample"), (dict(backtrack_ratio=1.0), "backtrack_ratio"),
     (dict(value_hidden_sizes=[64, 0]), "value_hidden_sizes"), (dict(batch_timesteps=10, rollout_chunks=11), "rollout_chunks"),
     (dict(normalize_observations="yes"), "normalize_observations"), (dict(learn_log_std=1), "learn_log_std"), (dict(x0=[1.0, 2.0]), "x0"),
+    (dict(normalize_observations=True, observation_clip=0.0), "observation_clip"),
+    (dict(observation_clip=10.0), "observation_clip"),
 ])
 def test_bad_hyperparameters_raise_value_error_naming_them(kwargs, field):
     with pytest.raises(ValueError, match=field):
@@ -371,6 +375,25 @@ def test_bad_hyperparameters_raise_value_error_naming_them(kwargs, field):
 def test_bad_vpg_hyperparameters_raise_naming_them(kwargs, field):
     with pytest.raises((ValueError, TypeError), match=field):
         VPG(GaussianMLP(4, 1, ()), **kwargs)
+
+
+def test_observation_clip_bounds_what_the_policy_sees_in_rollouts_and_updates():
+    policy = GaussianMLP(2, 1, (), output_scale=1.0)
+    params = np.array([1.0, 1.0, 0.0, np.log(1e-9)])  # mean action = sum of the normalized observation
+    mean, std = np.zeros(2), np.full(2, 0.5)
+    bound = BoundGaussianPolicy(policy, params, mean, std, 3.0)
+    assert bound.act(np.array([0.5, -4.0]))[0] == pytest.approx(1.0 - 3.0)  # (1, -8) clipped to (1, -3)
+    assert BoundGaussianPolicy(policy, params, mean, std).act(np.array([0.5, -4.0]))[0] == pytest.approx(-7.0)
+
+    env, opt = pendulum_trpo(0, batch_timesteps=200, normalize_observations=True, observation_clip=0.5)
+    opt.tell(*collect(env, opt, 1000))  # the statistics now exist
+    request = opt.ask()
+    assert request.obs_clip == 0.5 and opt.observation_clip == 0.5
+    assert RolloutRequest.from_dict(request.to_dict()).obs_clip == 0.5
+    wide = (request.obs_mean + 40 * request.obs_std)[None, :]
+    np.testing.assert_allclose(opt._normalize(wide, request), 0.5)
+    np.testing.assert_allclose(request.bind(opt.policy).act(wide[0]),
+                               request.bind(opt.policy).act(request.obs_mean + 0.5 * request.obs_std))
 
 
 def test_affine_controller_refuses_observation_normalization():

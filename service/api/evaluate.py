@@ -86,7 +86,8 @@ def _best_of_job(job_id: int, spec: JobSpec, params: list[float], metadata: dict
     if optimizers.kind(spec.algorithm.name) == optimizers.TRAJECTORY:
         policy = optimizer.policy
         log_std = metadata.get("log_std") or optimizer.policy.split(optimizer.params)[1].tolist()
-        normalization = None if metadata.get("obs_mean") is None else (metadata["obs_mean"], metadata["obs_std"])
+        normalization = (None if metadata.get("obs_mean") is None
+                         else (metadata["obs_mean"], metadata["obs_std"], metadata.get("obs_clip")))
         return score_mean_policy, (trajectory_source(objective), policy, [*params, *log_std], normalization, seeds)
     try:
         objective.load_state_dict(metadata)

@@ -59,7 +59,7 @@ class TrajectoryIteration:
 
         train, held_out = job.scenarios.training(index), job.scenarios.validation
         norm = optimizer.observation_normalization
-        normalization = None if norm is None else (norm[0].tolist(), norm[1].tolist())
+        normalization = None if norm is None else (norm[0].tolist(), norm[1].tolist(), optimizer.observation_clip)
         params = optimizer.params.tolist()
         scored = self.pool.starmap(score_mean_policy, [(source, policy, params, normalization, (s,))
                                                        for s in train + held_out])
@@ -92,10 +92,12 @@ def _validation_value(outcomes: list[Any]) -> tuple[float | None, str | None]:
     return mean_or_none([o.value[0] for o in outcomes]), None
 
 
-def _policy_metadata(source: Any, optimizer: Any, normalization: tuple[list, list] | None) -> dict[str, Any]:
+def _policy_metadata(source: Any, optimizer: Any, normalization: tuple[list, list, float | None] | None
+                     ) -> dict[str, Any]:
     """What using the mean parameters needs: the policy layout, its normalization and noise level."""
     log_std = optimizer.policy.split(optimizer.params)[1]
     return {**source.metadata(optimizer.policy), "algorithm": optimizer.name,
             "obs_mean": None if normalization is None else normalization[0],
             "obs_std": None if normalization is None else normalization[1],
+            "obs_clip": None if normalization is None else normalization[2],
             "log_std": log_std.tolist()}
