@@ -117,11 +117,17 @@ def test_timeout_kills_and_replaces_the_worker():
         assert not _alive(outcomes[0].pid)
         assert local.size == 2 and len(set(local.pids)) == 2
         assert outcomes[0].pid not in local.pids and len(set(old) & set(local.pids)) == 1
-        # Both workers, the new one included, run tasks in parallel again.
-        start = time.perf_counter()
-        again = local.map(pool_tasks.sleep_then_return, [0.5, 0.5])
-        assert all(o.ok for o in again) and {o.pid for o in again} == set(local.pids)
-        assert time.perf_counter() - start < 0.9
+        # Both workers, the new one included, run tasks in parallel again: once the new one has
+        # started (on a loaded machine the first batch may come before it is ready).
+        for _ in range(3):
+            start = time.perf_counter()
+            again = local.map(pool_tasks.sleep_then_return, [0.5, 0.5])
+            took = time.perf_counter() - start
+            assert all(o.ok for o in again)
+            if {o.pid for o in again} == set(local.pids):
+                break
+        assert {o.pid for o in again} == set(local.pids), "the new worker never took a task"
+        assert took < 0.9
 
 
 @pytest.mark.parametrize("task, expected", [

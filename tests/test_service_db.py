@@ -8,8 +8,9 @@ from alembic.runtime.migration import MigrationContext
 from sqlalchemy import inspect, text
 
 from service.config import Settings
+from service.storage import store
 from service.storage.db import (SchemaOutOfDate, current_revision, downgrade, head_revision, make_engine, prepare,
-                                upgrade)
+                                session_factory, upgrade)
 from service.storage.models import Base
 from tests.conftest import DATABASES, make_database
 
@@ -67,3 +68,21 @@ def test_database_url_is_normalized_to_psycopg():
     assert Settings(database_url="postgres://u@h/db").database_url == "postgresql+psycopg://u@h/db"
     assert Settings(database_url="postgresql://u@h/db").database_url == "postgresql+psycopg://u@h/db"
     assert Settings(database_url="postgresql+psycopg://u@h/db").database_url == "postgresql+psycopg://u@h/db"
+
+
+def test_a_heartbeat_after_the_sign_off_does_not_bring_the_runner_back(tmp_path):
+    with make_database("sqlite", tmp_path) as url:
+        upgrade(url)
+        engine = make_engine(url)
+        sessions = session_factory(engine)
+        try:
+            beat = dict(runner_id="vm:1:a", host="vm", pid=1, backend="local", workers=2)
+            with sessions() as session:
+                store.beat_runner(session, **beat)
+                assert [r.id for r, _ in store.live_runners(session, lease_s=60)] == ["vm:1:a"]
+                store.stop_runner(session, runner_id="vm:1:a")
+                assert store.live_runners(session, lease_s=60) == []
+                store.beat_runner(session, **beat)  # the heartbeat thread's last beat, late
+                assert store.live_runners(session, lease_s=60) == []
+        finally:
+            engine.dispose()

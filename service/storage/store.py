@@ -323,15 +323,18 @@ RUNNER_RETENTION = dt.timedelta(days=7)
 
 def beat_runner(session: Session, *, runner_id: str, host: str, pid: int, backend: str,
                 workers: int | None) -> None:
-    """Insert this runner's row (at its start) or renew its heartbeat (upsert; only it writes its row)."""
+    """Insert this runner's row (at its start) or renew its heartbeat (upsert; only it writes its row).
+
+    A stopped runner stays stopped: a beat that comes after the sign-off changes nothing.
+    """
     now = db_now(session)
     row = session.get(RunnerModel, runner_id)
     if row is None:  # a start: forget runners that have not been heard of for long
         session.execute(delete(RunnerModel).where(RunnerModel.last_heartbeat < now - RUNNER_RETENTION))
         session.add(RunnerModel(id=runner_id, host=host, pid=pid, backend=backend, workers=workers,
                                 started_at=now, last_heartbeat=now))
-    else:
-        row.backend, row.workers, row.last_heartbeat, row.stopped_at = backend, workers, now, None
+    elif row.stopped_at is None:
+        row.backend, row.workers, row.last_heartbeat = backend, workers, now
     session.commit()
 
 
