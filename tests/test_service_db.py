@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
@@ -84,5 +87,22 @@ def test_a_heartbeat_after_the_sign_off_does_not_bring_the_runner_back(tmp_path)
                 assert store.live_runners(session, lease_s=60) == []
                 store.beat_runner(session, **beat)  # the heartbeat thread's last beat, late
                 assert store.live_runners(session, lease_s=60) == []
+        finally:
+            engine.dispose()
+
+
+@pytest.mark.parametrize("kind", DATABASES)
+def test_processes_started_together_on_a_new_database_all_migrate_it(kind, tmp_path):
+    """A server and its workers started at once each run the migration at start: none may fail for the others."""
+    with make_database(kind, tmp_path) as url:
+        code = ("from service.config import Settings; from service.storage.db import prepare; "
+                f"prepare(Settings(database_url={url!r}, auto_migrate=True)).dispose()")
+        starts = [subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE, text=True)
+                  for _ in range(3)]
+        errors = [p.communicate(timeout=120)[1] for p in starts]
+        assert [p.returncode for p in starts] == [0, 0, 0], errors
+        engine = make_engine(url)
+        try:
+            assert current_revision(engine) == head_revision()
         finally:
             engine.dispose()

@@ -17,6 +17,7 @@ overrides the choice either way.
 from __future__ import annotations
 
 import logging
+import time
 from pathlib import Path
 
 from alembic import command
@@ -24,6 +25,7 @@ from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
 from sqlalchemy import Engine, create_engine, event
+from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
 import migrations
@@ -109,12 +111,31 @@ def check_schema(engine: Engine) -> None:
             f"{head}; run 'polsearch db upgrade' (with POLSEARCH_DATABASE_URL set to this database)")
 
 
+# A server and a worker started together on a new database both migrate it: the one that
+# loses the race ("table ... already exists") waits for the other to finish.
+MIGRATION_ATTEMPTS = 20
+MIGRATION_RETRY_S = 0.5
+
+
+def _upgrade_alongside_other_starts(engine: Engine, url: str) -> None:
+    """Migrate to head, where another process may be migrating the same database at the same time."""
+    for _ in range(MIGRATION_ATTEMPTS - 1):
+        try:
+            upgrade(url)
+            return
+        except SQLAlchemyError:
+            time.sleep(MIGRATION_RETRY_S)
+            if current_revision(engine) == head_revision():
+                return
+    upgrade(url)  # the last attempt: its error is the answer
+
+
 def prepare(settings: Settings | None = None) -> Engine:
     """An engine for the configured database with its schema at head (migrated or checked)."""
     settings = settings or get_settings()
     engine = make_engine(settings.database_url)
     if settings.migrate_at_start and current_revision(engine) != head_revision():
-        upgrade(settings.database_url)
+        _upgrade_alongside_other_starts(engine, settings.database_url)
     check_schema(engine)
     # Alembic logs every schema look-up at INFO ("Context impl ..."); /healthz makes one per call.
     logging.getLogger("alembic.runtime.migration").setLevel(logging.WARNING)
