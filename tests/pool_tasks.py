@@ -22,6 +22,13 @@ def sleep_then_return(seconds: float) -> float:
     return seconds
 
 
+def sleep_and_clock(seconds: float) -> tuple[float, float]:
+    """Sleep ``seconds``; return the system-wide monotonic clock at the start and at the end."""
+    began = time.monotonic()
+    time.sleep(seconds)
+    return began, time.monotonic()
+
+
 def raise_value_error(message: str) -> None:
     """Raise ValueError(message)."""
     raise ValueError(message)

@@ -53,24 +53,26 @@ def test_empty_batch(pool):
     assert pool.map(pool_tasks.square, []) == []
 
 
+def _ran_at_once(outcomes) -> bool:
+    """Whether the run times of pool_tasks.sleep_and_clock outcomes all overlap."""
+    return max(o.value[0] for o in outcomes) < min(o.value[1] for o in outcomes)
+
+
 def test_two_workers_run_two_tasks_at_once(pool):
-    start = time.perf_counter()
-    outcomes = pool.map(pool_tasks.sleep_then_return, [0.5, 0.5])
-    elapsed = time.perf_counter() - start
+    outcomes = pool.map(pool_tasks.sleep_and_clock, [0.5, 0.5])
     assert all(o.ok for o in outcomes)
     assert len({o.pid for o in outcomes}) == 2
-    assert elapsed < 0.9, f"two 0.5 s tasks on two workers took {elapsed:.2f} s"
+    assert _ran_at_once(outcomes), "the tasks ran one after the other"
 
 
 def test_slow_task_does_not_block_the_others(pool):
-    # One 1.5 s task and eight 0.1 s tasks: the short ones all go to the other worker
-    # (a fixed split of four and four would take 1.9 s).
-    start = time.perf_counter()
-    outcomes = pool.map(pool_tasks.sleep_then_return, [1.5] + [0.1] * 8)
-    elapsed = time.perf_counter() - start
+    # One 1.5 s task and eight 0.1 s tasks: the short ones all go to the other worker and all
+    # finish while the long one runs (a fixed split of four and four would queue some behind it).
+    outcomes = pool.map(pool_tasks.sleep_and_clock, [1.5] + [0.1] * 8)
     assert all(o.ok for o in outcomes)
     assert len({o.pid for o in outcomes[1:]}) == 1 and outcomes[1].pid != outcomes[0].pid
-    assert elapsed < 1.85, f"work stealing failed: batch took {elapsed:.2f} s"
+    long_end = outcomes[0].value[1]
+    assert max(o.value[1] for o in outcomes[1:]) < long_end, "work stealing failed: a short task waited"
 
 
 def test_exception_becomes_failed_outcome(pool):
@@ -118,16 +120,15 @@ def test_timeout_kills_and_replaces_the_worker():
         assert local.size == 2 and len(set(local.pids)) == 2
         assert outcomes[0].pid not in local.pids and len(set(old) & set(local.pids)) == 1
         # Both workers, the new one included, run tasks in parallel again: once the new one has
-        # started (on a loaded machine the first batch may come before it is ready).
+        # started (on a loaded machine the first batch may come before it is ready). Parallel
+        # means the two tasks' run times overlap (CLOCK_MONOTONIC is system-wide on Linux).
         for _ in range(3):
-            start = time.perf_counter()
-            again = local.map(pool_tasks.sleep_then_return, [0.5, 0.5])
-            took = time.perf_counter() - start
+            again = local.map(pool_tasks.sleep_and_clock, [0.5, 0.5])
             assert all(o.ok for o in again)
             if {o.pid for o in again} == set(local.pids):
                 break
         assert {o.pid for o in again} == set(local.pids), "the new worker never took a task"
-        assert took < 0.9
+        assert _ran_at_once(again), "the tasks ran one after the other"
 
 
 @pytest.mark.parametrize("task, expected", [

@@ -181,12 +181,11 @@ def test_job_survives_an_actor_killed_mid_iteration(pool, service):
 def test_order_and_work_stealing(pool):
     outcomes = pool.map(pool_tasks.square, range(20))
     assert [o.value for o in outcomes] == [x * x for x in range(20)]
-    start = time.perf_counter()
-    outcomes = pool.map(pool_tasks.sleep_then_return, [1.5] + [0.1] * 8)
-    elapsed = time.perf_counter() - start
+    outcomes = pool.map(pool_tasks.sleep_and_clock, [1.5] + [0.1] * 8)
     assert all(o.ok for o in outcomes)
     assert len({o.pid for o in outcomes[1:]}) == 1 and outcomes[1].pid != outcomes[0].pid
-    assert elapsed < 2.2, f"work stealing failed: batch took {elapsed:.2f} s"  # a 4/4 split: 1.9 s + Ray
+    long_end = outcomes[0].value[1]
+    assert max(o.value[1] for o in outcomes[1:]) < long_end, "work stealing failed: a short task waited"
 
 
 def test_exception_and_unpicklable_as_in_the_local_pools(pool):
