@@ -133,9 +133,7 @@ def preset_spec(env_id: str, algorithm: str, seed: int, timesteps: int, override
 
 def deterministic_return(source: Any, opt: Any, episodes: int) -> float:
     """Mean unshifted return of the mean-action policy (frozen normalization) on the held-out episodes."""
-    norm = opt.observation_normalization
-    normalization = None if norm is None else (norm[0].tolist(), norm[1].tolist(), opt.observation_clip)
-    results = score_mean_policy(source, opt.policy, opt.params.tolist(), normalization,
+    results = score_mean_policy(source, opt.policy, opt.params.tolist(), opt.scoring_normalization,
                                 [EVAL_SEED_BASE + i for i in range(episodes)])
     return float(np.mean([r.value for r in results]))
 

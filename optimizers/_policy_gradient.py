@@ -268,6 +268,12 @@ class PolicyGradient(abc.ABC):
         return self.obs_stats.mean.copy(), self.obs_stats.std.copy()
 
     @property
+    def scoring_normalization(self) -> tuple[list[float], list[float], float | None] | None:
+        """``(mean, std, clip)`` as plain lists for scoring the current mean policy, None when off."""
+        norm = self.observation_normalization
+        return None if norm is None else (norm[0].tolist(), norm[1].tolist(), self.observation_clip)
+
+    @property
     def best_observation_normalization(self) -> tuple[np.ndarray, np.ndarray] | None:
         """``(mean, std)`` that go with ``best[0]`` (the normalization of that iteration), None when off."""
         return None if self._best_norm is None else (self._best_norm[0].copy(), self._best_norm[1].copy())

@@ -58,8 +58,7 @@ class TrajectoryIteration:
             return JobEnd("failed", error=f"unusable rollouts: {exc}")
 
         train, held_out = job.scenarios.training(index), job.scenarios.validation
-        norm = optimizer.observation_normalization
-        normalization = None if norm is None else (norm[0].tolist(), norm[1].tolist(), optimizer.observation_clip)
+        normalization = optimizer.scoring_normalization
         params = optimizer.params.tolist()
         scored = self.pool.starmap(score_mean_policy, [(source, policy, params, normalization, (s,))
                                                        for s in train + held_out])
