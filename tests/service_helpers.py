@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import time
-from typing import Any
+from contextlib import contextmanager
+from typing import Any, Iterator
 
 import httpx
 from sqlalchemy import select
 
-from service.storage.db import make_engine
+from sqlalchemy.orm import Session, sessionmaker
+
+from service.storage.db import make_engine, session_factory, upgrade
 from service.storage.models import Base
 
 FINISHED = ("succeeded", "failed", "cancelled")
@@ -35,6 +38,17 @@ def all_pages(client: httpx.Client, path: str, page: int = 1000, **params: Any) 
         items.extend(body["items"])
         if len(items) >= body["total"] or not body["items"]:
             return items
+
+
+@contextmanager
+def migrated_sessions(url: str) -> Iterator[sessionmaker[Session]]:
+    """Sessions on the database at ``url``, migrated to head first; the engine is disposed on the way out."""
+    upgrade(url)
+    engine = make_engine(url)
+    try:
+        yield session_factory(engine)
+    finally:
+        engine.dispose()
 
 
 def dump_database(url: str) -> dict[str, list[tuple]]:

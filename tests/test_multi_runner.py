@@ -19,10 +19,10 @@ from sqlalchemy import text
 from sqlalchemy.exc import OperationalError
 
 from service.storage import store
-from service.storage.db import SQLITE_BUSY_TIMEOUT_MS, make_engine, session_factory, upgrade
+from service.storage.db import SQLITE_BUSY_TIMEOUT_MS, upgrade
 from service.spec import JobSpec
 from tests.conftest import LiveServer, ServiceProcess, free_port, make_database
-from tests.service_helpers import all_pages, curve_without_timing, wait_for
+from tests.service_helpers import all_pages, curve_without_timing, migrated_sessions, wait_for
 
 LEASE_S = 3.0
 RUNNER_ENV = {"POLSEARCH_LEASE_S": str(LEASE_S), "POLSEARCH_HEARTBEAT_S": "1"}
@@ -140,10 +140,7 @@ def test_kill_minus_nine_of_a_worker_the_other_takes_over_after_the_lease(tmp_pa
     # at most half-way: on a loaded machine the kill must still come while the job runs
     kill_after = random.Random().randint(1, ITERATIONS // 2 - 1)
     print(f"killing the holder after iteration {kill_after}")
-    with make_database("postgresql", tmp_path) as url:
-        upgrade(url)
-        engine = make_engine(url)
-        sessions = session_factory(engine)
+    with make_database("postgresql", tmp_path) as url, migrated_sessions(url) as sessions:
         api = ApiServer(url, tmp_path)
         lost = start_cli_worker(url, tmp_path, "lost", host=OTHER_HOST)
         survivor = None
@@ -197,43 +194,33 @@ def test_kill_minus_nine_of_a_worker_the_other_takes_over_after_the_lease(tmp_pa
                 assert evaluation_rows(client, job_id) == evaluation_rows(client, reference["id"])
         finally:
             stop_all(*(p for p in (survivor, lost, api) if p is not None))
-            engine.dispose()
 
 
 def test_a_runner_whose_lease_was_taken_over_cannot_write(tmp_path):
     """A runner that was cut off (paused, partitioned) and comes back finds its job gone and writes nothing."""
-    with make_database("postgresql", tmp_path) as url:
-        upgrade(url)
-        engine = make_engine(url)
-        sessions = session_factory(engine)
-        try:
-            with sessions() as session:
-                job_id = store.create_job(session, name="fenced", spec={}).id
-                assert store.claim_job(session, runner_id="a:1:x", lease_s=0.2).id == job_id
-                assert store.claim_job(session, runner_id="b:2:y", lease_s=60) is None  # a's lease holds
-            time.sleep(0.3)
-            with sessions() as session:
-                assert store.claim_job(session, runner_id="b:2:y", lease_s=60).id == job_id
-                assert not store.renew_lease(session, job_id=job_id, runner_id="a:1:x", lease_s=60)
-                assert not store.record_iteration(
-                    session, job_id=job_id, runner_id="a:1:x", iteration={"index": 0, "evaluations": 0,
-                                                                          "timesteps": 0, "wall_s": 0.0, "stats": {}},
-                    evaluations=[], optimizer_state={}, objective_state={}, job_updates={"iterations": 1},
-                    keep_checkpoints=2, lease_s=60)
-                assert not store.finish_job(session, job_id=job_id, runner_id="a:1:x", state="succeeded")
-                job = store.get_job(session, job_id=job_id)
-                assert (job.state, job.runner_id, job.iterations) == ("running", "b:2:y", 0)
-        finally:
-            engine.dispose()
+    with make_database("postgresql", tmp_path) as url, migrated_sessions(url) as sessions:
+        with sessions() as session:
+            job_id = store.create_job(session, name="fenced", spec={}).id
+            assert store.claim_job(session, runner_id="a:1:x", lease_s=0.2).id == job_id
+            assert store.claim_job(session, runner_id="b:2:y", lease_s=60) is None  # a's lease holds
+        time.sleep(0.3)
+        with sessions() as session:
+            assert store.claim_job(session, runner_id="b:2:y", lease_s=60).id == job_id
+            assert not store.renew_lease(session, job_id=job_id, runner_id="a:1:x", lease_s=60)
+            assert not store.record_iteration(
+                session, job_id=job_id, runner_id="a:1:x", iteration={"index": 0, "evaluations": 0,
+                                                                      "timesteps": 0, "wall_s": 0.0, "stats": {}},
+                evaluations=[], optimizer_state={}, objective_state={}, job_updates={"iterations": 1},
+                keep_checkpoints=2, lease_s=60)
+            assert not store.finish_job(session, job_id=job_id, runner_id="a:1:x", state="succeeded")
+            job = store.get_job(session, job_id=job_id)
+            assert (job.state, job.runner_id, job.iterations) == ("running", "b:2:y", 0)
 
 
 def test_on_sqlite_the_ownership_check_holds_the_write_lock_until_the_commit(tmp_path):
     """Between a runner's check that it still holds its job and its commit, no other runner can take the job."""
     url = f"sqlite:///{tmp_path / 'locks.db'}"
-    upgrade(url)
-    engine = make_engine(url)
-    sessions = session_factory(engine)
-    try:
+    with migrated_sessions(url) as sessions:
         with sessions() as session:
             job_id = store.create_job(session, name="locked", spec={}).id
             store.claim_job(session, runner_id="a:1:x", lease_s=0.01)
@@ -247,33 +234,29 @@ def test_on_sqlite_the_ownership_check_holds_the_write_lock_until_the_commit(tmp
             holder.commit()
             other.execute(text(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}"))
             assert store.claim_job(other, runner_id="b:2:y", lease_s=60).id == job_id  # after a's commit
-    finally:
-        engine.dispose()
 
 
 def test_two_workers_on_one_sqlite_file_run_each_job_once(tmp_path):
     url = f"sqlite:///{tmp_path / 'shared.db'}"
-    upgrade(url)
-    engine = make_engine(url)
-    sessions = session_factory(engine)
-    spec = JobSpec.model_validate({**SPEC, "budget": {"max_iterations": 3}})
-    with sessions() as session:
-        ids = [store.create_job(session, name=f"sqlite-{s}", spec={**spec.model_dump(mode="json"), "seed": s}).id
-               for s in range(6)]
-    workers = [start_cli_worker(url, tmp_path, name) for name in ("one", "two")]
-    try:
-        def finished():
-            with sessions() as session:
-                return all(store.get_job(session, job_id=j).state == "succeeded" for j in ids)
-        wait_until(finished, "all jobs succeeded", 120, *workers)
+    with migrated_sessions(url) as sessions:
+        spec = JobSpec.model_validate({**SPEC, "budget": {"max_iterations": 3}})
         with sessions() as session:
-            for job_id in ids:
-                rows = store.list_evaluations(session, job_id=job_id, limit=1000)[0]
-                assert sorted((r.iteration, r.index) for r in rows) == [(i, j) for i in range(3) for j in range(POPSIZE)]
-                assert [r.index for r in store.list_iterations(session, job_id=job_id)[0]] == [0, 1, 2]
-    finally:
-        stop_all(*workers)
-        engine.dispose()
+            ids = [store.create_job(session, name=f"sqlite-{s}", spec={**spec.model_dump(mode="json"), "seed": s}).id
+                   for s in range(6)]
+        workers = [start_cli_worker(url, tmp_path, name) for name in ("one", "two")]
+        try:
+            def finished():
+                with sessions() as session:
+                    return all(store.get_job(session, job_id=j).state == "succeeded" for j in ids)
+            wait_until(finished, "all jobs succeeded", 120, *workers)
+            with sessions() as session:
+                for job_id in ids:
+                    rows = store.list_evaluations(session, job_id=job_id, limit=1000)[0]
+                    expected = [(i, j) for i in range(3) for j in range(POPSIZE)]
+                    assert sorted((r.iteration, r.index) for r in rows) == expected
+                    assert [r.index for r in store.list_iterations(session, job_id=job_id)[0]] == [0, 1, 2]
+        finally:
+            stop_all(*workers)
     logs = [w.log() for w in workers]
     for job_id in ids:
         assert sum(f"took job {job_id}\n" in log for log in logs) == 1

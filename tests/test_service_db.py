@@ -13,9 +13,10 @@ from sqlalchemy import inspect, text
 from service.config import Settings
 from service.storage import store
 from service.storage.db import (SchemaOutOfDate, current_revision, downgrade, head_revision, make_engine, prepare,
-                                session_factory, upgrade)
+                                upgrade)
 from service.storage.models import Base
 from tests.conftest import DATABASES, make_database
+from tests.service_helpers import migrated_sessions
 
 TABLES = {"jobs", "iterations", "evaluations", "checkpoints", "runners"}
 
@@ -74,21 +75,15 @@ def test_database_url_is_normalized_to_psycopg():
 
 
 def test_a_heartbeat_after_the_sign_off_does_not_bring_the_runner_back(tmp_path):
-    with make_database("sqlite", tmp_path) as url:
-        upgrade(url)
-        engine = make_engine(url)
-        sessions = session_factory(engine)
-        try:
-            beat = dict(runner_id="vm:1:a", host="vm", pid=1, backend="local", workers=2)
-            with sessions() as session:
-                store.beat_runner(session, **beat)
-                assert [r.id for r, _ in store.live_runners(session, lease_s=60)] == ["vm:1:a"]
-                store.stop_runner(session, runner_id="vm:1:a")
-                assert store.live_runners(session, lease_s=60) == []
-                store.beat_runner(session, **beat)  # the heartbeat thread's last beat, late
-                assert store.live_runners(session, lease_s=60) == []
-        finally:
-            engine.dispose()
+    with make_database("sqlite", tmp_path) as url, migrated_sessions(url) as sessions:
+        beat = dict(runner_id="vm:1:a", host="vm", pid=1, backend="local", workers=2)
+        with sessions() as session:
+            store.beat_runner(session, **beat)
+            assert [r.id for r, _ in store.live_runners(session, lease_s=60)] == ["vm:1:a"]
+            store.stop_runner(session, runner_id="vm:1:a")
+            assert store.live_runners(session, lease_s=60) == []
+            store.beat_runner(session, **beat)  # the heartbeat thread's last beat, late
+            assert store.live_runners(session, lease_s=60) == []
 
 
 @pytest.mark.parametrize("kind", DATABASES)
