@@ -32,6 +32,9 @@ class Settings(BaseSettings):
         0.5, ge=0, le=1, description="a job fails once more than this share of its evaluations failed")
     min_evaluations_before_failing: int = Field(
         10, ge=1, description="the failed share is only judged after this many evaluations")
+    max_running_jobs: int | None = Field(
+        None, ge=1, description="jobs one runner drives at once over its pool (None: the pool's worker count, so "
+                                "that even jobs of one candidate keep every worker busy)")
     lease_s: float = Field(30.0, gt=0, description="how long a runner's claim on a job lasts without a heartbeat")
     heartbeat_s: float = Field(5.0, gt=0, description="how often a runner renews its lease")
     poll_s: float = Field(0.5, gt=0, description="how often an idle runner looks for queued jobs")

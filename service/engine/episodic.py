@@ -10,12 +10,11 @@ The runner counts and writes what it returns (:class:`IterationOutcome`).
 from __future__ import annotations
 
 import math
-import threading
 from typing import Any
 
 import numpy as np
 
-from service.engine.job import RunningJob
+from service.engine.job import Iteration, RunningJob, Tasks
 from service.engine.progress import IterationOutcome
 from service.engine.rows import evaluation_row, mean_or_none
 from service.engine.tasks import EvaluationTask, evaluate_task
@@ -23,18 +22,18 @@ from simulators.objective import mean_value
 
 
 class EpisodicIteration:
-    """``iterate(index, job)``: one ask/evaluate/tell round on ``pool``; None when ``stop`` was set meanwhile."""
+    """``yield from iterate(index, job)``: one ask/evaluate/tell round; None when ``job.halt`` was set meanwhile."""
 
-    def __init__(self, pool: Any, stop: threading.Event, settings: Any) -> None:
-        self.pool, self.stop, self.settings = pool, stop, settings
+    def __init__(self, settings: Any) -> None:
+        self.settings = settings
 
-    def __call__(self, index: int, job: RunningJob) -> IterationOutcome | None:
+    def __call__(self, index: int, job: RunningJob) -> Iteration:
         optimizer, objective = job.optimizer, job.objective
         train, held_out = job.scenarios.training(index), job.scenarios.validation
         incumbent = optimizer.mean.copy()
         X = optimizer.ask()
-        outcomes = self.pool.map(evaluate_task, iteration_tasks(objective, X, incumbent, train, held_out))
-        if self.stop.is_set():  # shutting down: the pool may have been closed under this batch
+        outcomes = yield Tasks(evaluate_task, iteration_tasks(objective, X, incumbent, train, held_out))
+        if job.halt.is_set():  # cancelled, out of time or stopping: the batch was cut short
             return None
 
         rows, train_results, told = [], [], []

@@ -7,7 +7,7 @@ in the job counts the API reads from the database.
 
 from __future__ import annotations
 
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Hashable, Iterable
 
 from prometheus_client import Counter, Gauge, Histogram
 
@@ -25,43 +25,31 @@ TRIALS_TOLD = Counter("polsearch_trials_told_total", "Ask/tell trials told, by o
 
 
 class MeteredPool:
-    """A worker pool whose batches are counted: busy workers while one runs, each task's wall time."""
+    """A worker pool whose batches are counted: its busy workers, each task's wall time."""
 
     def __init__(self, pool: Any) -> None:
         self.pool = pool
         POOL_WORKERS.set(pool.size)
+        POOL_BUSY.set_function(lambda: pool.busy)
 
     @property
     def size(self) -> int:
         return self.pool.size
 
-    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[Any]:
-        """``pool.map``, metered."""
-        items = list(items)
-        return self._metered(len(items), lambda: self.pool.map(fn, items))
+    def submit(self, fn: Callable[[Any], Any], items: Iterable[Any], *, owner: Hashable = None,
+               on_done: Callable[[Any], None] | None = None) -> Any:
+        """``pool.submit``; each task's wall time is observed when the batch completes."""
+        def metered(batch: Any) -> None:
+            for outcome in batch.outcomes:
+                EVALUATION_SECONDS.observe(float(outcome.wall_s or 0.0))
+            if on_done is not None:
+                on_done(batch)
 
-    def starmap(self, fn: Callable[..., Any], items: Iterable[Sequence[Any]]) -> list[Any]:
-        """``pool.starmap``, metered."""
-        items = list(items)
-        return self._metered(len(items), lambda: self.pool.starmap(fn, items))
+        return self.pool.submit(fn, items, owner=owner, on_done=metered)
+
+    def cancel(self, batch: Any) -> None:
+        """``pool.cancel``."""
+        self.pool.cancel(batch)
 
     def close(self) -> None:
         self.pool.close()
-
-    def cancel_batches(self) -> None:
-        """``pool.cancel_batches``."""
-        self.pool.cancel_batches()
-
-    def resume_batches(self) -> None:
-        """``pool.resume_batches``."""
-        self.pool.resume_batches()
-
-    def _metered(self, count: int, run: Callable[[], list[Any]]) -> list[Any]:
-        POOL_BUSY.set(min(count, self.pool.size))
-        try:
-            outcomes = run()
-        finally:
-            POOL_BUSY.set(0)
-        for outcome in outcomes:
-            EVALUATION_SECONDS.observe(float(outcome.wall_s or 0.0))
-        return outcomes

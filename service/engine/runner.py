@@ -1,4 +1,4 @@
-"""The job runner: claims jobs, drives their iterations through a strategy, persists each in one transaction.
+"""The job runner: claims jobs and drives several at once over one pool, persisting each iteration in one transaction.
 
 One iteration of any job::
 
@@ -7,21 +7,35 @@ One iteration of any job::
     ONE transaction (store.record_iteration): iteration row, evaluation rows,
     checkpoint, job counters, lease
 
+A runner holds up to ``max_running_jobs`` jobs (default: the pool's size).
+Each job's iterations are a generator (:meth:`JobRunner._job_steps` over the
+strategy's ``yield Tasks(...)``): it runs until it needs a batch evaluated,
+the batch goes to the shared pool tagged with the job, and when the batch
+completes the job's next step runs on a small, fixed set of step threads
+(``_STEP_THREADS``, whatever the number of jobs). The pool shares its workers
+fairly between the jobs' batches, so while one job computes its update or
+waits for its slowest evaluation, the others' tasks keep the workers busy.
+One watcher thread per runner renews the leases of all its jobs in one
+statement, reads their cancel requests in one query, and ends an iteration
+in progress within moments of a cancel, of ``max_seconds`` or of the
+runner's stop.
+
 The strategy is the episodic one (:mod:`service.engine.episodic`) or the
 trajectory one (:mod:`service.engine.trajectory`); jobs of the external
 objective are driven by ask/tell requests instead (:mod:`service.engine.asktell`),
 which count, write and stop through the same :class:`JobProgress` and store.
 
-Crash safety: everything the next iteration depends on (optimizer state,
-objective state, counters) is written in that one transaction, and the
-scenario seeds are a function of the job seed and the iteration index, so a
-runner that resumes from the last checkpoint computes exactly what the dead
-one would have. The unique keys on iteration and evaluation rows make a
-duplicate write impossible.
+Results do not depend on the company a job keeps: a job's steps see only
+its own optimizer, objective and the outcomes of its own batches, in the
+order of its tasks. Crash safety: everything the next iteration depends on
+(optimizer state, objective state, counters) is written in that one
+transaction, and the scenario seeds are a function of the job seed and the
+iteration index, so a runner that resumes from the last checkpoint computes
+exactly what the dead one would have. The unique keys on iteration and
+evaluation rows make a duplicate write impossible.
 
-A job is held under a lease that a heartbeat thread renews; another runner
-takes over a running job when its lease expired, or at once when the
-holder was a process on this machine that no longer exists.
+Another runner takes over a running job when its lease expired, or at once
+when the holder was a process on this machine that no longer exists.
 """
 
 from __future__ import annotations
@@ -32,21 +46,22 @@ import socket
 import threading
 import time
 import uuid
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Generator
 
 from sqlalchemy import Engine
 from sqlalchemy.exc import OperationalError
-from sqlalchemy.orm import Session, sessionmaker
 
 import optimizers
 from service.config import Settings
 from service.engine.episodic import EpisodicIteration
-from service.engine.job import RunningJob
+from service.engine.job import RunningJob, Tasks
 from service.engine.metrics import ITERATION_SECONDS, MeteredPool
 from service.engine.progress import IterationOutcome, JobEnd, JobProgress
 from service.engine.seeds import Scenarios
 from service.engine.trajectory import TrajectoryIteration
+from service.pools.base import Batch, TaskOutcome
 from service.spec import JobSpec, SpecError, build_objective, build_optimizer
 from service.spec.registry import ObjectiveRegistry
 from service.storage import store
@@ -55,6 +70,10 @@ from service.storage.db import session_factory
 log = logging.getLogger("polsearch.runner")
 # How long, beyond one heartbeat interval, a stopping runner waits for its last heartbeat to end.
 _SIGN_OFF_WAIT_S = 5.0
+# Threads that run the jobs' steps (ask, tell, the database write): a fixed number, however many jobs run.
+_STEP_THREADS = 4
+# How often the watcher looks for cancel requests, max_seconds and the runner's stop.
+_WATCH_S = 0.25
 
 
 def _context(job_id: int | None, runner_id: str) -> dict[str, Any]:
@@ -91,67 +110,73 @@ def dead_local_runners(runner_ids: list[str]) -> list[str]:
     return dead
 
 
-class _Heartbeat(threading.Thread):
-    """Renews a job's lease every ``interval`` seconds until stopped; ``lost`` if the lease was taken."""
+class _ActiveJob:
+    """A job this runner drives: its steps, the batch it has out, and why it must stop (when it must)."""
 
-    def __init__(self, sessions: sessionmaker[Session], job_id: int, runner_id: str, lease_s: float,
-                 interval: float) -> None:
-        super().__init__(daemon=True, name=f"heartbeat-{job_id}")
-        self.sessions, self.job_id, self.runner_id = sessions, job_id, runner_id
-        self.lease_s, self.interval = lease_s, interval
+    def __init__(self, job_id: int) -> None:
+        self.job_id = job_id
+        self.running: RunningJob | None = None  # once built
+        self.steps: Generator[Tasks, list[TaskOutcome] | None, None] | None = None
+        self.batch: Batch | None = None
+        self.iteration_started: float | None = None
+        self.reason: JobEnd | None = None  # how the job ends, decided by the watcher
+        self.lost = False  # another runner holds the job now
         self.halt = threading.Event()
-        self.lost = False
-
-    def run(self) -> None:
-        while not self.halt.wait(self.interval):
-            try:
-                with self.sessions() as session:
-                    if not store.renew_lease(session, job_id=self.job_id, runner_id=self.runner_id,
-                                             lease_s=self.lease_s):
-                        self.lost = True
-                        return
-            except Exception:  # a database hiccup: try again at the next beat
-                log.exception("heartbeat of job %s failed", self.job_id, extra=_context(self.job_id, self.runner_id))
 
 
-class _Interrupter(threading.Thread):
-    """Ends a running iteration within moments of a cancel request, of ``max_seconds``, or of the runner's stop.
+class _Watcher(threading.Thread):
+    """The runner's one watch over all its jobs: leases, cancel requests, ``max_seconds`` and the runner's stop.
 
-    Polls every ``interval`` seconds; when one happens it records why
-    (``reason``), sets ``halt`` (what the iteration strategies watch), ends
-    the pool's batch and interrupts the optimizer's update. The interrupted
-    iteration is not written: the job keeps its last complete one.
+    Every ``_WATCH_S`` it halts the jobs that must end now (their batch is
+    cut short, a TRPO update interrupted); every ``heartbeat_s`` it renews
+    the leases of all of them in one statement and halts the ones another
+    runner took.
     """
 
-    def __init__(self, runner: JobRunner, job_id: int, job: RunningJob, interval: float = 0.25) -> None:
-        super().__init__(daemon=True, name=f"interrupter-{job_id}")
-        self.runner, self.job_id, self.job, self.interval = runner, job_id, job, interval
-        self.halt, self.done = threading.Event(), threading.Event()
-        self.iteration_started: float | None = None
-        self.reason: JobEnd | None = None
+    def __init__(self, runner: JobRunner) -> None:
+        super().__init__(daemon=True, name="job-watcher")
+        self.runner = runner
+        self.done = threading.Event()
 
     def run(self) -> None:
-        while not self.done.wait(self.interval):
-            try:
-                self.reason = self._reason()
-            except Exception:  # a database hiccup: look again at the next poll
-                log.exception("cancel check of job %s failed", self.job_id,
-                              extra=_context(self.job_id, self.runner.runner_id))
+        runner = self.runner
+        next_beat = time.monotonic() + runner.settings.heartbeat_s
+        while not self.done.wait(_WATCH_S):
+            jobs = runner.active_jobs()
+            if runner.stop.is_set():
+                for job in jobs:
+                    runner.halt(job)
                 continue
-            if self.reason is not None or self.runner.stop.is_set():
-                self.halt.set()
-                self.runner.pool.cancel_batches()
-                interrupt = getattr(self.job.optimizer, "interrupt", None)
-                if interrupt is not None:
-                    interrupt.set()
-                return
+            now = time.monotonic()
+            for job in jobs:
+                started = job.iteration_started
+                if job.running is not None and started is not None and \
+                        job.running.progress.out_of_time(job.running.spec.budget, now - started):
+                    runner.halt(job, JobEnd("succeeded", stop_reason={"max_seconds": job.running.spec.budget.max_seconds}))
+            try:
+                self._read_cancels(jobs)
+                if now >= next_beat:
+                    next_beat = now + runner.settings.heartbeat_s
+                    self._renew(jobs)
+            except Exception:  # a database hiccup: look again at the next poll
+                log.exception("watch of the running jobs failed", extra=_context(None, runner.runner_id))
 
-    def _reason(self) -> JobEnd | None:
-        budget, started = self.job.spec.budget, self.iteration_started
-        if started is not None and self.job.progress.out_of_time(budget, time.monotonic() - started):
-            return JobEnd("succeeded", stop_reason={"max_seconds": budget.max_seconds})
+    def _read_cancels(self, jobs: list[_ActiveJob]) -> None:
         with self.runner.sessions() as session:
-            return JobEnd("cancelled") if store.cancel_requested(session, job_id=self.job_id) else None
+            cancelled = store.cancel_requests(session, job_ids=[job.job_id for job in jobs])
+        for job in jobs:
+            if job.job_id in cancelled:
+                self.runner.halt(job, JobEnd("cancelled"))
+
+    def _renew(self, jobs: list[_ActiveJob]) -> None:
+        runner = self.runner
+        with runner.sessions() as session:
+            held = store.renew_leases(session, job_ids=[job.job_id for job in jobs], runner_id=runner.runner_id,
+                                      lease_s=runner.settings.lease_s)
+        for job in jobs:
+            if job.job_id not in held and not job.halt.is_set():
+                job.lost = True
+                runner.halt(job)
 
 
 class _RunnerBeat(threading.Thread):
@@ -168,19 +193,29 @@ class _RunnerBeat(threading.Thread):
 
 
 class JobRunner:
-    """Runs jobs from the database on a worker pool, one at a time.
+    """Runs jobs from the database on one worker pool, up to ``max_running_jobs`` of them at once.
 
-    ``backend`` names the pool's kind for ``GET /v1/workers``.
+    ``max_running_jobs`` defaults to ``settings.max_running_jobs``, and that
+    (None) to the pool's size: enough jobs that even jobs of one candidate
+    each keep every worker busy. ``backend`` names the pool's kind for
+    ``GET /v1/workers``.
     """
 
     def __init__(self, *, settings: Settings, engine: Engine, pool: Any, registry: ObjectiveRegistry,
-                 on_iteration: Callable[[dict[str, Any]], None] | None = None, backend: str = "local") -> None:
+                 on_iteration: Callable[[dict[str, Any]], None] | None = None, backend: str = "local",
+                 max_running_jobs: int | None = None) -> None:
         self.settings, self.pool, self.registry = settings, MeteredPool(pool), registry
         self.sessions = session_factory(engine)
         self.runner_id = new_runner_id()
         self.on_iteration = on_iteration
         self.backend = backend
+        self.max_running_jobs = max_running_jobs or settings.max_running_jobs or pool.size
         self.stop = threading.Event()
+        self._lock = threading.Lock()  # guards _active
+        self._active: dict[int, _ActiveJob] = {}
+        self._changed = threading.Event()  # a job ended, or a step raised what must end the runner
+        self._fatal: BaseException | None = None
+        self._steps: ThreadPoolExecutor | None = None
 
     # -- the outer loop ----------------------------------------------------------------
     def run_forever(self) -> None:
@@ -189,18 +224,85 @@ class JobRunner:
         beat = _RunnerBeat(self._beat, self.settings.heartbeat_s)
         beat.start()
         try:
-            while not self.stop.is_set():
-                try:
-                    ran = self.run_next()
-                except Exception:  # the database went away for a moment; never die of it
-                    log.exception("runner loop error")
-                    ran = False
-                if not ran:
-                    self.stop.wait(self.settings.poll_s)
+            self._drive(keep_claiming=True)
         finally:
             beat.halt.set()
             beat.join(self.settings.heartbeat_s + _SIGN_OFF_WAIT_S)  # its last beat must not undo the sign-off
             self._sign_off()
+
+    def run_next(self) -> bool:
+        """Claim one job and run it to its end (or until stopped); False when none was waiting."""
+        return self._drive(keep_claiming=False)
+
+    def active_jobs(self) -> list[_ActiveJob]:
+        """The jobs this runner drives now."""
+        with self._lock:
+            return list(self._active.values())
+
+    def halt(self, job: _ActiveJob, reason: JobEnd | None = None) -> None:
+        """End ``job``'s iteration in progress now; ``reason``: how the job then ends (None: it is given back)."""
+        if job.halt.is_set():
+            return
+        job.reason = reason
+        job.halt.set()
+        if job.batch is not None:
+            self.pool.cancel(job.batch)
+        interrupt = getattr(job.running.optimizer, "interrupt", None) if job.running is not None else None
+        if interrupt is not None:
+            interrupt.set()
+
+    def _drive(self, *, keep_claiming: bool) -> bool:
+        """Claim jobs while there is room and run them until none is left (``keep_claiming``: until stopped)."""
+        watcher = _Watcher(self)
+        watcher.start()
+        self._steps = ThreadPoolExecutor(max_workers=_STEP_THREADS, thread_name_prefix="job-steps")
+        claimed_any = False
+        try:
+            while True:
+                if self._fatal is not None:
+                    raise self._fatal
+                if not self.stop.is_set() and (keep_claiming or not claimed_any):
+                    room = self.max_running_jobs - len(self.active_jobs()) if keep_claiming else 1
+                    try:
+                        claimed_any |= self._claim(room) > 0
+                    except Exception:  # the database went away for a moment; never die of it
+                        log.exception("runner loop error", extra=_context(None, self.runner_id))
+                if not self.active_jobs() and (not keep_claiming or self.stop.is_set()):
+                    return claimed_any
+                self._changed.wait(self.settings.poll_s)
+                self._changed.clear()
+        except KeyboardInterrupt:  # Ctrl-C or SIGTERM of `polsearch worker`: the jobs go back to the queue now
+            self._give_back_all()
+            raise
+        finally:
+            watcher.done.set()
+            if self._fatal is not None:  # the process "dies": nothing more of its jobs may reach the database
+                self._steps.shutdown(wait=False, cancel_futures=True)
+            else:
+                self._steps.shutdown(wait=True)
+
+    def _claim(self, room: int) -> int:
+        """Claim up to ``room`` jobs and start them; how many were claimed."""
+        if room < 1:
+            return 0
+        with self.sessions() as session:
+            dead = dead_local_runners(store.running_runner_ids(session))
+            jobs = store.claim_jobs(session, runner_id=self.runner_id, lease_s=self.settings.lease_s, limit=room,
+                                    dead_runners=dead)
+        for job in jobs:
+            log.info("runner %s took job %s", self.runner_id, job.id, extra=_context(job.id, self.runner_id))
+            active = _ActiveJob(job.id)
+            with self._lock:
+                self._active[job.id] = active
+            self._steps.submit(self._step, active, None)
+        return len(jobs)
+
+    def _give_back_all(self) -> None:
+        self.stop.set()
+        for job in self.active_jobs():
+            self.halt(job)
+            with self.sessions() as session:
+                store.release_job(session, job_id=job.job_id, runner_id=self.runner_id)
 
     def _beat(self) -> None:
         """Upsert this runner's row (host, pid, backend, pool size, heartbeat); a database hiccup only logs."""
@@ -219,42 +321,67 @@ class JobRunner:
         except Exception:
             log.exception("runner %s could not sign off", self.runner_id, extra=_context(None, self.runner_id))
 
-    def run_next(self) -> bool:
-        """Claim one job and run it to its end (or until stopped); False when none was waiting."""
-        with self.sessions() as session:
-            dead = dead_local_runners(store.running_runner_ids(session))
-            job = store.claim_job(session, runner_id=self.runner_id, lease_s=self.settings.lease_s,
-                                  dead_runners=dead)
-        if job is None:
-            return False
-        log.info("runner %s took job %s", self.runner_id, job.id, extra=_context(job.id, self.runner_id))
-        heartbeat = _Heartbeat(self.sessions, job.id, self.runner_id, self.settings.lease_s, self.settings.heartbeat_s)
-        heartbeat.start()
+    # -- one job's steps ---------------------------------------------------------------------
+    def _step(self, job: _ActiveJob, batch: Batch | None) -> None:
+        """Run ``job`` until it needs its next batch (or ends), on a step thread; ``batch``: the one it waited for."""
+        if self._fatal is not None:
+            return
         try:
-            self._run_job(job.id, heartbeat)
+            if job.steps is None:
+                job.steps = self._job_steps(job)
+                tasks = next(job.steps)
+            else:
+                tasks = job.steps.send(batch.result())
+        except StopIteration:
+            self._end(job)
+            return
         except OperationalError:  # the database is away: keep the job; its lease runs out and it resumes
-            log.exception("database error while running job %s", job.id, extra=_context(job.id, self.runner_id))
-            raise
-        except KeyboardInterrupt:  # Ctrl-C or SIGTERM of `polsearch worker`: the job goes back to the queue now
-            with self.sessions() as session:
-                store.release_job(session, job_id=job.id, runner_id=self.runner_id)
-            raise
+            log.exception("database error while running job %s", job.job_id, extra=_context(job.job_id, self.runner_id))
+            self._end(job)
+            return
         except Exception as exc:  # a bug or a broken objective must fail the job, not the runner
-            log.exception("job %s failed", job.id, extra=_context(job.id, self.runner_id))
-            with self.sessions() as session:
-                store.finish_job(session, job_id=job.id, runner_id=self.runner_id, state="failed",
-                                 error=f"internal error: {type(exc).__name__}: {exc}")
-        finally:
-            heartbeat.halt.set()
-        return True
+            self._fail(job, exc)
+            return
+        except BaseException as exc:  # noqa: BLE001 - the process is dying: the runner's thread re-raises it
+            self._fatal = exc
+            self._changed.set()
+            return
+        try:
+            job.batch = self.pool.submit(tasks.fn, tasks.items, owner=job.job_id,
+                                         on_done=lambda done: self._steps.submit(self._step, job, done))
+        except Exception as exc:  # the pool is closed (the runner stops) or broken
+            self._fail(job, exc)
+            return
+        if job.halt.is_set():  # halted while this step ran: cut the new batch short too
+            self.pool.cancel(job.batch)
+
+    def _fail(self, job: _ActiveJob, exc: Exception) -> None:
+        try:
+            if self.stop.is_set():  # stopping: the pool may have been closed under the job; it goes back
+                with self.sessions() as session:
+                    store.release_job(session, job_id=job.job_id, runner_id=self.runner_id)
+            else:
+                log.exception("job %s failed", job.job_id, exc_info=exc, extra=_context(job.job_id, self.runner_id))
+                self._finish(job.job_id, JobEnd("failed", error=f"internal error: {type(exc).__name__}: {exc}"))
+        except Exception:  # the database is away too: the lease runs out and the job resumes elsewhere
+            log.exception("job %s could not be ended", job.job_id, extra=_context(job.job_id, self.runner_id))
+        self._end(job)
+
+    def _end(self, job: _ActiveJob) -> None:
+        """``job`` is no longer this runner's to drive (ended, given back or lost)."""
+        job.halt.set()  # the watcher leaves it alone
+        with self._lock:
+            self._active.pop(job.job_id, None)
+        self._changed.set()
 
     def _finish(self, job_id: int, end: JobEnd) -> None:
         with self.sessions() as session:
             store.finish_job(session, job_id=job_id, runner_id=self.runner_id, state=end.state, error=end.error,
                              stop_reason=end.stop_reason)
 
-    # -- one job -------------------------------------------------------------------------
-    def _run_job(self, job_id: int, heartbeat: _Heartbeat) -> None:
+    def _job_steps(self, active: _ActiveJob) -> Generator[Tasks, list[TaskOutcome] | None, None]:
+        """Build the job (resumed from its checkpoint), then iterate it to its end; yields the batches it needs."""
+        job_id = active.job_id
         with self.sessions() as session:
             job = store.get_job(session, job_id=job_id)
             checkpoint = store.latest_checkpoint(session, job_id=job_id)
@@ -272,41 +399,27 @@ class JobRunner:
             optimizer.load_state_dict(checkpoint.optimizer_state)
             objective.load_state_dict(checkpoint.objective_state or {})
             progress.next_index, progress.last_incumbent = checkpoint.iteration + 1, last_row.incumbent
-        running = RunningJob(spec, objective, optimizer, Scenarios(spec.seed, spec.pegasus), progress)
-        interrupter = _Interrupter(self, job_id, running)
+        running = RunningJob(spec, objective, optimizer, Scenarios(spec.seed, spec.pegasus), progress,
+                             halt=active.halt)
+        active.running = running
         strategy_class = (EpisodicIteration if optimizers.kind(spec.algorithm.name) == optimizers.EPISODIC
                           else TrajectoryIteration)
-        iterate = strategy_class(self.pool, interrupter.halt, self.settings)
-        self.pool.resume_batches()
-        interrupter.start()
-        try:
-            self._iterate_until_the_end(job_id, heartbeat, running, iterate, interrupter)
-        finally:
-            interrupter.done.set()
-
-    def _iterate_until_the_end(self, job_id: int, heartbeat: _Heartbeat, running: RunningJob, iterate: Any,
-                               interrupter: _Interrupter) -> None:
-        spec, optimizer, progress = running.spec, running.optimizer, running.progress
+        iterate = strategy_class(self.settings)
         while True:
-            if self.stop.is_set() or heartbeat.lost:
+            if self.stop.is_set() or active.lost:
                 with self.sessions() as session:
                     store.release_job(session, job_id=job_id, runner_id=self.runner_id)
                 return
-            with self.sessions() as session:
-                cancelled = store.cancel_requested(session, job_id=job_id)
-            end = progress.verdict(spec.budget, optimizer, self.settings, cancelled=cancelled)
+            end = active.reason or progress.verdict(spec.budget, optimizer, self.settings)
             if end is not None:
                 self._finish(job_id, end)
                 return
             started, index = time.monotonic(), progress.next_index
-            interrupter.iteration_started = started
-            outcome = iterate(index, running)
-            interrupter.iteration_started = None
+            active.iteration_started = started
+            outcome = yield from iterate(index, running)
+            active.iteration_started = None
             if outcome is None:  # interrupted: the iteration is dropped, the job keeps its last complete one
-                if interrupter.reason is not None:
-                    self._finish(job_id, interrupter.reason)
-                    return
-                continue  # the runner stops: the loop gives the job back
+                continue  # the loop's top ends the job (the watcher's reason) or gives it back
             if isinstance(outcome, JobEnd):
                 self._finish(job_id, outcome)
                 return

@@ -18,23 +18,22 @@ iteration index, so a resumed job computes what the dead runner would have.
 
 from __future__ import annotations
 
-import threading
 from typing import Any
 
 from optimizers.base import UpdateInterrupted
-from service.engine.job import RunningJob
+from service.engine.job import Iteration, RunningJob, Tasks
 from service.engine.progress import IterationOutcome, JobEnd
 from service.engine.rows import evaluation_row, mean_or_none
 from simulators.trajectory_sources import collect_chunk, score_mean_policy, trajectory_source
 
 
 class TrajectoryIteration:
-    """``iterate(index, job)``: one batch of rollouts, one update, the incumbent scored; None when halted meanwhile."""
+    """``yield from iterate(index, job)``: rollouts, one update, the incumbent scored; None when halted meanwhile."""
 
-    def __init__(self, pool: Any, stop: threading.Event, settings: Any) -> None:
-        self.pool, self.stop, self.settings = pool, stop, settings
+    def __init__(self, settings: Any) -> None:
+        self.settings = settings
 
-    def __call__(self, index: int, job: RunningJob) -> IterationOutcome | JobEnd | None:
+    def __call__(self, index: int, job: RunningJob) -> Iteration:
         optimizer, objective = job.optimizer, job.objective
         request = optimizer.ask()
         reason = job.progress.stop_reason(job.spec.budget, optimizer, self.settings.max_evaluations,
@@ -43,8 +42,8 @@ class TrajectoryIteration:
             return JobEnd("succeeded", stop_reason=reason)
 
         source, policy = trajectory_source(objective), optimizer.policy
-        chunks = self.pool.starmap(collect_chunk, [(source, policy, request, i) for i in range(len(request.seeds))])
-        if self.stop.is_set():  # shutting down: the pool may have been closed under this batch
+        chunks = yield Tasks.star(collect_chunk, [(source, policy, request, i) for i in range(len(request.seeds))])
+        if job.halt.is_set():  # cancelled, out of time or stopping: the batch was cut short
             return None
         failed = next((f"rollout chunk {i} failed: {o.error}" for i, o in enumerate(chunks) if not o.ok), None)
         if failed:
@@ -60,9 +59,9 @@ class TrajectoryIteration:
         train, held_out = job.scenarios.training(index), job.scenarios.validation
         normalization = optimizer.scoring_normalization
         params = optimizer.params.tolist()
-        scored = self.pool.starmap(score_mean_policy, [(source, policy, params, normalization, (s,))
-                                                       for s in train + held_out])
-        if self.stop.is_set():
+        scored = yield Tasks.star(score_mean_policy, [(source, policy, params, normalization, (s,))
+                                                      for s in train + held_out])
+        if job.halt.is_set():
             return None
         row = _scored_row(optimizer.mean, scored[:len(train)], train)
         validation, validation_error = _validation_value(scored[len(train):])

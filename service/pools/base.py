@@ -1,33 +1,44 @@
-"""What every worker pool is: run picklable tasks and turn every failure into a :class:`TaskOutcome`.
+"""What every worker pool is: run picklable tasks of several callers at once, every failure a :class:`TaskOutcome`.
 
-``pool.map(fn, items)`` calls ``fn(item)`` for every item and returns one
-:class:`TaskOutcome` per item, in the order of ``items``. A task that raises,
-times out or kills its worker yields a failed outcome; ``map`` never raises
-because of a task. The pool does not look at the values: a task that
-returns NaN is ``ok`` here, and deciding what a NaN return means is the
+``pool.submit(fn, items, owner=...)`` queues ``fn(item)`` for every item and
+returns a :class:`Batch` at once; the batch completes when every task has an
+outcome, in the order of ``items``, and then calls its ``on_done``. Batches of
+several owners (the jobs of one runner) run side by side and share the
+workers fairly. ``pool.map(fn, items)`` is ``submit(...).result()``. A task
+that raises, times out or kills its worker yields a failed outcome; neither
+call raises because of a task. The pool does not look at the values: a task
+that returns NaN is ``ok`` here, and deciding what a NaN return means is the
 caller's business (the iteration strategies').
 
 - :class:`WorkerPool`: the interface;
-- :class:`SerialPool`: the same calls in the calling process (tests, debugging, ``POST /v1/evaluate``);
-- :class:`DispatchingPool`: the batch loop of pools that hand one task at a time to each slot
-  (:class:`~service.pools.local.LocalPool`, :class:`~service.pools.ray.RayPool`).
+- :class:`SerialPool`: the same calls run at once in the calling process (tests, debugging);
+- :class:`DispatchingPool`: one dispatcher thread that hands one task at a time to each slot, shared by
+  :class:`~service.pools.local.LocalPool` (processes) and :class:`~service.pools.ray.RayPool` (Ray actors).
 """
 
 from __future__ import annotations
 
 import abc
 import functools
+import heapq
+import itertools
+import logging
 import math
 import os
+import pickle
 import threading
 import time
 from collections import deque
 from dataclasses import dataclass
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Hashable, Iterable, Sequence
 
 from service.pools import worker as pool_worker
 
+log = logging.getLogger("polsearch.pool")
 
+# Fresh workers that fail to start this many times in a row mean they cannot start at all.
+_MAX_START_FAILURES = 3
+_BATCH_NUMBERS = itertools.count()
 
 
 @dataclass(frozen=True)
@@ -53,16 +64,81 @@ class TaskOutcome:
 
 
 def failed_outcome(error: str, wall_s: float = 0.0, pid: int | None = None) -> TaskOutcome:
+    """A failed :class:`TaskOutcome` with ``error``."""
     return TaskOutcome(ok=False, value=None, error=error, wall_s=wall_s, pid=pid)
 
 
-class WorkerPool(abc.ABC):
-    """A set of workers that evaluates picklable tasks.
+class Batch:
+    """The tasks of one :meth:`WorkerPool.submit`: their outcomes, in the order of the items, once all are in.
 
-    ``map`` is called by the job runner once per batch (one optimizer
-    iteration); it blocks until every task has an outcome. ``close`` ends the
-    workers; a closed pool refuses ``map`` with RuntimeError. Pools are
-    context managers that close on exit.
+    ``owner`` is who the batch is for (a job id): the pool shares its
+    workers fairly between owners. ``on_done(batch)`` is called once, when
+    the batch completes (in the pool's dispatcher thread, or in the caller's
+    for a :class:`SerialPool`); it must be quick.
+    """
+
+    def __init__(self, payloads: list[bytes | TaskOutcome], owner: Hashable,
+                 on_done: Callable[[Batch], None] | None) -> None:
+        self.owner, self.number = owner, next(_BATCH_NUMBERS)
+        self.payloads = payloads  # pickled (fn, item), or the outcome of a task that could not be pickled
+        self.outcomes: list[TaskOutcome | None] = [p if isinstance(p, TaskOutcome) else None for p in payloads]
+        self.pending: deque[int] = deque(i for i, p in enumerate(payloads) if not isinstance(p, TaskOutcome))
+        self.running = 0
+        self.error: str | None = None  # the pool broke before the batch could complete
+        self._missing = len(self.pending)
+        self._on_done = on_done
+        self._done = threading.Event()
+
+    def done(self) -> bool:
+        """Whether every task has its outcome."""
+        return self._done.is_set()
+
+    def result(self, timeout: float | None = None) -> list[TaskOutcome]:
+        """The outcomes, waiting up to ``timeout`` seconds; RuntimeError if the pool broke under the batch."""
+        if not self._done.wait(timeout):
+            raise TimeoutError(f"the batch did not complete within {timeout:g} s")
+        if self.error is not None:
+            raise RuntimeError(self.error)
+        return list(self.outcomes)  # type: ignore[arg-type]
+
+    def settle(self, index: int, outcome: TaskOutcome) -> bool:
+        """Record the outcome of task ``index``; True when that was the last one missing."""
+        if self.outcomes[index] is None:
+            self.outcomes[index] = outcome
+            self._missing -= 1
+        return self._missing == 0
+
+    def close_out(self, missing: str) -> None:
+        """Give every task without an outcome the failed outcome ``missing``; nothing more will run."""
+        self.pending.clear()
+        for index, outcome in enumerate(self.outcomes):
+            if outcome is None:
+                self.outcomes[index] = failed_outcome(missing)
+        self._missing = 0
+
+    def complete(self) -> None:
+        """Mark the batch done and call ``on_done`` (outside every pool lock)."""
+        self._done.set()
+        if self._on_done is not None:
+            self._on_done(self)
+
+
+def _pickled(fn: Callable[[Any], Any], items: Iterable[Any]) -> list[bytes | TaskOutcome]:
+    """Each task as the bytes a worker runs, or its failed outcome when it cannot be pickled."""
+    payloads: list[bytes | TaskOutcome] = []
+    for item in items:
+        try:
+            payloads.append(pickle.dumps((fn, item)))
+        except Exception as exc:  # noqa: BLE001 - an unpicklable task is its own failure
+            payloads.append(failed_outcome(f"task could not be pickled: {pool_worker.describe_exception(exc)}"))
+    return payloads
+
+
+class WorkerPool(abc.ABC):
+    """A set of workers that evaluates picklable tasks for one or several callers at once.
+
+    ``close`` ends the workers; a closed pool refuses new batches with
+    RuntimeError. Pools are context managers that close on exit.
     """
 
     @property
@@ -70,30 +146,39 @@ class WorkerPool(abc.ABC):
     def size(self) -> int:
         """Number of tasks the pool runs at the same time."""
 
+    @property
+    def busy(self) -> int:
+        """Number of workers running a task now."""
+        return 0
+
     @abc.abstractmethod
-    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[TaskOutcome]:
-        """``fn(item)`` for every item; outcomes in the order of ``items``.
+    def submit(self, fn: Callable[[Any], Any], items: Iterable[Any], *, owner: Hashable = None,
+               on_done: Callable[[Batch], None] | None = None) -> Batch:
+        """Queue ``fn(item)`` for every item and return their :class:`Batch` at once.
 
         ``fn`` must be a module-level function (picklable by reference) and
-        every item picklable.
+        every item picklable; a task that is not gets a failed outcome.
+        """
+
+    def cancel(self, batch: Batch) -> None:
+        """End ``batch`` now: queued tasks are not started, running ones die with their workers (replaced).
+
+        The batch completes within moments, its unfinished tasks failed with
+        ``"batch cancelled"``; other batches go on. For a job cancelled
+        mid-iteration. A pool that cannot cut a task short (this default) lets it finish.
         """
 
     @abc.abstractmethod
     def close(self) -> None:
         """End the workers, killing any that are still busy; calling it again does nothing."""
 
-    def cancel_batches(self) -> None:
-        """End the batch a map runs in another thread as soon as possible, until :meth:`resume_batches`.
-
-        A pool that cannot cut a batch short (this default, :class:`SerialPool`) lets it finish.
-        """
-
-    def resume_batches(self) -> None:
-        """Run batches normally again after :meth:`cancel_batches`."""
+    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[TaskOutcome]:
+        """``fn(item)`` for every item, blocking; outcomes in the order of ``items``."""
+        return self.submit(fn, items).result()
 
     def starmap(self, fn: Callable[..., Any], items: Iterable[Sequence[Any]]) -> list[TaskOutcome]:
         """``fn(*args)`` for every tuple ``args`` in ``items``, e.g. ``(objective, theta, seeds)``."""
-        return self.map(functools.partial(pool_worker.call_with_args, fn), items)
+        return self.map(star(fn), items)
 
     def __enter__(self) -> WorkerPool:
         return self
@@ -102,12 +187,17 @@ class WorkerPool(abc.ABC):
         self.close()
 
 
+def star(fn: Callable[..., Any]) -> Callable[[Sequence[Any]], Any]:
+    """The one-argument task that calls ``fn(*args)`` (picklable when ``fn`` is)."""
+    return functools.partial(pool_worker.call_with_args, fn)
+
+
 class SerialPool(WorkerPool):
-    """Runs each task in the calling process, one after another.
+    """Runs each task in the calling process, one after another, when it is submitted.
 
     Same outcomes as :class:`LocalPool` for returns and exceptions; there is
     no timeout and nothing protects the caller from a task that crashes the
-    process. Meant for tests and debugging (``polsearch run``).
+    process. Meant for tests and debugging.
     """
 
     def __init__(self) -> None:
@@ -117,10 +207,13 @@ class SerialPool(WorkerPool):
     def size(self) -> int:
         return 1
 
-    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[TaskOutcome]:
+    def submit(self, fn: Callable[[Any], Any], items: Iterable[Any], *, owner: Hashable = None,
+               on_done: Callable[[Batch], None] | None = None) -> Batch:
         if self._closed:
             raise RuntimeError("pool is closed")
-        return [self._run(fn, item) for item in items]
+        batch = Batch([self._run(fn, item) for item in items], owner, on_done)  # every outcome is in
+        batch.complete()
+        return batch
 
     @staticmethod
     def _run(fn: Callable[[Any], Any], item: Any) -> TaskOutcome:
@@ -135,113 +228,363 @@ class SerialPool(WorkerPool):
         self._closed = True
 
 
-class DispatchingPool(WorkerPool):
-    """The batch loop shared by the pools that hand one task at a time to each of their slots.
+class Slot:
+    """One worker of a :class:`DispatchingPool`: starting or ready, and the task it runs.
 
-    ``map`` revives dead slots, then alternates ``_dispatch`` (queued tasks to
-    free slots) and ``_collect`` (answers, deaths, timeouts) until every task
-    has an outcome; ``close`` kills busy slots when a map runs in another
-    thread, then shuts the pool down; ``cancel_batches`` ends the running
-    batch (and any later one) at once but keeps the pool. Subclasses set
-    ``_map_lock``, ``_slots_lock``, ``_closed`` and ``_cancelled`` (an Event)
-    and implement the slot operations.
+    Subclasses add the worker's handles. ``task`` is ``(batch, index)``
+    while a task is out; ``since`` is when the worker started or the task
+    (or a check) was sent; ``fresh`` until the worker first reports ready;
+    ``retired`` once the pool has killed it (its late events are ignored).
     """
 
-    _map_lock: threading.Lock
-    _slots_lock: threading.Lock
-    _closed: bool
-    _cancelled: threading.Event  # set by cancel_batches until resume_batches
+    def __init__(self) -> None:
+        self.ready = False
+        self.fresh = True
+        self.retired = False
+        self.idle = False  # went without work after its last task
+        self.pid: int | None = None
+        self.task: tuple[Batch, int] | None = None
+        self.since = time.perf_counter()
 
-    def map(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> list[TaskOutcome]:
-        items = list(items)
-        with self._map_lock:
+
+# What a slot reports to the dispatcher: ("ready", pid), ("result", pickled answer), ("died", message),
+# ("start_error", message) (the worker cannot start at all: every restart would fail the same way).
+SlotEvent = tuple[Slot, str, Any]
+
+
+class DispatchingPool(WorkerPool):
+    """A pool whose dispatcher thread hands one task at a time to each of its slots; shared by the local and Ray pools.
+
+    The dispatcher alternates handing queued tasks to free slots and waiting
+    for the slots' answers, deaths and deadlines. The next task for a free
+    slot comes from the batch whose owner has the fewest tasks running (the
+    oldest batch among equals), so a job with a large population cannot
+    starve one with a small one. A task over ``timeout_s`` has its worker
+    killed and replaced; a worker that dies is replaced; ``_MAX_START_FAILURES``
+    failed starts in a row (or one worker that reports it cannot start)
+    break the pool: its batches then raise RuntimeError with the reason.
+
+    Subclasses call :meth:`_start_slots` at the end of their constructor
+    and implement the slot operations (``_new_slot``, ``_send``, ``_wait``,
+    ``_wake``, ``_kill``, ``_reap``, ``_shut_down``).
+    """
+
+    _noun = "worker processes"  # what the workers are called in errors
+    _fresh_slots_wait_for_capacity = False  # a slot that cannot start while others run waits (Ray: a lost CPU)
+
+    def __init__(self, *, timeout_s: float | None, start_timeout_s: float) -> None:
+        self._timeout_s = positive_seconds("timeout_s", timeout_s, allow_none=True)
+        self._start_timeout_s = positive_seconds("start_timeout_s", start_timeout_s, allow_none=False)
+        self._lock = threading.Condition()  # guards everything below
+        self._closed = False
+        self._broken: str | None = None
+        self._start_failures = 0
+        self._slots: list[Slot] = []
+        self._retired: list[Slot] = []
+        self._batches: dict[int, Batch] = {}  # by number: the active ones, oldest first
+        self._thread: threading.Thread | None = None
+
+    @property
+    def size(self) -> int:
+        return len(self._slots)
+
+    @property
+    def busy(self) -> int:
+        return sum(slot.task is not None for slot in self._slots)
+
+    @property
+    def pids(self) -> list[int | None]:
+        """Process ids of the current workers, one per slot (None while one starts)."""
+        return [slot.pid for slot in self._slots]
+
+    # -- the callers' side ------------------------------------------------------------------
+    def submit(self, fn: Callable[[Any], Any], items: Iterable[Any], *, owner: Hashable = None,
+               on_done: Callable[[Batch], None] | None = None) -> Batch:
+        batch = Batch(_pickled(fn, items), owner, on_done)
+        with self._lock:
             if self._closed:
                 raise RuntimeError("pool is closed")
-            outcomes: list[TaskOutcome | None] = [None] * len(items)
-            queue = deque(range(len(items)))
-            try:
-                self._revive()
-                while queue or self._busy():
-                    if self._cancelled.is_set():  # start nothing more; the running tasks die with their slots
-                        queue.clear()
-                        if not self._busy():
-                            break
-                    self._dispatch(fn, items, queue, outcomes)
-                    self._collect(outcomes)
-            except PoolClosed:
-                pass
-            finally:
-                self._after_map()
-            missing = "batch cancelled" if self._cancelled.is_set() else "pool was closed"
-            return [o if o is not None else failed_outcome(missing) for o in outcomes]
+            if self._broken is not None:
+                raise RuntimeError(self._broken)
+            if batch.pending:
+                self._batches[batch.number] = batch
+                self._wake()
+        if not batch.pending:
+            batch.complete()
+        return batch
 
-    def cancel_batches(self) -> None:
-        """End the batch a map runs in another thread now, and refuse to start tasks until :meth:`resume_batches`.
-
-        Queued tasks are not started and running ones are killed with their
-        slots (replaced before the next batch): the map returns within moments,
-        with those outcomes failed. For a job that is cancelled mid-iteration.
-        """
-        self._cancelled.set()
-        if self._map_lock.locked():
-            self._kill_all()
-
-    def resume_batches(self) -> None:
-        """Run batches again after :meth:`cancel_batches` (the next job)."""
-        self._cancelled.clear()
+    def cancel(self, batch: Batch) -> None:
+        with self._lock:
+            if self._batches.pop(batch.number, None) is None:
+                return
+            for slot in list(self._slots):
+                if slot.task is not None and slot.task[0] is batch:
+                    self._replace(slot)
+            batch.close_out("batch cancelled")
+            self._wake()
+        batch.complete()
 
     def close(self) -> None:
-        with self._slots_lock:
+        with self._lock:
             if self._closed:
                 return
             self._closed = True
-        if not self._map_lock.acquire(blocking=False):
-            # A map runs in another thread: its tasks fail as their slots die, then it returns.
-            self._kill_all()
-            self._map_lock.acquire()
+            for slot in self._slots:
+                if slot.task is not None or not slot.ready:
+                    self._kill(slot)  # idle ones end in _shut_down, gracefully where they can
+            self._wake()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join()
+        with self._lock:
+            left = list(self._batches.values())
+            self._batches.clear()
+        for batch in left:
+            batch.close_out("pool was closed")
+            batch.complete()
+        self._shut_down()
+
+    # -- start -------------------------------------------------------------------------------
+    def _start_slots(self, count: int) -> None:
+        """Start ``count`` workers and the dispatcher; return once all are ready (RuntimeError if they are not)."""
+        with self._lock:
+            self._slots = [self._new_slot() for _ in range(count)]
+        self._thread = threading.Thread(target=self._dispatch_forever, daemon=True,
+                                        name=f"{type(self).__name__.lower()}-dispatcher")
+        self._thread.start()
+        deadline = time.perf_counter() + self._start_timeout_s
+        with self._lock:
+            while self._broken is None and not all(slot.ready for slot in self._slots):
+                remaining = deadline - time.perf_counter()
+                if remaining <= 0:
+                    raise RuntimeError(self._start_timeout_message())
+                self._lock.wait(remaining)
+            if self._broken is not None:
+                raise RuntimeError(self._broken)
+
+    def _start_timeout_message(self) -> str:
+        return f"{self._noun} did not start within {self._start_timeout_s:g} s"
+
+    # -- the dispatcher thread ----------------------------------------------------------------
+    def _dispatch_forever(self) -> None:
+        while True:
+            with self._lock:
+                if self._closed or self._broken is not None:
+                    return
+                self._dispatch()
+                slots = list(self._slots)
+                timeout = self._next_deadline()
+            waited = self._wait(slots, timeout)
+            with self._lock:
+                if self._closed:
+                    return
+                done = self._handle(self._events(waited)) + self._sweep_deadlines()
+                self._reap_retired()
+                self._lock.notify_all()  # _start_slots waits for the slots to be ready
+            _complete(done)
+
+    def _dispatch(self) -> None:
+        """Hand queued tasks to the free slots, the owner with the fewest running tasks first."""
+        free = [slot for slot in self._slots if slot.ready and slot.task is None]
+        waiting = [batch for batch in self._batches.values() if batch.pending]
+        if not waiting:
+            for slot in free:
+                slot.idle = True
+            return
+        running: dict[Hashable, int] = {}
+        for batch in self._batches.values():
+            running[batch.owner] = running.get(batch.owner, 0) + batch.running
+        heap = [(running[batch.owner], batch.number, batch) for batch in waiting]
+        heapq.heapify(heap)
+        for slot in free:
+            if not heap:
+                slot.idle = True
+                continue
+            if not self._can_take_task(slot):
+                continue
+            _, number, batch = heapq.heappop(heap)
+            index = batch.pending.popleft()
+            if not self._send(slot, batch.payloads[index]):  # died while idle: not the task's fault
+                batch.pending.appendleft(index)
+                self._replace(slot)
+            else:
+                slot.task, slot.since, slot.idle = (batch, index), time.perf_counter(), False
+                batch.running += 1
+                running[batch.owner] += 1
+            if batch.pending:
+                heapq.heappush(heap, (running[batch.owner], number, batch))
+
+    def _handle(self, events: list[SlotEvent]) -> list[Batch]:
+        done: list[Batch] = []
+        for slot, kind, detail in events:
+            if slot.retired:
+                continue
+            if kind == "ready":
+                slot.ready, slot.fresh, slot.pid, slot.since = True, False, detail, time.perf_counter()
+                self._start_failures = 0
+            elif kind == "result":
+                self._settle(slot, self._decode(slot, detail), done)
+            elif kind == "start_error":
+                done += self._break(f"{self._noun} failed to start: {detail}")
+            elif kind == "died":
+                done += self._on_death(slot, detail)
+        return done
+
+    def _on_death(self, slot: Slot, message: str) -> list[Batch]:
+        done: list[Batch] = []
+        if slot.task is not None:
+            if self._not_the_tasks_fault(slot):  # e.g. its node left the cluster: run it elsewhere
+                batch, index = slot.task
+                batch.pending.appendleft(index)
+                batch.running -= 1
+                slot.task = None
+            else:
+                self._settle(slot, failed_outcome(message, time.perf_counter() - slot.since, slot.pid), done)
+        elif slot.fresh:
+            done += self._count_start_failure(message)
+        if self._broken is None:
+            self._replace(slot)
+        return done
+
+    def _sweep_deadlines(self) -> list[Batch]:
+        """Time out the tasks over ``timeout_s`` and the workers that do not start."""
+        done: list[Batch] = []
+        now = time.perf_counter()
+        for slot in list(self._slots):
+            limit = self._limit(slot)
+            if limit is None or now - slot.since < limit or self._broken is not None:
+                continue
+            if slot.task is not None:
+                self._settle(slot, failed_outcome(f"timed out after {self._timeout_s:g} s", now - slot.since,
+                                                  slot.pid), done)
+            elif slot.fresh and self._fresh_slots_wait_for_capacity and any(not s.fresh for s in self._slots):
+                slot.since = now  # most likely waiting for a CPU the cluster lost: it starts when one frees
+                continue
+            elif slot.fresh:
+                done += self._count_start_failure(f"no worker started within {self._start_timeout_s:g} s")
+                if self._broken is not None:
+                    continue
+            self._replace(slot)
+        return done
+
+    def _settle(self, slot: Slot, outcome: TaskOutcome, done: list[Batch]) -> None:
+        batch, index = slot.task  # type: ignore[misc]
+        slot.task, slot.since = None, time.perf_counter()
+        batch.running -= 1
+        if batch.settle(index, outcome) and self._batches.pop(batch.number, None) is not None:
+            done.append(batch)
+
+    def _decode(self, slot: Slot, answer: bytes) -> TaskOutcome:
         try:
-            self._shut_down()
-        finally:
-            self._map_lock.release()
+            ok, value, error, wall_s = pickle.loads(answer)
+            return TaskOutcome(ok, value, error, wall_s, slot.pid)
+        except Exception as exc:  # noqa: BLE001 - e.g. the value's class is unknown here
+            return failed_outcome(f"result could not be unpickled: {pool_worker.describe_exception(exc)}",
+                                  time.perf_counter() - slot.since, slot.pid)
+
+    def _count_start_failure(self, message: str) -> list[Batch]:
+        self._start_failures += 1
+        if self._start_failures >= _MAX_START_FAILURES:
+            return self._break(f"{self._noun} keep failing to start; last: {message}")
+        return []
+
+    def _break(self, reason: str) -> list[Batch]:
+        """The workers cannot start: every batch, now and later, fails with ``reason``."""
+        log.error("worker pool broken: %s", reason)
+        self._broken = reason
+        done = list(self._batches.values())
+        self._batches.clear()
+        for batch in done:
+            batch.error = reason
+            batch.close_out(reason)
+        return done
+
+    def _replace(self, slot: Slot) -> None:
+        """Kill the worker in ``slot`` and start a fresh one in its place (reaped by the dispatcher)."""
+        slot.retired = True
+        self._kill(slot)
+        self._retired.append(slot)
+        if not self._closed:
+            self._slots[self._slots.index(slot)] = self._new_slot()
+
+    def _reap_retired(self) -> None:
+        for slot in self._retired:
+            self._reap(slot)
+        self._retired.clear()
+
+    def _limit(self, slot: Slot) -> float | None:
+        if slot.task is not None:
+            return self._timeout_s
+        return None if slot.ready else self._start_timeout_s
+
+    def _next_deadline(self) -> float | None:
+        now = time.perf_counter()
+        remaining = [s.since + limit - now for s in self._slots if (limit := self._limit(s)) is not None]
+        return max(0.0, min(remaining)) if remaining else None
+
+    # -- what each kind of worker does ---------------------------------------------------------
+    def _can_take_task(self, slot: Slot) -> bool:
+        """Whether a free, ready slot may get a task now (Ray first pings an actor that sat idle)."""
+        return True
+
+    def _not_the_tasks_fault(self, slot: Slot) -> bool:
+        """Whether the death of ``slot``'s worker came from outside its task (then the task runs again)."""
+        return False
 
     @abc.abstractmethod
-    def _revive(self) -> None:
-        """Replace the slots that died while idle, before a batch."""
+    def _new_slot(self) -> Slot:
+        """Start a worker (not yet ready) and return its slot."""
 
     @abc.abstractmethod
-    def _busy(self) -> bool:
-        """Whether a slot still runs a task of this batch."""
+    def _send(self, slot: Slot, payload: bytes) -> bool:
+        """Hand one pickled task to the slot's worker; False if the worker is gone."""
 
     @abc.abstractmethod
-    def _dispatch(self, fn: Callable[[Any], Any], items: list[Any], queue: deque[int],
-                  outcomes: list[TaskOutcome | None]) -> None:
-        """Hand queued tasks to free slots (a task that cannot be sent gets its failed outcome)."""
+    def _wait(self, slots: list[Slot], timeout: float | None) -> Any:
+        """Wait up to ``timeout`` seconds (None: until something happens) for news of ``slots`` or a wake-up.
+
+        Runs without the pool's lock; what it returns goes to :meth:`_events`, which runs with it.
+        """
 
     @abc.abstractmethod
-    def _collect(self, outcomes: list[TaskOutcome | None]) -> None:
-        """Wait for the next answers, deaths or timeouts and record their outcomes."""
+    def _events(self, waited: Any) -> list[SlotEvent]:
+        """The slots' events in what :meth:`_wait` returned (read under the pool's lock)."""
 
     @abc.abstractmethod
-    def _after_map(self) -> None:
-        """Leave no task running after the batch (an interruption replaces busy slots)."""
+    def _wake(self) -> None:
+        """Make a :meth:`_wait` in the dispatcher return now (a new batch, a cancel, close)."""
 
     @abc.abstractmethod
-    def _kill_all(self) -> None:
-        """Kill every slot at once (``close`` during a map in another thread)."""
+    def _kill(self, slot: Slot) -> None:
+        """Kill the slot's worker at once (any thread)."""
+
+    @abc.abstractmethod
+    def _reap(self, slot: Slot) -> None:
+        """Release what a killed worker holds (the dispatcher thread, after its wait)."""
 
     @abc.abstractmethod
     def _shut_down(self) -> None:
-        """End every slot and release what the pool holds; ``close`` calls it once."""
+        """End every worker and release what the pool holds; ``close`` calls it once."""
 
 
-class PoolClosed(Exception):
-    """Raised inside a DispatchingPool's map when close() was called from another thread."""
+def _complete(batches: list[Batch]) -> None:
+    for batch in batches:
+        batch.complete()
 
 
 def positive_seconds(name: str, value: float | None, *, allow_none: bool) -> float | None:
+    """``value`` as a float of seconds > 0 (or None where allowed); ValueError naming ``name`` otherwise."""
     if value is None and allow_none:
         return None
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
         allowed = "a positive number of seconds or None" if allow_none else "a positive number of seconds"
         raise ValueError(f"{name} must be {allowed}, got {value!r}")
     return float(value)
+
+
+def worker_count(workers: int | None, default: Callable[[], int]) -> int:
+    """``workers`` checked (a positive integer), or ``default()`` when None."""
+    if workers is None:
+        return default()
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive integer or None, got {workers!r}")
+    return workers

@@ -10,8 +10,10 @@ the items, with the local pool's semantics and error strings: an exception is
 a failed outcome ``"Type: message (at file:line in function)"``; a task over
 ``timeout_s`` is ``"timed out after X s"`` and its actor is killed and
 replaced; an actor that dies (``ray.kill``, ``os._exit``, a segfault, the OOM
-killer, a lost node) gives ``"worker process died (...)"`` and is replaced.
-``map`` never raises because of a task.
+killer) gives ``"worker process died (...)"`` and is replaced. A task whose
+actor died with its node (the node left the cluster) is not the task's fault:
+it runs again on another actor, so losing a node changes no result. Neither
+``submit`` nor ``map`` raises because of a task.
 
 Tasks and their results travel as the same pickles as in the local pool and
 run through the same function (``service.pools.worker.run_task``), so for the
@@ -75,23 +77,20 @@ from __future__ import annotations
 import logging
 import math
 import os
-import pickle
 import threading
 import time
-from collections import deque
-from typing import Any, Callable, Iterable
+from typing import Any
 
 from service.pools import worker as pool_worker
-from service.pools.base import DispatchingPool, PoolClosed, TaskOutcome, failed_outcome, positive_seconds
+from service.pools.base import DispatchingPool, Slot, SlotEvent, worker_count
 
 __all__ = ["RayPool", "RAY_MISSING"]
 
 RAY_MISSING = "the ray backend needs `pip install polsearch[ray]` (Ray is not installed)"
 
-# Fresh actors that fail to start this many times in a row mean they cannot start at all.
-_MAX_START_FAILURES = 3
-# Longest single wait inside map, so that a close() from another thread is seen promptly.
-_POLL_S = 0.5
+# Longest single wait on the actors: a new batch is dispatched at most this late to an actor that is free
+# while others run (ray.wait cannot be woken; 5 ms of waiting costs about 0.1 ms of CPU).
+_POLL_S = 0.005
 # Object store of a local instance started by the pool: results are small, keep it modest.
 _LOCAL_OBJECT_STORE_BYTES = 256 * 1024 * 1024
 # How much of Ray's explanation of an actor's death goes into the outcome's error.
@@ -110,45 +109,44 @@ def _import_ray() -> Any:
 class _Executor:
     """The body of one actor: a long-lived process that runs the pool's tasks one at a time."""
 
-    def ping(self) -> int:
-        """The actor's process id (answers once the actor is up)."""
-        return os.getpid()
+    def ping(self) -> tuple[int, str]:
+        """The actor's process id and node id (answers once the actor is up)."""
+        import ray
+
+        return os.getpid(), ray.get_runtime_context().get_node_id()
 
     def run(self, payload: bytes) -> bytes:
         """One pickled ``(fn, item)`` -> pickled ``(ok, value, error, wall_s)``, as in a local worker."""
         return pool_worker.run_task(payload)
 
 
-class _Slot:
-    """One actor handle and what it is doing: answering a ping, idle, or running a task."""
+class _Actor(Slot):
+    """One actor handle and the call in flight (a ping or a task; None when idle)."""
 
     def __init__(self, handle: Any) -> None:
+        super().__init__()
         self.handle = handle
-        self.pid: int | None = None
-        self.fresh = True  # until the first ping answers: failures until then count as start failures
-        self.ref: Any = handle.ping.remote()  # the ping or the task in flight, None when idle
-        self.task: int | None = None  # index into the current batch while a task is out
-        self.since = time.perf_counter()  # when the ping or the task was sent
+        self.node_id: str | None = None
+        self.ref: Any = handle.ping.remote()
 
     def check(self) -> None:
-        """Send a ping: an idle actor that died since the last batch is found before it gets a task."""
-        self.ref, self.since = self.handle.ping.remote(), time.perf_counter()
+        """Ping an actor that sat idle: one that died meanwhile is found before it gets a task."""
+        self.ready, self.ref, self.since = False, self.handle.ping.remote(), time.perf_counter()
 
 
 class RayPool(DispatchingPool):
     """``workers`` Ray actors, each a long-lived process running one task at a time.
 
     Same interface and outcomes as :class:`~service.pools.LocalPool` (see the
-    module docstring for the cluster set-up). Before each batch every actor is
-    pinged, so one that died while idle is replaced without costing a task.
-    A replacement that cannot be placed (the cluster lost the node's CPUs)
-    waits for a free CPU while the other actors go on; only when no actor at
-    all has started for ``start_timeout_s`` (three times over) does ``map``
-    raise RuntimeError.
+    module docstring for the cluster set-up). An actor that sat idle is
+    pinged before its next task, so one that died meanwhile is replaced
+    without costing a task. A replacement that cannot be placed (the cluster
+    lost the node's CPUs) waits for a free CPU while the other actors go on;
+    only when no actor at all has started for ``start_timeout_s`` (three
+    times over) does the pool break (its batches raise RuntimeError).
 
-    ``map`` is serialized: concurrent calls run one after the other.
-    ``close()`` may be called from another thread during a ``map``: it kills
-    the actors, the unfinished tasks fail with "pool was closed".
+    ``close()`` may be called from another thread while batches run: it
+    kills the actors, the unfinished tasks fail with "pool was closed".
 
     Parameters:
         workers: number of actors (default: as many as the cluster's CPUs
@@ -174,13 +172,15 @@ class RayPool(DispatchingPool):
             RuntimeError if they take longer.
     """
 
+    _noun = "Ray workers"
+    _fresh_slots_wait_for_capacity = True
+
     def __init__(self, workers: int | None = None, *, timeout_s: float | None = None,
                  address: str | None = None, cpus_per_worker: float = 1.0,
                  runtime_env: dict | None = None, start_timeout_s: float = 120.0) -> None:
-        if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-            raise ValueError(f"workers must be a positive integer or None, got {workers!r}")
-        self._timeout_s = positive_seconds("timeout_s", timeout_s, allow_none=True)
-        self._start_timeout_s = positive_seconds("start_timeout_s", start_timeout_s, allow_none=False)
+        if workers is not None:
+            worker_count(workers, lambda: 1)
+        super().__init__(timeout_s=timeout_s, start_timeout_s=start_timeout_s)
         if isinstance(cpus_per_worker, bool) or not isinstance(cpus_per_worker, (int, float)) \
                 or not math.isfinite(cpus_per_worker) or cpus_per_worker <= 0 \
                 or (cpus_per_worker > 1 and not float(cpus_per_worker).is_integer()):
@@ -192,54 +192,22 @@ class RayPool(DispatchingPool):
         if runtime_env is not None and not isinstance(runtime_env, dict):
             raise ValueError(f"runtime_env must be a dict or None, got {type(runtime_env).__name__}")
         ray = self._ray = _import_ray()
-        self._map_lock = threading.Lock()
-        self._slots_lock = threading.Lock()  # guards _slots and _closed
-        self._closed = False
-        self._cancelled = threading.Event()
-        self._start_failures = 0
-        self._slots: list[_Slot] = []
+        self._woken = threading.Event()
         self._owns_ray = False
         try:
             self._owns_ray = self._init_ray(workers, address, runtime_env)
             self._actor_class = ray.remote(_Executor).options(
                 num_cpus=self._cpus_per_worker, max_restarts=0, max_task_retries=0,
                 runtime_env=None if self._owns_ray else runtime_env)
-            count = workers if workers is not None else self._default_workers()
-            self._slots = [self._new_slot() for _ in range(count)]
-            self._await_ready()
+            self._start_slots(workers if workers is not None else self._default_workers())
         except BaseException:
             self.close()
             raise
 
     @property
-    def size(self) -> int:
-        return len(self._slots)
-
-    @property
-    def pids(self) -> list[int | None]:
-        """Process ids of the current actors, one per slot (None while one starts)."""
-        return [slot.pid for slot in self._slots]
-
-    @property
     def actors(self) -> list[Any]:
         """Ray actor handles of the current actors, one per slot."""
-        return [slot.handle for slot in self._slots]
-
-    def _revive(self) -> None:
-        for slot in self._slots:
-            if slot.ref is None:
-                slot.check()
-
-    def _busy(self) -> bool:
-        return any(slot.task is not None for slot in self._slots)
-
-    def _shut_down(self) -> None:
-        self._kill_all()
-        if self._owns_ray:
-            self._ray.shutdown()
-            self._owns_ray = False
-
-    # -- internals ---------------------------------------------------------
+        return [slot.handle for slot in self._slots]  # type: ignore[attr-defined]
 
     def _init_ray(self, workers: int | None, address: str | None, runtime_env: dict | None) -> bool:
         """Connect to or start Ray; True if this pool did (and so shuts it down on close)."""
@@ -264,134 +232,86 @@ class RayPool(DispatchingPool):
             raise RuntimeError(f"the Ray cluster has too few CPUs for a worker of {self._cpus_per_worker:g} CPUs")
         return count
 
-    def _new_slot(self) -> _Slot:
-        return _Slot(self._actor_class.remote())
+    def _start_timeout_message(self) -> str:
+        pending = sum(not slot.ready for slot in self._slots)
+        return (f"{pending} of {len(self._slots)} Ray workers did not start within {self._start_timeout_s:g} s "
+                f"(each needs {self._cpus_per_worker:g} CPUs; the cluster has "
+                f"{self._ray.cluster_resources().get('CPU', 0):g})")
 
-    def _dispatch(self, fn: Callable[[Any], Any], items: list[Any], queue: deque[int],
-                  outcomes: list[TaskOutcome | None]) -> None:
-        """Hand the next queued tasks to the idle actors."""
-        for slot in self._slots:
-            while queue and slot.ref is None:
-                index = queue.popleft()
-                try:
-                    payload = pickle.dumps((fn, items[index]))
-                except Exception as exc:  # noqa: BLE001 - an unpicklable task is its own failure
-                    outcomes[index] = failed_outcome(f"task could not be pickled: {pool_worker.describe_exception(exc)}")
-                    continue
-                slot.ref, slot.task, slot.since = slot.handle.run.remote(payload), index, time.perf_counter()
+    # -- the slot operations ---------------------------------------------------------------------
+    def _new_slot(self) -> _Actor:
+        return _Actor(self._actor_class.remote())
 
-    def _collect(self, outcomes: list[TaskOutcome | None]) -> None:
-        """Wait for the next answer or deadline and act on it."""
-        waiting = {slot.ref: index for index, slot in enumerate(self._slots) if slot.ref is not None}
-        if not waiting:
-            return
-        refs = list(waiting)
-        timeout = self._wait_s(self._slots[index] for index in waiting.values())
-        ready, _ = self._ray.wait(refs, num_returns=1, timeout=timeout)
-        if ready and len(refs) > 1:  # take every answer that is in, not one per wait
-            ready, _ = self._ray.wait(refs, num_returns=len(refs), timeout=0)
-        if self._closed:
-            raise PoolClosed
-        for ref in ready:
-            self._answer(waiting[ref], outcomes)
-        now = time.perf_counter()
-        for index, slot in enumerate(self._slots):
-            limit = self._limit(slot)
-            if slot.ref is None or limit is None or now - slot.since < limit:
-                continue
-            if slot.task is not None:
-                outcomes[slot.task] = failed_outcome(f"timed out after {self._timeout_s:g} s", now - slot.since, slot.pid)
-            elif slot.fresh and any(not other.fresh for other in self._slots):
-                # Most likely waiting for a CPU the cluster lost: the others go on, it starts when one frees.
-                slot.since = now
-                continue
-            elif slot.fresh:
-                self._count_start_failure(f"no Ray worker started within {self._start_timeout_s:g} s")
-            self._replace(index)
+    def _can_take_task(self, slot: _Actor) -> bool:  # type: ignore[override]
+        if not slot.idle:
+            return True
+        slot.idle = False
+        slot.check()
+        return False
 
-    def _answer(self, index: int, outcomes: list[TaskOutcome | None]) -> None:
-        """The ping or task of slot ``index`` has an answer (or the actor is dead)."""
+    def _send(self, slot: _Actor, payload: bytes) -> bool:  # type: ignore[override]
+        slot.ref = slot.handle.run.remote(payload)
+        return True
+
+    def _wait(self, slots: list[_Actor], timeout: float | None) -> Any:  # type: ignore[override]
+        calls = {slot.ref: slot for slot in slots if slot.ref is not None and not slot.retired}
+        if not calls:
+            self._woken.wait(timeout)
+            self._woken.clear()
+            return {}
+        limit = _POLL_S if timeout is None else min(timeout, _POLL_S)
+        ready, _ = self._ray.wait(list(calls), num_returns=1, timeout=limit)
+        if ready and len(calls) > 1:  # take every answer that is in, not one per wait
+            ready, _ = self._ray.wait(list(calls), num_returns=len(calls), timeout=0)
+        return {ref: calls[ref] for ref in ready}
+
+    def _events(self, waited: Any) -> list[SlotEvent]:
         ray = self._ray
-        slot = self._slots[index]
-        try:
-            answer = ray.get(slot.ref)
-        except ray.exceptions.RayError as exc:
-            message = _death_message(exc)
-            if slot.task is not None:
-                outcomes[slot.task] = failed_outcome(message, time.perf_counter() - slot.since, slot.pid)
-            elif slot.fresh:
-                self._count_start_failure(message)
-            self._replace(index)
-            return
-        if slot.task is None:
-            slot.pid, slot.ref = answer, None
-            if slot.fresh:
-                slot.fresh, self._start_failures = False, 0
-            return
-        try:
-            ok, value, error, wall_s = pickle.loads(answer)
-            outcome = TaskOutcome(ok, value, error, wall_s, slot.pid)
-        except Exception as exc:  # noqa: BLE001 - e.g. the value's class is unknown here
-            outcome = failed_outcome(f"result could not be unpickled: {pool_worker.describe_exception(exc)}",
-                              time.perf_counter() - slot.since, slot.pid)
-        outcomes[slot.task] = outcome
-        slot.ref = slot.task = None
+        events: list[SlotEvent] = []
+        for ref, slot in waited.items():
+            if slot.retired or slot.ref is not ref:
+                continue
+            slot.ref = None
+            try:
+                answer = ray.get(ref)
+            except ray.exceptions.RayError as exc:
+                events.append((slot, "died", _death_message(exc)))
+                continue
+            if slot.task is None:  # a ping
+                slot.node_id = answer[1]
+                events.append((slot, "ready", answer[0]))
+            else:
+                events.append((slot, "result", answer))
+        return events
 
-    def _count_start_failure(self, message: str) -> None:
-        self._start_failures += 1
-        if self._start_failures >= _MAX_START_FAILURES:
-            raise RuntimeError(f"Ray workers keep failing to start; last: {message}")
-
-    def _replace(self, index: int) -> None:
-        """Kill the actor in slot ``index`` and start a fresh one there."""
-        with self._slots_lock:
-            if self._closed:
-                raise PoolClosed
-            self._kill(self._slots[index].handle)
-            self._slots[index] = self._new_slot()
-
-    def _kill(self, handle: Any) -> None:
+    def _not_the_tasks_fault(self, slot: _Actor) -> bool:  # type: ignore[override]
+        """Whether the actor's node left the cluster (then its task is run again elsewhere)."""
+        if slot.node_id is None:
+            return False
         try:
-            self._ray.kill(handle, no_restart=True)
+            nodes = self._ray.nodes()
+        except Exception:  # noqa: BLE001 - the cluster cannot say: count the death against the task
+            return False
+        return any(node.get("NodeID") == slot.node_id and not node.get("Alive", True) for node in nodes)
+
+    def _wake(self) -> None:
+        self._woken.set()
+
+    def _kill(self, slot: _Actor) -> None:  # type: ignore[override]
+        try:
+            self._ray.kill(slot.handle, no_restart=True)
         except Exception:  # noqa: BLE001 - already dead or Ray gone: nothing left to kill
             pass
 
-    def _kill_all(self) -> None:
-        with self._slots_lock:
-            for slot in self._slots:
-                self._kill(slot.handle)
+    def _reap(self, slot: _Actor) -> None:  # type: ignore[override]
+        """Nothing to release: Ray reclaims a killed actor's process."""
 
-    def _limit(self, slot: _Slot) -> float | None:
-        return self._timeout_s if slot.task is not None else self._start_timeout_s
-
-    def _wait_s(self, slots: Iterable[_Slot]) -> float:
-        now = time.perf_counter()
-        remaining = [s.since + limit - now for s in slots if (limit := self._limit(s)) is not None]
-        return max(0.0, min([_POLL_S, *remaining]))
-
-    def _after_map(self) -> None:
-        """Leave no task running: after an interruption, busy actors are replaced."""
-        for index, slot in enumerate(self._slots):
-            if slot.task is not None:
-                try:
-                    self._replace(index)
-                except PoolClosed:
-                    return
-
-    def _await_ready(self) -> None:
-        """Wait until every fresh actor has answered its first ping."""
-        deadline = time.perf_counter() + self._start_timeout_s
-        while any(slot.fresh for slot in self._slots):
-            pending = {slot.ref: index for index, slot in enumerate(self._slots) if slot.fresh}
-            remaining = deadline - time.perf_counter()
-            if remaining <= 0:
-                raise RuntimeError(
-                    f"{len(pending)} of {len(self._slots)} Ray workers did not start within "
-                    f"{self._start_timeout_s:g} s (each needs {self._cpus_per_worker:g} CPUs; the cluster has "
-                    f"{self._ray.cluster_resources().get('CPU', 0):g})")
-            ready, _ = self._ray.wait(list(pending), num_returns=1, timeout=remaining)
-            for ref in ready:
-                self._answer(pending[ref], [])
+    def _shut_down(self) -> None:
+        for slot in self._slots:
+            self._kill(slot)
+        if self._owns_ray:
+            self._ray.shutdown()
+            self._owns_ray = False
 
 
 def _death_message(exc: Exception) -> str:

@@ -205,6 +205,18 @@ def claim_job(session: Session, *, runner_id: str, lease_s: float,
     return candidate
 
 
+def claim_jobs(session: Session, *, runner_id: str, lease_s: float, limit: int,
+               dead_runners: Sequence[str] = ()) -> list[JobModel]:
+    """Up to ``limit`` jobs taken as :func:`claim_job` takes one, oldest first (fewer when fewer are waiting)."""
+    claimed: list[JobModel] = []
+    while len(claimed) < limit:
+        job = claim_job(session, runner_id=runner_id, lease_s=lease_s, dead_runners=dead_runners)
+        if job is None:
+            break
+        claimed.append(job)
+    return claimed
+
+
 def running_runner_ids(session: Session) -> list[str]:
     """The runner ids holding running jobs."""
     return [r for r in session.scalars(select(JobModel.runner_id).where(JobModel.state == "running")) if r]
@@ -212,12 +224,30 @@ def running_runner_ids(session: Session) -> list[str]:
 
 def renew_lease(session: Session, *, job_id: int, runner_id: str, lease_s: float) -> bool:
     """Extend this runner's lease on the job; False when the runner no longer holds it."""
-    result = session.execute(
-        update(JobModel).where(JobModel.id == job_id, JobModel.runner_id == runner_id, JobModel.state == "running")
-        .values(lease_expires_at=db_now(session) + dt.timedelta(seconds=lease_s))
-        .execution_options(synchronize_session=False))
+    return job_id in renew_leases(session, job_ids=[job_id], runner_id=runner_id, lease_s=lease_s)
+
+
+def renew_leases(session: Session, *, job_ids: Sequence[int], runner_id: str, lease_s: float) -> set[int]:
+    """Extend this runner's leases on ``job_ids`` in one statement; returns the ids it still holds."""
+    if not job_ids:
+        return set()
+    held = JobModel.id.in_(list(job_ids)) & (JobModel.runner_id == runner_id) & (JobModel.state == "running")
+    session.execute(update(JobModel).where(held)
+                    .values(lease_expires_at=db_now(session) + dt.timedelta(seconds=lease_s))
+                    .execution_options(synchronize_session=False))
+    kept = set(session.scalars(select(JobModel.id).where(held)))
     session.commit()
-    return result.rowcount == 1
+    return kept
+
+
+def cancel_requests(session: Session, *, job_ids: Sequence[int]) -> set[int]:
+    """Which of ``job_ids`` someone asked to cancel, or deleted (one query)."""
+    if not job_ids:
+        return set()
+    found = dict(session.execute(select(JobModel.id, JobModel.cancel_requested)
+                                 .where(JobModel.id.in_(list(job_ids)))).all())
+    session.rollback()
+    return {job_id for job_id in job_ids if found.get(job_id, True)}
 
 
 def _owned_job(session: Session, *, job_id: int, runner_id: str) -> JobModel | None:
@@ -307,13 +337,6 @@ def release_job(session: Session, *, job_id: int, runner_id: str) -> bool:
     job.state, job.runner_id, job.lease_expires_at = "queued", None, None
     session.commit()
     return True
-
-
-def cancel_requested(session: Session, *, job_id: int) -> bool:
-    """Whether someone asked to cancel the job (True also when it was deleted)."""
-    flag = session.scalar(select(JobModel.cancel_requested).where(JobModel.id == job_id))
-    session.rollback()
-    return True if flag is None else bool(flag)
 
 
 # -- runners -----------------------------------------------------------------------------------
