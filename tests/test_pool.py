@@ -227,3 +227,27 @@ def test_runner_call_shape_with_a_real_objective(pool):
     assert all(o.ok for o in outcomes)
     assert [[r.value for r in o.value] for o in outcomes] == \
         [[r.value for r in evaluate(objective, theta, [0, 1])] for theta in thetas]
+
+
+def test_batches_of_two_owners_share_the_workers_fairly(pool):
+    """A small batch submitted behind a large one starts as soon as a worker frees, not after the large one."""
+    large = pool.submit(pool_tasks.sleep_and_clock, [0.1] * 16, owner="large")
+    small = pool.submit(pool_tasks.sleep_and_clock, [0.1] * 2, owner="small")
+    small_ends = [o.value[1] for o in small.result()]
+    large_ends = sorted(o.value[1] for o in large.result())
+    assert all(o.ok for o in large.result() + small.result())
+    # Fair share: the small batch's tasks go to the first two workers that free up (about 0.3 s in);
+    # first come, first served would run them after all sixteen (0.8 s in).
+    assert max(small_ends) < large_ends[7], (small_ends, large_ends)
+
+
+def test_cancel_ends_one_batch_and_leaves_the_other(pool):
+    doomed = pool.submit(pool_tasks.sleep_then_return, [30.0, 30.0, 30.0], owner="a")
+    kept = pool.submit(pool_tasks.sleep_then_return, [0.2, 0.2], owner="b")
+    time.sleep(0.1)
+    start = time.perf_counter()
+    pool.cancel(doomed)
+    assert [o.error for o in doomed.result(timeout=5)] == ["batch cancelled"] * 3
+    assert time.perf_counter() - start < 1.0
+    assert [o.value for o in kept.result(timeout=10)] == [0.2, 0.2]
+    assert pool.size == 2 and all(_alive(pid) for pid in pool.pids if pid is not None)

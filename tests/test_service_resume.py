@@ -29,18 +29,24 @@ def evaluation_rows(client: httpx.Client, job_id: int) -> list[dict]:
     return [{k: v for k, v in r.items() if k != "wall_s"} for r in all_pages(client, f"/v1/jobs/{job_id}/evaluations")]
 
 
+SEEDS = (11, 12, 13)
+
+
 @pytest.mark.parametrize("kind", DATABASES)
-def test_kill_minus_nine_mid_job_resumes_to_the_uninterrupted_result(kind, tmp_path):
+def test_kill_minus_nine_with_several_jobs_mid_iteration_resumes_each_to_its_solo_result(kind, tmp_path):
+    """Three jobs run at once on one server (``max_running_jobs`` 3); kill -9; each resumes to its run alone."""
     chooser = random.Random()
-    kill_after = chooser.randint(1, ITERATIONS - 3)
+    kill_after = chooser.randint(1, ITERATIONS - 4)
     extra_wait = chooser.uniform(0.0, 0.3)
-    print(f"killing after iteration {kill_after} + {extra_wait:.2f} s")
+    print(f"killing after iteration {kill_after} of every job + {extra_wait:.2f} s")
     with make_database(kind, tmp_path) as url:
-        first = start_server(url, tmp_path)
+        first = start_server(url, tmp_path, POLSEARCH_MAX_RUNNING_JOBS="3")
         try:
             with httpx.Client(base_url=first.url, timeout=30) as client:
-                job_id = client.post("/v1/jobs", json=SPEC).raise_for_status().json()["id"]
-                wait_for(client, job_id, until=lambda j: j["progress"]["iterations"] >= kill_after)
+                ids = [client.post("/v1/jobs", json={**SPEC, "seed": seed}).raise_for_status().json()["id"]
+                       for seed in SEEDS]
+                for job_id in ids:
+                    wait_for(client, job_id, until=lambda j: j["progress"]["iterations"] >= kill_after)
                 time.sleep(extra_wait)
         finally:
             first.kill()
@@ -48,25 +54,25 @@ def test_kill_minus_nine_mid_job_resumes_to_the_uninterrupted_result(kind, tmp_p
         second = start_server(url, tmp_path)
         try:
             with httpx.Client(base_url=second.url, timeout=30) as client:
-                seen = client.get(f"/v1/jobs/{job_id}").json()
-                assert seen["progress"]["iterations"] < ITERATIONS, "the kill came too late to test anything"
-                resumed = wait_for(client, job_id, timeout_s=120)
-                assert resumed["state"] == "succeeded", resumed["error"]
-                reference_id = client.post("/v1/jobs", json=SPEC).raise_for_status().json()["id"]
-                reference = wait_for(client, reference_id, timeout_s=120)
-                assert reference["state"] == "succeeded", reference["error"]
-
-                assert resumed["best"] == reference["best"]
-                assert resumed["progress"]["evaluations"] == reference["progress"]["evaluations"] == ITERATIONS * 6
-                curve = all_pages(client, f"/v1/jobs/{job_id}/iterations")
-                assert len(curve) == ITERATIONS
-                assert curve_without_timing(curve) == curve_without_timing(
-                    all_pages(client, f"/v1/jobs/{reference_id}/iterations"))
-                rows = evaluation_rows(client, job_id)
-                assert len(rows) == ITERATIONS * 6
-                assert sorted((r["iteration"], r["index"]) for r in rows) == [
-                    (i, j) for i in range(ITERATIONS) for j in range(6)]
-                assert rows == evaluation_rows(client, reference_id)
+                seen = [client.get(f"/v1/jobs/{job_id}").json() for job_id in ids]
+                assert all(job["state"] == "running" for job in seen), "the kill came too late to test anything"
+                assert all(job["progress"]["iterations"] < ITERATIONS for job in seen)
+                resumed = [wait_for(client, job_id, timeout_s=120) for job_id in ids]
+                assert [job["state"] for job in resumed] == ["succeeded"] * len(ids), [j["error"] for j in resumed]
+                for job_id, job, seed in zip(ids, resumed, SEEDS):  # each reference runs alone
+                    reference_id = client.post("/v1/jobs", json={**SPEC, "seed": seed}).raise_for_status().json()["id"]
+                    reference = wait_for(client, reference_id, timeout_s=120)
+                    assert reference["state"] == "succeeded", reference["error"]
+                    assert job["best"] == reference["best"]
+                    assert job["progress"]["evaluations"] == reference["progress"]["evaluations"] == ITERATIONS * 6
+                    curve = all_pages(client, f"/v1/jobs/{job_id}/iterations")
+                    assert len(curve) == ITERATIONS
+                    assert curve_without_timing(curve) == curve_without_timing(
+                        all_pages(client, f"/v1/jobs/{reference_id}/iterations"))
+                    rows = evaluation_rows(client, job_id)
+                    assert sorted((r["iteration"], r["index"]) for r in rows) == [
+                        (i, j) for i in range(ITERATIONS) for j in range(6)]
+                    assert rows == evaluation_rows(client, reference_id)
         finally:
             second.stop()
 

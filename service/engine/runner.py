@@ -215,6 +215,7 @@ class JobRunner:
         self._active: dict[int, _ActiveJob] = {}
         self._changed = threading.Event()  # a job ended, or a step raised what must end the runner
         self._fatal: BaseException | None = None
+        self._database_error: OperationalError | None = None  # the last one that left a job to its lease
         self._steps: ThreadPoolExecutor | None = None
 
     # -- the outer loop ----------------------------------------------------------------
@@ -231,8 +232,16 @@ class JobRunner:
             self._sign_off()
 
     def run_next(self) -> bool:
-        """Claim one job and run it to its end (or until stopped); False when none was waiting."""
-        return self._drive(keep_claiming=False)
+        """Claim one job and run it to its end (or until stopped); False when none was waiting.
+
+        Raises the database's OperationalError when it went away under the
+        job (the job is kept: its lease runs out and it resumes).
+        """
+        self._database_error = None
+        ran = self._drive(keep_claiming=False)
+        if self._database_error is not None:
+            raise self._database_error
+        return ran
 
     def active_jobs(self) -> list[_ActiveJob]:
         """The jobs this runner drives now."""
@@ -287,15 +296,15 @@ class JobRunner:
             return 0
         with self.sessions() as session:
             dead = dead_local_runners(store.running_runner_ids(session))
-            jobs = store.claim_jobs(session, runner_id=self.runner_id, lease_s=self.settings.lease_s, limit=room,
-                                    dead_runners=dead)
-        for job in jobs:
-            log.info("runner %s took job %s", self.runner_id, job.id, extra=_context(job.id, self.runner_id))
-            active = _ActiveJob(job.id)
+            job_ids = store.claim_jobs(session, runner_id=self.runner_id, lease_s=self.settings.lease_s, limit=room,
+                                       dead_runners=dead)
+        for job_id in job_ids:
+            log.info("runner %s took job %s", self.runner_id, job_id, extra=_context(job_id, self.runner_id))
+            active = _ActiveJob(job_id)
             with self._lock:
-                self._active[job.id] = active
+                self._active[job_id] = active
             self._steps.submit(self._step, active, None)
-        return len(jobs)
+        return len(job_ids)
 
     def _give_back_all(self) -> None:
         self.stop.set()
@@ -335,8 +344,9 @@ class JobRunner:
         except StopIteration:
             self._end(job)
             return
-        except OperationalError:  # the database is away: keep the job; its lease runs out and it resumes
+        except OperationalError as exc:  # the database is away: keep the job; its lease runs out and it resumes
             log.exception("database error while running job %s", job.job_id, extra=_context(job.job_id, self.runner_id))
+            self._database_error = exc
             self._end(job)
             return
         except Exception as exc:  # a bug or a broken objective must fail the job, not the runner

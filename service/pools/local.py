@@ -5,10 +5,10 @@ from __future__ import annotations
 import multiprocessing
 import os
 import pickle
+import selectors
 import signal
 import time
 import weakref
-from multiprocessing.connection import Connection, wait
 from typing import Any, Sequence
 
 from service.pools import worker as pool_worker
@@ -45,9 +45,9 @@ class _Worker(Slot):
         self.process.close()
         self.released = True
 
-    def event(self, readable: set[Any]) -> SlotEvent | None:
-        """What the worker says, if its pipe or its sentinel is among the ``readable`` handles."""
-        if self.conn in readable:
+    def event(self, readable: set[str]) -> SlotEvent | None:
+        """What the worker says, if its pipe (``"conn"``) or its sentinel (``"sentinel"``) is ``readable``."""
+        if "conn" in readable:
             try:
                 message = self.conn.recv_bytes()
             except (EOFError, OSError):
@@ -56,7 +56,7 @@ class _Worker(Slot):
                 return self, "result", message
             kind, detail = pickle.loads(message)
             return (self, "ready", detail) if kind == "ready" else (self, "start_error", detail)
-        if self.process.sentinel in readable:
+        if "sentinel" in readable:
             return self, "died", self.death_message()
         return None
 
@@ -122,6 +122,10 @@ class LocalPool(DispatchingPool):
         self._ctx = multiprocessing.get_context("spawn")
         self._wake_reader, self._wake_writer = os.pipe()
         os.set_blocking(self._wake_writer, False)
+        # One epoll set of every worker's pipe and sentinel, kept up to date as workers come and go:
+        # a wait costs one system call whatever the number of workers.
+        self._selector = selectors.DefaultSelector()
+        self._selector.register(self._wake_reader, selectors.EVENT_READ, None)
         self._all: list[_Worker] = []  # every process not yet released, for the finalizer
         self._finalizer = weakref.finalize(self, _release_all, self._all)
         try:
@@ -133,6 +137,8 @@ class LocalPool(DispatchingPool):
     def _new_slot(self) -> _Worker:
         worker = _Worker(self._ctx, self._preload)
         self._all.append(worker)
+        self._selector.register(worker.conn, selectors.EVENT_READ, (worker, "conn"))
+        self._selector.register(worker.process.sentinel, selectors.EVENT_READ, (worker, "sentinel"))
         return worker
 
     def _send(self, slot: _Worker, payload: bytes) -> bool:  # type: ignore[override]
@@ -143,24 +149,21 @@ class LocalPool(DispatchingPool):
         return True
 
     def _wait(self, slots: list[_Worker], timeout: float | None) -> Any:  # type: ignore[override]
-        live = [w for w in slots if not w.released]
-        handles: list[Any] = [self._wake_reader]
-        for worker in live:
-            handles += [worker.conn, worker.process.sentinel]
-        try:
-            readable = set(wait(handles, timeout=timeout))
-        except OSError:  # a handle was closed under the wait: look again
-            return live, set()
-        if self._wake_reader in readable:
-            try:
-                os.read(self._wake_reader, 4096)
-            except BlockingIOError:
-                pass
-        return live, readable
+        readable: dict[_Worker, set[str]] = {}
+        for key, _ in self._selector.select(timeout):
+            if key.data is None:  # the wake-up pipe
+                try:
+                    os.read(self._wake_reader, 4096)
+                except BlockingIOError:
+                    pass
+            else:
+                worker, handle = key.data
+                readable.setdefault(worker, set()).add(handle)
+        return readable
 
     def _events(self, waited: Any) -> list[SlotEvent]:
-        live, readable = waited
-        return [event for worker in live if not worker.retired and (event := worker.event(readable)) is not None]
+        return [event for worker, handles in waited.items()
+                if not worker.retired and (event := worker.event(handles)) is not None]
 
     def _wake(self) -> None:
         try:
@@ -172,12 +175,24 @@ class LocalPool(DispatchingPool):
         slot.kill()
 
     def _reap(self, slot: _Worker) -> None:  # type: ignore[override]
+        self._forget(slot)
         slot.release()
         self._all.remove(slot)
 
+    def _forget(self, worker: _Worker) -> None:
+        """Take the worker's handles out of the wait set (before they are closed)."""
+        for handle in (worker.conn, worker.process.sentinel):
+            try:
+                self._selector.unregister(handle)
+            except (KeyError, ValueError):
+                pass
+
     def _shut_down(self) -> None:
         self._stop_gracefully()
+        for worker in self._all:
+            self._forget(worker)
         self._finalizer()
+        self._selector.close()
         for fd in (self._wake_reader, self._wake_writer):
             os.close(fd)
 

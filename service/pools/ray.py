@@ -205,6 +205,11 @@ class RayPool(DispatchingPool):
             raise
 
     @property
+    def node_ids(self) -> list[str | None]:
+        """Ray node ids of the current actors, one per slot (None while one starts)."""
+        return [slot.node_id for slot in self._slots]  # type: ignore[attr-defined]
+
+    @property
     def actors(self) -> list[Any]:
         """Ray actor handles of the current actors, one per slot."""
         return [slot.handle for slot in self._slots]  # type: ignore[attr-defined]

@@ -206,14 +206,14 @@ def claim_job(session: Session, *, runner_id: str, lease_s: float,
 
 
 def claim_jobs(session: Session, *, runner_id: str, lease_s: float, limit: int,
-               dead_runners: Sequence[str] = ()) -> list[JobModel]:
-    """Up to ``limit`` jobs taken as :func:`claim_job` takes one, oldest first (fewer when fewer are waiting)."""
-    claimed: list[JobModel] = []
+               dead_runners: Sequence[str] = ()) -> list[int]:
+    """The ids of up to ``limit`` jobs taken as :func:`claim_job` takes one, oldest first (fewer when fewer wait)."""
+    claimed: list[int] = []
     while len(claimed) < limit:
         job = claim_job(session, runner_id=runner_id, lease_s=lease_s, dead_runners=dead_runners)
         if job is None:
             break
-        claimed.append(job)
+        claimed.append(job.id)
     return claimed
 
 

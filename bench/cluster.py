@@ -1,0 +1,152 @@
+"""Utilization of a study's jobs on a simulated Ray cluster and on the local pool: one job at a time vs at once.
+
+    python bench/cluster.py [--delays 0.25 0.02] [--pools ray local] [--jobs 16] [--popsize 8]
+                            [--evaluations 48] [--nodes 4] [--cpus-per-node 8] [--json out.json]
+
+The study: 2 arms (``cmaes``, ``cem``, popsize ``--popsize``) x ``--jobs / 2``
+seeds of the ``slow-sphere`` test objective (``tests/service_objectives.py``),
+whose evaluation of one scenario sleeps ``delay`` seconds and does nothing
+else, so that 32 slots fit on 2 cores; 1 training scenario, no held-out
+ones, ``--evaluations`` evaluations per job (the default 48: 6 iterations).
+Each iteration runs ``popsize`` candidates and the incumbent, one scenario
+each.
+
+Pools: ``ray``, a simulated cluster of ``--nodes`` raylets with
+``--cpus-per-node`` logical CPUs each (``ray.cluster_utils.Cluster`` on this
+machine), served by ``polsearch serve --backend ray --ray-address ADDR
+--workers SLOTS``; ``local``, ``polsearch serve --workers SLOTS`` (SLOTS =
+nodes x CPUs per node, 32 by default). Each is run twice on a fresh SQLite
+database: with ``POLSEARCH_MAX_RUNNING_JOBS=1`` (one job at a time, as
+before concurrent jobs) and with the default (as many jobs at once as the
+pool has workers).
+
+Printed per pool, delay and mode: the study's wall time (from its submission
+to its last job's end, as the client sees it, polling every 20 ms) and the
+utilization::
+
+    utilization = evaluation slot-seconds / (slots x wall)
+
+where the numerator is the sleep the study's tasks asked for: per
+iteration of every job, (popsize candidates + 1 incumbent) x delay (the
+iterations actually run, read from the jobs). A pool that kept every slot
+sleeping from submission to the end would score 1.0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+# bench/ holds a service.py: drop this folder from the import path so that ``import service`` finds the package.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+sys.path.insert(0, str(ROOT))
+
+from bench.live_server import served  # noqa: E402
+from service.cli.client import Client  # noqa: E402
+
+PLUGIN = "slow-sphere=tests.service_objectives:SlowSphere"
+
+
+def study_spec(delay_s: float, jobs: int, popsize: int, evaluations: int) -> dict[str, Any]:
+    """The benchmark study: two arms over ``jobs / 2`` seeds of a sleeping sphere."""
+    return {
+        "name": f"cluster-bench-{delay_s:g}s",
+        "objective": {"name": "slow-sphere", "params": {"dimension": 4, "delay_s": delay_s}},
+        "pegasus": {"scenarios": 1, "validation": 0},
+        "budget": {"max_evaluations": evaluations},
+        "seeds": list(range(jobs // 2)),
+        "arms": [{"name": name, "algorithm": {"name": name, "params": {"popsize": popsize}}}
+                 for name in ("cmaes", "cem")],
+    }
+
+
+def run_study(base: str, spec: dict[str, Any]) -> dict[str, Any]:
+    """Submit the study, wait for its end; its wall time, iterations run and most jobs seen running at once."""
+    with Client(base, timeout=60) as client:
+        most_running = 0
+
+        def watch(study: dict[str, Any]) -> None:
+            nonlocal most_running
+            most_running = max(most_running, sum(job["state"] == "running" for job in study["jobs"]))
+
+        start = time.monotonic()
+        study = client.create_study(spec)
+        study = client.wait_study(study["id"], poll_s=0.02, callback=watch, timeout_s=3600)
+        wall_s = time.monotonic() - start
+        jobs = [client.job(job["id"]) for job in study["jobs"]]
+    states = {job["state"] for job in jobs}
+    if states != {"succeeded"}:
+        raise RuntimeError(f"the study's jobs ended {states}: {[job['error'] for job in jobs if job['error']]}")
+    return {"wall_s": wall_s, "iterations": sum(job["progress"]["iterations"] for job in jobs),
+            "evaluations": sum(job["progress"]["evaluations"] for job in jobs), "most_running": most_running}
+
+
+def measure(pool: str, delay_s: float, args: argparse.Namespace, serve_args: tuple[str, ...]) -> list[dict[str, Any]]:
+    """The study on ``pool`` one job at a time and then with concurrent jobs."""
+    slots = args.nodes * args.cpus_per_node
+    spec = study_spec(delay_s, args.jobs, args.popsize, args.evaluations)
+    rows = []
+    for mode, env in (("one job at a time", {"POLSEARCH_MAX_RUNNING_JOBS": "1"}), ("concurrent jobs", {})):
+        with served(slots, args=serve_args, cwd=str(ROOT),
+                    env={"POLSEARCH_PLUGINS": PLUGIN, "POLSEARCH_POLL_S": "0.1", "PYTHONPATH": str(ROOT), **env}) as (base, _):
+            result = run_study(base, spec)
+        busy = (result["evaluations"] + result["iterations"]) * delay_s  # candidates + one incumbent per iteration
+        result.update(pool=pool, delay_s=delay_s, mode=mode, slots=slots, slot_seconds=busy,
+                      utilization=busy / (slots * result["wall_s"]))
+        print(f"{pool:5s}  {delay_s * 1000:6.0f} ms  {mode:18s}  wall {result['wall_s']:7.2f} s  "
+              f"slot-s {busy:7.1f}  jobs at once {result['most_running']:3d}  "
+              f"utilization {result['utilization']:.2f}", flush=True)
+        rows.append(result)
+    return rows
+
+
+def simulated_cluster(nodes: int, cpus: int) -> Any:
+    """A Ray cluster of ``nodes`` raylets on this machine, ``cpus`` logical CPUs each."""
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    from ray.cluster_utils import Cluster
+
+    node = {"num_cpus": cpus, "object_store_memory": 100 * 2**20}
+    cluster = Cluster(initialize_head=True, head_node_args={**node, "include_dashboard": False})
+    for _ in range(nodes - 1):
+        cluster.add_node(**node)
+    return cluster
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--delays", type=float, nargs="+", default=[0.25, 0.02])
+    parser.add_argument("--pools", nargs="+", choices=("ray", "local"), default=["ray", "local"])
+    parser.add_argument("--jobs", type=int, default=16)
+    parser.add_argument("--popsize", type=int, default=8)
+    parser.add_argument("--evaluations", type=int, default=48)
+    parser.add_argument("--nodes", type=int, default=4)
+    parser.add_argument("--cpus-per-node", type=int, default=8)
+    parser.add_argument("--json", default=None, help="also write the rows here")
+    args = parser.parse_args()
+    print(f"study: {args.jobs} jobs (2 arms x {args.jobs // 2} seeds), popsize {args.popsize}, "
+          f"{args.evaluations} evaluations each; {args.nodes * args.cpus_per_node} slots", flush=True)
+    rows = []
+    for pool in args.pools:
+        if pool == "ray":
+            cluster = simulated_cluster(args.nodes, args.cpus_per_node)
+            try:
+                serve_args = ("--backend", "ray", "--ray-address", cluster.address)
+                for delay_s in args.delays:
+                    rows += measure(pool, delay_s, args, serve_args)
+            finally:
+                cluster.shutdown()
+        else:
+            for delay_s in args.delays:
+                rows += measure(pool, delay_s, args, ())
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2))
+
+
+if __name__ == "__main__":
+    main()
