@@ -114,15 +114,18 @@ def test_cancel_queued_job_at_once_and_deleting_a_running_job_cancels_it_first(c
     slow = {"algorithm": {"name": "cem", "params": {"popsize": 4}},
             "objective": {"name": "slow-sphere", "params": {"delay_s": 0.05}},
             "budget": {"max_iterations": 10_000}, "seed": 2}
-    running = client.post("/v1/jobs", json=slow).raise_for_status().json()["id"]
+    # the server's runner drives as many jobs at once as its pool has workers (2): the third one waits
+    running = [client.post("/v1/jobs", json=slow).raise_for_status().json()["id"] for _ in range(2)]
     queued = client.post("/v1/jobs", json=slow).raise_for_status().json()["id"]
-    wait_for(client, running, states=("running",))
+    for job_id in running:
+        wait_for(client, job_id, states=("running",))
     assert client.post(f"/v1/jobs/{queued}/cancel").json()["state"] == "cancelled"
-    started = time.monotonic()
-    assert client.delete(f"/v1/jobs/{running}").status_code == 204  # its runner stopped it within the wait
-    assert time.monotonic() - started < 5.0
-    assert client.get(f"/v1/jobs/{running}").status_code == 404
-    assert client.get(f"/v1/jobs/{running}/iterations").status_code == 404
+    for job_id in running:
+        started = time.monotonic()
+        assert client.delete(f"/v1/jobs/{job_id}").status_code == 204  # its runner stopped it within the wait
+        assert time.monotonic() - started < 5.0
+        assert client.get(f"/v1/jobs/{job_id}").status_code == 404
+        assert client.get(f"/v1/jobs/{job_id}/iterations").status_code == 404
     assert client.get(f"/v1/jobs/{queued}").json()["progress"]["iterations"] == 0
 
 

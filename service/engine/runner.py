@@ -122,6 +122,7 @@ class _ActiveJob:
         self.reason: JobEnd | None = None  # how the job ends, decided by the watcher
         self.lost = False  # another runner holds the job now
         self.halt = threading.Event()
+        self.stepping = threading.Lock()  # one step at a time: the next waits until this one has set ``batch``
 
 
 class _Watcher(threading.Thread):
@@ -333,6 +334,10 @@ class JobRunner:
     # -- one job's steps ---------------------------------------------------------------------
     def _step(self, job: _ActiveJob, batch: Batch | None) -> None:
         """Run ``job`` until it needs its next batch (or ends), on a step thread; ``batch``: the one it waited for."""
+        with job.stepping:
+            self._step_once(job, batch)
+
+    def _step_once(self, job: _ActiveJob, batch: Batch | None) -> None:
         if self._fatal is not None:
             return
         try:
