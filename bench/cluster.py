@@ -7,11 +7,15 @@ The study: 2 arms (``cmaes``, ``cem``, popsize ``--popsize``) x ``--jobs / 2``
 seeds of the ``slow-sphere`` test objective (``tests/service_objectives.py``),
 whose evaluation of one scenario sleeps ``delay`` seconds and does nothing
 else, so that 32 slots fit on 2 cores; 1 training scenario, no held-out
-ones, ``--evaluations`` evaluations per job (the default 48: 6 iterations).
+ones, ``--evaluations`` evaluations per job (default: 12 s of candidate
+sleep per job, ``12 / delay``: 48 at 0.25 s (6 iterations), 600 at 20 ms (75
+iterations), so that both studies ask for the same slot-seconds and the 20 ms
+one pays 12.5 times the dispatches and database writes).
 Each iteration runs ``popsize`` candidates and the incumbent, one scenario
 each.
 
-Pools: ``ray``, a simulated cluster of ``--nodes`` raylets with
+Each service first runs a warm-up job that reaches every worker (a fresh
+worker's first task imports numpy and the objective). Pools: ``ray``, a simulated cluster of ``--nodes`` raylets with
 ``--cpus-per-node`` logical CPUs each (``ray.cluster_utils.Cluster`` on this
 machine), served by ``polsearch serve --backend ray --ray-address ADDR
 --workers SLOTS``; ``local``, ``polsearch serve --workers SLOTS`` (SLOTS =
@@ -20,9 +24,10 @@ database: with ``POLSEARCH_MAX_RUNNING_JOBS=1`` (one job at a time, as
 before concurrent jobs) and with the default (as many jobs at once as the
 pool has workers).
 
-Printed per pool, delay and mode: the study's wall time (from its submission
-to its last job's end, as the client sees it, polling every 20 ms) and the
-utilization::
+Printed per pool, delay and mode: the study's wall time (from its jobs'
+creation to the last one's end, by the service's own timestamps, so that the
+client's polling, every 0.25 s, costs the service little and adds nothing) and
+the utilization::
 
     utilization = evaluation slot-seconds / (slots x wall)
 
@@ -35,10 +40,10 @@ sleeping from submission to the end would score 1.0.
 from __future__ import annotations
 
 import argparse
+import datetime as dt
 import json
 import os
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +56,8 @@ from bench.live_server import served  # noqa: E402
 from service.cli.client import Client  # noqa: E402
 
 PLUGIN = "slow-sphere=tests.service_objectives:SlowSphere"
+# Seconds of candidate evaluations each job asks for, whatever the delay (the default budget).
+_CANDIDATE_SLEEP_S = 12.0
 
 
 def study_spec(delay_s: float, jobs: int, popsize: int, evaluations: int) -> dict[str, Any]:
@@ -66,6 +73,22 @@ def study_spec(delay_s: float, jobs: int, popsize: int, evaluations: int) -> dic
     }
 
 
+def warm_up(base: str, slots: int) -> None:
+    """One short job of ``2 x slots`` candidates, so that every worker has imported the objective.
+
+    A fresh worker's first task imports numpy and the objective's modules
+    (about 0.2 s of CPU each); 32 of them at once on 2 cores take seconds
+    that belong to the service's start, not to the study.
+    """
+    spec = {"algorithm": {"name": "cem", "params": {"popsize": 2 * slots}},
+            "objective": {"name": "slow-sphere", "params": {"dimension": 4, "delay_s": 0.05}},
+            "pegasus": {"scenarios": 1}, "budget": {"max_iterations": 1}}
+    with Client(base, timeout=60) as client:
+        job = client.wait(client.submit(spec)["id"], poll_s=0.25, timeout_s=600)
+    if job["state"] != "succeeded":
+        raise RuntimeError(f"the warm-up job ended {job['state']}: {job['error']}")
+
+
 def run_study(base: str, spec: dict[str, Any]) -> dict[str, Any]:
     """Submit the study, wait for its end; its wall time, iterations run and most jobs seen running at once."""
     with Client(base, timeout=60) as client:
@@ -75,26 +98,32 @@ def run_study(base: str, spec: dict[str, Any]) -> dict[str, Any]:
             nonlocal most_running
             most_running = max(most_running, sum(job["state"] == "running" for job in study["jobs"]))
 
-        start = time.monotonic()
         study = client.create_study(spec)
-        study = client.wait_study(study["id"], poll_s=0.02, callback=watch, timeout_s=3600)
-        wall_s = time.monotonic() - start
+        study = client.wait_study(study["id"], poll_s=0.25, callback=watch, timeout_s=3600)
         jobs = [client.job(job["id"]) for job in study["jobs"]]
     states = {job["state"] for job in jobs}
     if states != {"succeeded"}:
         raise RuntimeError(f"the study's jobs ended {states}: {[job['error'] for job in jobs if job['error']]}")
+    created = min(_instant(job["created_at"]) for job in jobs)
+    wall_s = (max(_instant(job["finished_at"]) for job in jobs) - created).total_seconds()
     return {"wall_s": wall_s, "iterations": sum(job["progress"]["iterations"] for job in jobs),
             "evaluations": sum(job["progress"]["evaluations"] for job in jobs), "most_running": most_running}
+
+
+def _instant(stamp: str) -> dt.datetime:
+    return dt.datetime.fromisoformat(stamp.replace("Z", "+00:00"))
 
 
 def measure(pool: str, delay_s: float, args: argparse.Namespace, serve_args: tuple[str, ...]) -> list[dict[str, Any]]:
     """The study on ``pool`` one job at a time and then with concurrent jobs."""
     slots = args.nodes * args.cpus_per_node
-    spec = study_spec(delay_s, args.jobs, args.popsize, args.evaluations)
+    evaluations = args.evaluations or round(_CANDIDATE_SLEEP_S / delay_s)
+    spec = study_spec(delay_s, args.jobs, args.popsize, evaluations)
     rows = []
     for mode, env in (("one job at a time", {"POLSEARCH_MAX_RUNNING_JOBS": "1"}), ("concurrent jobs", {})):
         with served(slots, args=serve_args, cwd=str(ROOT),
                     env={"POLSEARCH_PLUGINS": PLUGIN, "POLSEARCH_POLL_S": "0.1", "PYTHONPATH": str(ROOT), **env}) as (base, _):
+            warm_up(base, slots)
             result = run_study(base, spec)
         busy = (result["evaluations"] + result["iterations"]) * delay_s  # candidates + one incumbent per iteration
         result.update(pool=pool, delay_s=delay_s, mode=mode, slots=slots, slot_seconds=busy,
@@ -124,13 +153,13 @@ def main() -> None:
     parser.add_argument("--pools", nargs="+", choices=("ray", "local"), default=["ray", "local"])
     parser.add_argument("--jobs", type=int, default=16)
     parser.add_argument("--popsize", type=int, default=8)
-    parser.add_argument("--evaluations", type=int, default=48)
+    parser.add_argument("--evaluations", type=int, default=None, help="per job (default: 12 s / delay)")
     parser.add_argument("--nodes", type=int, default=4)
     parser.add_argument("--cpus-per-node", type=int, default=8)
     parser.add_argument("--json", default=None, help="also write the rows here")
     args = parser.parse_args()
     print(f"study: {args.jobs} jobs (2 arms x {args.jobs // 2} seeds), popsize {args.popsize}, "
-          f"{args.evaluations} evaluations each; {args.nodes * args.cpus_per_node} slots", flush=True)
+          f"{args.evaluations or '12 s / delay'} evaluations each; {args.nodes * args.cpus_per_node} slots", flush=True)
     rows = []
     for pool in args.pools:
         if pool == "ray":

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 import signal
+import sys
 import tempfile
 import threading
 from typing import Any, Callable
@@ -30,6 +31,11 @@ DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8000
 # How long shutdown waits for the runner to reach the end of an iteration.
 _RUNNER_STOP_WAIT_S = 5.0
+# The GIL's switch interval in processes that run jobs (Python's default: 5 ms). The pool's dispatcher
+# thread wakes for every answer of a worker and must get the GIL from the jobs' step threads (tell, the
+# database write) at once to hand that worker its next task: with 5 ms it waits up to 5 ms per answer,
+# a quarter of a 20 ms evaluation (bench/cluster.py: utilization 0.66-0.73 at 5 ms, 0.75 at 0.5 ms).
+_GIL_SWITCH_INTERVAL_S = 0.0005
 
 
 def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, workers: int | None = None, backend: str = "local",
@@ -51,6 +57,7 @@ def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, workers: int | Non
     registry = registry_for(settings)
     runner = pool = thread = None
     if run_jobs:
+        sys.setswitchinterval(_GIL_SWITCH_INTERVAL_S)
         pool = service_pool(settings, backend, workers, ray_address=ray_address)
         runner = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry, backend=backend)
         thread = threading.Thread(target=runner.run_forever, name="job-runner", daemon=True)
@@ -115,6 +122,7 @@ def work(workers: int | None, backend: str = "local", *, settings: Settings | No
     settings = settings or get_settings()
     engine = prepare(settings)
     registry = registry_for(settings)
+    sys.setswitchinterval(_GIL_SWITCH_INTERVAL_S)
     pool = service_pool(settings, backend, workers, ray_address=ray_address)
     runner = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry, backend=backend)
     if threading.current_thread() is threading.main_thread():

@@ -13,11 +13,13 @@ import threading
 import time
 
 import pytest
+from sqlalchemy import select
 
 from service.engine.runner import JobRunner
 from service.pools import LocalPool, SerialPool
 from service.storage import store
 from service.storage.db import session_factory
+from service.storage.models import CheckpointModel
 from tests.test_service_runner import results, service, submit  # noqa: F401 - the fixture
 
 SPEC = {"algorithm": {"name": "cmaes", "params": {"popsize": 4, "sigma0": 0.5}},
@@ -91,6 +93,11 @@ def test_two_jobs_on_one_runner_run_at_once_and_each_equals_its_solo_run(service
     (start_a, end_a), (start_b, end_b) = running.span(ids[0]), running.span(ids[1])
     assert max(start_a, start_b) < min(end_a, end_b), "the jobs ran one after the other"
     assert [results(service, job_id) for job_id in ids] == expected
+    with session_factory(service[1])() as session:  # checkpoint pruning, per job: the newest two are kept
+        kept = session.execute(select(CheckpointModel.job_id, CheckpointModel.iteration)
+                               .where(CheckpointModel.job_id.in_(ids)).order_by(CheckpointModel.job_id,
+                                                                                 CheckpointModel.iteration)).all()
+    assert [tuple(row) for row in kept] == [(job_id, i) for job_id in ids for i in (2, 3)]
 
 
 def test_cancelling_one_of_several_running_jobs_leaves_the_others_untouched(service, pool):

@@ -267,17 +267,22 @@ def _owned_job(session: Session, *, job_id: int, runner_id: str) -> JobModel | N
 def record_iteration(session: Session, *, job_id: int, runner_id: str, iteration: dict[str, Any],
                      evaluations: Sequence[dict[str, Any]], optimizer_state: Any, objective_state: dict[str, Any],
                      job_updates: dict[str, Any], keep_checkpoints: int, lease_s: float) -> bool:
-    """A runner's iteration: :func:`write_iteration` and the renewed lease in ONE transaction; commits.
+    """A runner's iteration: its rows, checkpoint, job counters and renewed lease in ONE transaction; commits.
 
-    Returns False (and writes nothing) when this runner no longer holds the job.
+    The job's counters and lease are set by one conditional UPDATE that is
+    also the ownership check (it takes the write lock at once, as
+    :func:`_owned_job` explains). Returns False (and writes nothing) when
+    this runner no longer holds the job.
     """
-    job = _owned_job(session, job_id=job_id, runner_id=runner_id)
-    if job is None:
+    values = {**jsonable(job_updates), "lease_expires_at": db_now(session) + dt.timedelta(seconds=lease_s)}
+    held = session.execute(update(JobModel).where(JobModel.id == job_id, JobModel.runner_id == runner_id,
+                                                  JobModel.state == "running")
+                           .values(**values).execution_options(synchronize_session=False))
+    if held.rowcount != 1:
         session.rollback()
         return False
-    write_iteration(session, job, iteration=iteration, evaluations=evaluations, optimizer_state=optimizer_state,
-                    objective_state=objective_state, job_updates=job_updates, keep_checkpoints=keep_checkpoints)
-    job.lease_expires_at = db_now(session) + dt.timedelta(seconds=lease_s)
+    _insert_iteration(session, job_id, iteration=iteration, evaluations=evaluations, optimizer_state=optimizer_state,
+                      objective_state=objective_state, keep_checkpoints=keep_checkpoints, now=utcnow())
     session.commit()
     return True
 
@@ -285,29 +290,34 @@ def record_iteration(session: Session, *, job_id: int, runner_id: str, iteration
 def write_iteration(session: Session, job: JobModel, *, iteration: dict[str, Any],
                     evaluations: Sequence[dict[str, Any]], optimizer_state: Any, objective_state: dict[str, Any],
                     job_updates: dict[str, Any], keep_checkpoints: int, now: dt.datetime | None = None) -> None:
-    """Write one iteration of a job the caller has locked: its row, evaluation rows, checkpoint, job counters.
+    """Write one iteration of a job the caller has locked (ask/tell): its rows, checkpoint, job counters.
 
-    The only writer of iterations, evaluations and checkpoints: the runner
-    (through :func:`record_iteration`) and ask/tell (inside its locked
-    transaction) both call it. Keeps the newest ``keep_checkpoints``
-    checkpoints; does not commit.
+    Does not commit. The runner writes through :func:`record_iteration`;
+    both insert through one function, the only writer of iterations,
+    evaluations and checkpoints.
     """
-    now = now or utcnow()
-    index = iteration["index"]
-    connection = session.connection()
-    connection.execute(insert(IterationModel.__table__), {"job_id": job.id, "created_at": now, **jsonable(iteration)})
-    if evaluations:  # one multi-row INSERT, not an ORM object per row
-        connection.execute(insert(EvaluationModel.__table__), [{"job_id": job.id, "iteration": index, **jsonable(row)}
-                                                               for row in evaluations])
-    connection.execute(insert(CheckpointModel.__table__), {
-        "job_id": job.id, "iteration": index, "optimizer_state": jsonable(optimizer_state),
-        "objective_state": jsonable(objective_state), "created_at": now})
-    stale = session.scalars(select(CheckpointModel.id).where(CheckpointModel.job_id == job.id)
-                            .order_by(CheckpointModel.iteration.desc()).offset(keep_checkpoints)).all()
-    if stale:
-        session.execute(delete(CheckpointModel).where(CheckpointModel.id.in_(stale)))
+    _insert_iteration(session, job.id, iteration=iteration, evaluations=evaluations, optimizer_state=optimizer_state,
+                      objective_state=objective_state, keep_checkpoints=keep_checkpoints, now=now or utcnow())
     for key, value in jsonable(job_updates).items():
         setattr(job, key, value)
+
+
+def _insert_iteration(session: Session, job_id: int, *, iteration: dict[str, Any],
+                      evaluations: Sequence[dict[str, Any]], optimizer_state: Any, objective_state: dict[str, Any],
+                      keep_checkpoints: int, now: dt.datetime) -> None:
+    """The iteration row, its evaluation rows and its checkpoint; the checkpoints of the newest
+    ``keep_checkpoints`` iterations are kept, older ones deleted."""
+    index = iteration["index"]
+    connection = session.connection()
+    connection.execute(insert(IterationModel.__table__), {"job_id": job_id, "created_at": now, **jsonable(iteration)})
+    if evaluations:  # one multi-row INSERT, not an ORM object per row
+        connection.execute(insert(EvaluationModel.__table__), [{"job_id": job_id, "iteration": index, **jsonable(row)}
+                                                               for row in evaluations])
+    connection.execute(insert(CheckpointModel.__table__), {
+        "job_id": job_id, "iteration": index, "optimizer_state": jsonable(optimizer_state),
+        "objective_state": jsonable(objective_state), "created_at": now})
+    connection.execute(delete(CheckpointModel.__table__).where(CheckpointModel.job_id == job_id,
+                                                               CheckpointModel.iteration <= index - keep_checkpoints))
 
 
 def end_job(job: JobModel, state: str, *, error: str | None = None, stop_reason: dict[str, Any] | None = None) -> None:
