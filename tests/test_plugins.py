@@ -144,6 +144,18 @@ def test_a_plugin_with_an_unknown_direction_is_refused():
     assert result.value == -result.metrics["objective_value"] and 0 <= result.metrics["objective_value"] < 0.01
 
 
+@pytest.mark.parametrize("params, loc", [
+    ({"kill_above": {}}, "kill_above"), ({"nan_above": True}, "nan_above"), ({"raise_above": "1.5"}, "raise_above")])
+def test_a_plugin_parameter_must_have_the_json_type_of_its_default(params, loc):
+    registry = ObjectiveRegistry(dict(entry.split("=") for entry in TEST_PLUGINS.split(",")), entry_points=False)
+    spec = JobSpec.model_validate({"algorithm": {"name": "cem"}, "objective": {"name": "flaky", "params": params},
+                                   "budget": {"max_iterations": 1}})
+    with pytest.raises(SpecError, match=f"{loc} must be a JSON number") as raised:
+        build(spec, registry, Settings())
+    assert raised.value.loc == ("objective", "params", loc)
+    assert registry.build("flaky", {"kill_above": 2, "nan_above": 1.5}).dimension == 3   # an integer is a number
+
+
 def test_requests_cannot_make_the_server_import_a_module(local_client):
     sys.modules.pop(CANARY, None)  # another test may have imported it on purpose
     for name in MODULE_NAMES:

@@ -23,23 +23,19 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 
 import optimizers
-from service.spec.registry import ObjectiveRegistry
+from service.spec.registry import ObjectiveRegistry, item_type, json_type
 
 
 def _value_schema(default: Any, description: str) -> dict[str, Any]:
     """The JSON schema of a parameter, from the type of its default (any JSON value when the default is null)."""
-    kind = {bool: "boolean", int: "integer", float: "number", str: "string", list: "array", dict: "object"}
     schema: dict[str, Any] = {"description": description} if description else {}
-    if default is None:
+    kind = json_type(default)  # a float's is "number": it takes an integer too
+    if kind is None:
         return schema
-    if isinstance(default, float):  # a float parameter takes an integer too
-        return {**schema, "type": "number", "default": default}
-    if isinstance(default, list):
-        items = {"type": kind[type(default[0])]} if default and type(default[0]) in (int, float, str, bool) else {}
+    if kind == "array":
+        items = {"type": item_type(default)} if item_type(default) else {}
         return {**schema, "type": "array", "items": items, "default": default}
-    if type(default) in kind:
-        return {**schema, "type": kind[type(default)], "default": default}
-    return schema
+    return {**schema, "type": kind, "default": default}
 
 
 def _with_rule(schema: dict[str, Any], rule: dict[str, Any] | None, nullable: bool = False) -> dict[str, Any]:

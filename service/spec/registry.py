@@ -48,16 +48,52 @@ BUILTIN: dict[str, tuple[str, dict[str, Any]]] = {
     "external": ("service.spec.external:ExternalObjective", {}),
 }
 DIRECTIONS = ("maximize", "minimize")
+# JSON Schema types of parameter defaults (as JSON). The OpenAPI schema types a plugin's parameters so, and
+# ObjectiveEntry.build holds a plugin's parameters to them (built-in objectives check their own).
+JSON_TYPES: dict[type, str] = {bool: "boolean", int: "integer", float: "number", str: "string", list: "array",
+                               dict: "object"}
+_SCALAR_TYPES = ("boolean", "integer", "number", "string")
 # (target, fixed arguments) -> the rules its constructor checks, read once per process.
 _RULES: dict[tuple[str, tuple[tuple[str, Any], ...]], dict[str, dict[str, Any]]] = {}
 
 
 class ParameterError(ValueError):
-    """A request's objective parameter is unknown or missing; ``param`` names it."""
+    """A request's objective parameter is unknown, missing or of the wrong type; ``param`` names it."""
 
     def __init__(self, param: str, message: str) -> None:
         super().__init__(message)
         self.param = param
+
+
+def json_type(default: Any) -> str | None:
+    """The JSON Schema type of a parameter with this (JSON) default; None (any value) for null or another type."""
+    return JSON_TYPES.get(type(default))
+
+
+def item_type(default: Any) -> str | None:
+    """The JSON Schema type of the items of a list default: that of its first item if a scalar, else None."""
+    first = json_type(default[0]) if isinstance(default, list) and default else None
+    return first if first in _SCALAR_TYPES else None
+
+
+def _has_json_type(value: Any, kind: str | None) -> bool:
+    """Whether the JSON ``value`` is of JSON Schema type ``kind`` (a number may be an integer; None: any)."""
+    if kind == "number":
+        return type(value) in (int, float)
+    return kind is None or json_type(value) == kind
+
+
+def _check_json_types(params: dict[str, Any], allowed: dict[str, inspect.Parameter]) -> None:
+    """``ParameterError`` for a parameter not of the JSON type of its default (and its items)."""
+    for key, value in params.items():
+        default = allowed[key].default if key in allowed else None
+        default = None if default is inspect.Parameter.empty else jsonable(default)
+        kind = json_type(default)
+        if not _has_json_type(value, kind) or (
+                kind == "array" and not all(_has_json_type(item, item_type(default)) for item in value)):
+            items = f" of {item_type(default)}s" if item_type(default) else ""
+            raise ParameterError(key, f"{key} must be a JSON {kind}{items} (as its default {default!r}), "
+                                      f"got {value!r}")
 
 
 class PluginObjective(Objective):
@@ -182,6 +218,8 @@ class ObjectiveEntry:
         missing = [n for n, p in allowed.items() if p.default is inspect.Parameter.empty and n not in params]
         if missing:
             raise ParameterError(missing[0], f"objective {self.name} needs parameter(s): {', '.join(missing)}")
+        if self.source != "builtin":
+            _check_json_types(params, allowed)
         objective = self.factory()(**self.fixed, **params)
         if not isinstance(objective, Objective):
             objective = PluginObjective(objective, self.name)
