@@ -137,6 +137,7 @@ def test_curves_are_the_median_and_quartiles_of_the_runs(finished):
      ["body", "arms", 1, "name"]),
     ({"pegasus": {"scenarios": 2, "validation": 0}}, ["body", "pegasus", "validation"]),
     ({"objective": {"name": "sphere", "params": {"dimension": 0}}}, ["body", "objective", "params", "dimension"]),
+    ({"name": "s" * 195}, ["body", "name"]),                        # its job names would be over 200 characters
     ({"seeds": list(range(101))}, ["body", "seeds"]),
     ({"arms": []}, ["body", "arms"]),
     ({"arms": [{"name": f"cem{i}", "algorithm": {"name": "cem"}} for i in range(20)], "seeds": list(range(11))},

@@ -59,7 +59,8 @@ class StudySpec(Strict):
 
 
 def check_study(study: StudySpec, registry: ObjectiveRegistry, settings: Settings) -> None:
-    """Unique seeds and arm names, the job cap, and every arm's job (first seed) built as the runner will.
+    """Unique seeds and arm names, job names within the cap, the job cap, and every arm's job (first seed) built
+    as the runner will.
 
     A :class:`SpecError` names the field (``seeds.3``, ``arms.1.algorithm.params.popsize``).
     """
@@ -73,6 +74,10 @@ def check_study(study: StudySpec, registry: ObjectiveRegistry, settings: Setting
     if study.pegasus.validation < 1:
         raise SpecError(("pegasus", "validation"), "a study needs held-out scenarios (at least 1): its results "
                                                    "compare the arms on them")
+    longest = f"{study.name}/{max(names, key=len)}/{max(study.seeds)}"
+    if len(longest) > NAME_MAX_LENGTH:
+        raise SpecError(("name",), f"the job names <name>/<arm>/<seed> must be at most {NAME_MAX_LENGTH} characters; "
+                                   f"the longest has {len(longest)}")
     jobs = len(study.arms) * len(study.seeds)
     if jobs > settings.max_study_jobs:
         raise SpecError(("arms",), f"{len(study.arms)} arms x {len(study.seeds)} seeds make {jobs} jobs; "
