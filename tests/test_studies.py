@@ -42,6 +42,16 @@ def wait_study(client: httpx.Client, study_id: int, timeout_s: float = 120.0, un
         time.sleep(0.1)
 
 
+def run_study(client: httpx.Client, spec: dict) -> tuple[dict, dict, dict]:
+    """Submit ``spec``, wait for its end: (study, results, each job's iteration rows by job id)."""
+    created = client.post("/v1/studies", json=spec)
+    assert created.status_code == 201, created.text
+    study = wait_study(client, created.json()["id"])
+    results = client.get(f"/v1/studies/{study['id']}/results").raise_for_status().json()
+    curves = {job["id"]: all_pages(client, f"/v1/jobs/{job['id']}/iterations") for job in study["jobs"]}
+    return study, results, curves
+
+
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory):
     with sqlite_server(tmp_path_factory.mktemp("studies")) as live:
@@ -51,11 +61,7 @@ def server(tmp_path_factory: pytest.TempPathFactory):
 @pytest.fixture(scope="module")
 def finished(server):
     with httpx.Client(base_url=server.url, timeout=30) as client:
-        created = client.post("/v1/studies", json=STUDY)
-        assert created.status_code == 201, created.text
-        study = wait_study(client, created.json()["id"])
-        results = client.get(f"/v1/studies/{study['id']}/results").raise_for_status().json()
-        curves = {job["id"]: all_pages(client, f"/v1/jobs/{job['id']}/iterations") for job in study["jobs"]}
+        study, results, curves = run_study(client, STUDY)
         rows = {job["id"]: all_pages(client, f"/v1/jobs/{job['id']}/evaluations") for job in study["jobs"]}
         again = client.get(f"/v1/studies/{study['id']}/results").raise_for_status().json()
     return study, results, curves, rows, again
@@ -88,6 +94,7 @@ def test_arms_see_the_same_training_scenarios_per_seed(finished):
 def test_results_match_values_computed_here(finished):
     study, results, curves, _, again = finished
     assert again == results, "the bootstrap is seeded from the study"
+    assert results["compared_on"] == "validation"
     finals = {(j["arm"], j["seed"]): curves[j["id"]][-1]["validation"] for j in study["jobs"]}
     by_arm = {arm["name"]: arm for arm in results["arms"]}
     for name in ("cmaes", "cem"):
@@ -135,7 +142,6 @@ def test_curves_are_the_median_and_quartiles_of_the_runs(finished):
      ["body", "arms", 1, "algorithm", "params", "popsiz"]),
     ({"arms": [{"name": "a", "algorithm": {"name": "cem"}}, {"name": "a", "algorithm": {"name": "cmaes"}}]},
      ["body", "arms", 1, "name"]),
-    ({"pegasus": {"scenarios": 2, "validation": 0}}, ["body", "pegasus", "validation"]),
     ({"objective": {"name": "sphere", "params": {"dimension": 0}}}, ["body", "objective", "params", "dimension"]),
     ({"name": "s" * 195}, ["body", "name"]),                        # its job names would be over 200 characters
     ({"seeds": list(range(101))}, ["body", "seeds"]),
@@ -150,6 +156,25 @@ def test_a_bad_study_spec_is_a_422_naming_the_field(server, change, loc):
         assert answer.status_code == 422, answer.text
         assert any(error["loc"][:len(loc)] == loc for error in answer.json()["detail"]), answer.json()
         assert client.get("/v1/studies").json()["total"] == before, "nothing is stored"
+
+
+def test_a_study_without_held_out_scenarios_compares_final_incumbents(server):
+    from service.cli.main import results_tables
+
+    spec = {**STUDY, "name": "deterministic", "objective": {"name": "sphere", "params": {"dimension": 3}},
+            "pegasus": {"scenarios": 1, "validation": 0}, "seeds": [0, 1]}
+    with httpx.Client(base_url=server.url, timeout=30) as client:
+        study, results, curves = run_study(client, spec)
+    assert study["state"] == "succeeded" and results["compared_on"] == "incumbent"
+    assert all(row["validation"] is None for curve in curves.values() for row in curve)
+    finals = {(j["arm"], j["seed"]): curves[j["id"]][-1]["incumbent"] for j in study["jobs"]}
+    for arm in results["arms"]:
+        assert arm["n"] == 2 and {(arm["name"], r["seed"]): r["final"] for r in arm["runs"]} == \
+            {key: value for key, value in finals.items() if key[0] == arm["name"]}
+        assert results["curves"][arm["name"]]["evaluations"]["median"][-1] == pytest.approx(
+            np.median([finals[(arm["name"], seed)] for seed in (0, 1)]))
+    assert results["pairs"][0]["seeds"] == 2
+    assert "final incumbent values" in results_tables(results)
 
 
 def test_unknown_studies_are_404(server):
@@ -216,6 +241,7 @@ def test_the_cli_submits_a_study_waits_prints_its_table_and_plots_it(server, tmp
     assert main(["--url", server.url, "study", str(spec_file), "--wait", "--poll-s", "0.2"]) == 0
     out = capsys.readouterr().out
     assert "ARM" in out and "cmaes" in out and "cem" in out and "P(A > B)" in out and "cmaes - cem" in out
+    assert "final validation values" in out
     with httpx.Client(base_url=server.url, timeout=30) as client:
         study_id = client.get("/v1/studies").json()["items"][0]["id"]
     image = tmp_path / "study.png"

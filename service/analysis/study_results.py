@@ -3,8 +3,10 @@
 The input is plain data (each job's arm, seed, state and learning-curve
 rows), so this module knows no database. Definitions:
 
-- a run's **final value** is its last iteration's held-out value (the
-  incumbent on the study's common validation scenarios);
+- a run's **final value** is its last iteration's value of the study's
+  measure (``compared_on``): its held-out value (the incumbent on the
+  study's common validation scenarios), or, in a study without held-out
+  scenarios, its incumbent value (the incumbent on its training scenarios);
 - per arm: mean and IQM of the final values over seeds, each with a
   percentile-bootstrap 95 % interval; the evaluations and timesteps each run
   took until its incumbent reached the study's ``target``;
@@ -13,7 +15,7 @@ rows), so this module knows no database. Definitions:
   probability of improvement P(A > B) over all pairs of runs, with its
   interval;
 - per arm and x axis (evaluations, timesteps, wall time): the median of the
-  runs' held-out values and their interquartile band, on a common grid
+  runs' values of the measure and their interquartile band, on a common grid
   (each run holds its last value until its next iteration).
 
 The bootstrap's generator is seeded from the study spec (``bootstrap_seed``),
@@ -45,12 +47,11 @@ class Run:
     state: str
     curve: Sequence[dict[str, Any]] = field(default_factory=list)
 
-    @property
-    def final(self) -> float | None:
-        """The held-out value of the last iteration that has one."""
+    def final(self, measure: str) -> float | None:
+        """The value of ``measure`` (an iteration column) at the last iteration that has one."""
         for row in reversed(self.curve):
-            if _finite(row.get("validation")):
-                return float(row["validation"])
+            if _finite(row.get(measure)):
+                return float(row[measure])
         return None
 
     def reached(self, target: float | None) -> tuple[int | None, int | None]:
@@ -69,6 +70,12 @@ class Run:
         return np.array([float(row[name]) for row in self.curve])
 
 
+def compared_on(spec: dict[str, Any]) -> str:
+    """The iteration column a study (spec as stored) compares its arms on: its held-out
+    ``validation`` value, or ``incumbent`` (on the training scenarios) when it has no held-out scenarios."""
+    return "validation" if spec["pegasus"]["validation"] >= 1 else "incumbent"
+
+
 def _finite(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
@@ -77,15 +84,16 @@ def _median(values: list[int]) -> float | None:
     return float(np.median(values)) if values else None
 
 
-def _arm_summary(name: str, algorithm: dict[str, Any], runs: list[Run], target: float | None,
+def _arm_summary(name: str, algorithm: dict[str, Any], runs: list[Run], measure: str, target: float | None,
                  rng: np.random.Generator, resamples: int) -> dict[str, Any]:
-    finals = np.array([run.final for run in runs if run.final is not None], dtype=float)
+    run_finals = [run.final(measure) for run in runs]
+    finals = np.array([final for final in run_finals if final is not None], dtype=float)
     reached = [run.reached(target) for run in runs]
     out: dict[str, Any] = {
         "name": name, "algorithm": algorithm,
-        "runs": [{"seed": run.seed, "job_id": run.job_id, "state": run.state, "final": run.final,
+        "runs": [{"seed": run.seed, "job_id": run.job_id, "state": run.state, "final": final,
                   "evaluations_to_target": evals, "timesteps_to_target": steps}
-                 for run, (evals, steps) in zip(runs, reached)],
+                 for run, final, (evals, steps) in zip(runs, run_finals, reached)],
         "n": int(finals.size), "mean": None, "mean_interval": None, "iqm": None, "iqm_interval": None,
         "median": None,
         "reached_target": sum(evals is not None for evals, _ in reached) if target is not None else None,
@@ -99,10 +107,14 @@ def _arm_summary(name: str, algorithm: dict[str, Any], runs: list[Run], target: 
     return out
 
 
-def _pair(a: str, b: str, runs_a: list[Run], runs_b: list[Run], rng: np.random.Generator,
+def _finals_by_seed(runs: list[Run], measure: str) -> dict[int, float]:
+    finals = {run.seed: run.final(measure) for run in runs}
+    return {seed: final for seed, final in finals.items() if final is not None}
+
+
+def _pair(a: str, b: str, runs_a: list[Run], runs_b: list[Run], measure: str, rng: np.random.Generator,
           resamples: int) -> dict[str, Any]:
-    finals_a = {run.seed: run.final for run in runs_a if run.final is not None}
-    finals_b = {run.seed: run.final for run in runs_b if run.final is not None}
+    finals_a, finals_b = _finals_by_seed(runs_a, measure), _finals_by_seed(runs_b, measure)
     common = [seed for seed in finals_a if seed in finals_b]
     out: dict[str, Any] = {"a": a, "b": b, "seeds": len(common), "mean_difference": None,
                            "difference_interval": None, "wins": None, "probability_of_improvement": None,
@@ -118,12 +130,12 @@ def _pair(a: str, b: str, runs_a: list[Run], runs_b: list[Run], rng: np.random.G
     return out
 
 
-def _curve(runs: list[Run], axis: str) -> dict[str, Any]:
-    """Median and interquartile band of the runs' held-out values on a grid of ``axis``."""
+def _curve(runs: list[Run], axis: str, measure: str) -> dict[str, Any]:
+    """Median and interquartile band of the runs' values of ``measure`` on a grid of ``axis``."""
     series = []
     for run in runs:
         xs = run.axis(axis)
-        ys = np.array([float(r["validation"]) if _finite(r.get("validation")) else np.nan for r in run.curve])
+        ys = np.array([float(r[measure]) if _finite(r.get(measure)) else np.nan for r in run.curve])
         keep = ~np.isnan(ys)
         if keep.any():
             series.append((xs[keep], ys[keep]))
@@ -154,11 +166,12 @@ def study_results(spec: dict[str, Any], runs: Sequence[Run]) -> dict[str, Any]:
     rng = np.random.default_rng(spec.get("bootstrap_seed", 0))
     resamples = int(spec.get("bootstrap", 2000))
     target = spec.get("target")
+    measure = compared_on(spec)
     by_arm = {arm["name"]: [run for run in runs if run.arm == arm["name"]] for arm in spec["arms"]}
-    arms = [_arm_summary(arm["name"], arm["algorithm"], by_arm[arm["name"]], target, rng, resamples)
+    arms = [_arm_summary(arm["name"], arm["algorithm"], by_arm[arm["name"]], measure, target, rng, resamples)
             for arm in spec["arms"]]
-    pairs = [_pair(a, b, by_arm[a], by_arm[b], rng, resamples) for a, b in combinations(by_arm, 2)]
-    curves = {name: {axis: _curve(arm_runs, axis) for axis in AXES} for name, arm_runs in by_arm.items()}
-    return {"target": target, "level": statistics.LEVEL,
+    pairs = [_pair(a, b, by_arm[a], by_arm[b], measure, rng, resamples) for a, b in combinations(by_arm, 2)]
+    curves = {name: {axis: _curve(arm_runs, axis, measure) for axis in AXES} for name, arm_runs in by_arm.items()}
+    return {"compared_on": measure, "target": target, "level": statistics.LEVEL,
             "bootstrap": {"resamples": resamples, "seed": spec.get("bootstrap_seed", 0)},
             "arms": arms, "pairs": pairs, "curves": curves}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import datetime as dt
 from collections import Counter
-from typing import Annotated, Any, Generic, TypeVar
+from typing import Annotated, Any, Generic, Literal, TypeVar
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
@@ -291,7 +291,7 @@ def study_public(study: StudyModel, jobs: list[JobModel]) -> StudyPublic:
 
 
 class StudyRun(BaseModel):
-    """One run (job) of an arm: its final held-out value and when its incumbent reached the target."""
+    """One run (job) of an arm: its final value (see ``compared_on``) and when its incumbent reached the target."""
 
     seed: int
     job_id: int
@@ -302,7 +302,7 @@ class StudyRun(BaseModel):
 
 
 class ArmResult(BaseModel):
-    """An arm's final held-out values over seeds: mean and IQM with 95 % bootstrap intervals."""
+    """An arm's final values over seeds: mean and IQM with 95 % bootstrap intervals."""
 
     name: str
     algorithm: dict[str, Any]
@@ -332,7 +332,7 @@ class PairResult(BaseModel):
 
 
 class CurveBand(BaseModel):
-    """The median of the runs' held-out values and their interquartile band on a grid of one x axis."""
+    """The median of the runs' values (see ``compared_on``) and their interquartile band on a grid of one x axis."""
 
     x: list[float]
     median: list[float | None]
@@ -353,6 +353,10 @@ class StudyResults(BaseModel):
 
     study_id: int
     state: str
+    compared_on: Literal["validation", "incumbent"] = Field(
+        description="what the final values, pairs and curves are: the incumbent's held-out value (`validation`), "
+                    "or, in a study without held-out scenarios (`pegasus.validation` 0), its value on the "
+                    "training scenarios (`incumbent`)")
     target: float | None
     level: float
     bootstrap: BootstrapSettings

@@ -55,7 +55,8 @@ def get_study(study_id: StudyIdDep, session: SessionDep) -> StudyPublic:
 
 @router.get("/{study_id}/results", response_model=StudyResults, responses=errors(404))
 def get_results(study_id: StudyIdDep, session: SessionDep) -> StudyResults:
-    """Per arm the final held-out value with intervals, pairwise comparisons, and curves with bands (so far)."""
+    """Per arm the final held-out (or, without held-out scenarios, incumbent) value with intervals,
+    pairwise comparisons, and curves with bands (so far)."""
     study = studies.get_study(session, study_id=study_id)
     jobs = studies.study_jobs(session, study_id=study_id)
     columns = (IterationModel.evaluations, IterationModel.timesteps, IterationModel.incumbent,

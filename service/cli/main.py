@@ -332,7 +332,7 @@ def results_tables(results: dict[str, Any]) -> str:
                   _interval(p["difference_interval"]), _cell(p["wins"]), _cell(p["probability_of_improvement"]),
                   _interval(p["probability_interval"])) for p in results["pairs"]]
     pairs = table(("PAIR", "SEEDS", "MEAN DIFF", "95% CI", "WINS", "P(A > B)", "95% CI"), pair_rows)
-    level = f"final held-out values, {results['bootstrap']['resamples']} bootstrap resamples"
+    level = f"final {results['compared_on']} values, {results['bootstrap']['resamples']} bootstrap resamples"
     return f"{arms}\n\n{pairs}\n({level}; target {_cell(target)})"
 
 

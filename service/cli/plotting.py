@@ -69,8 +69,10 @@ STUDY_AXES = (("evaluations", "evaluations"), ("timesteps", "simulator steps"), 
 
 
 def study_figure(study: dict[str, Any], results: dict[str, Any]) -> Any:
-    """Held-out value per arm against evaluations, steps and wall time (median, interquartile band), and
-    the performance profile: the share of an arm's runs whose final held-out value exceeds each threshold."""
+    """The compared value (``compared_on``: validation or incumbent) per arm against evaluations, steps and
+    wall time (median, interquartile band), and the performance profile: the share of an arm's runs whose
+    final value exceeds each threshold."""
+    measure = results["compared_on"]
     figure = _figure_class()(figsize=(12, 8), layout="constrained")
     panels = figure.subplots(2, 2).ravel()
     for ax, (axis, label) in zip(panels, STUDY_AXES):
@@ -84,7 +86,7 @@ def study_figure(study: dict[str, Any], results: dict[str, Any]) -> Any:
             line, = ax.plot(xs, median, label=arm["name"], linewidth=1.4)
             ax.fill_between(xs, low, high, color=line.get_color(), alpha=0.2, linewidth=0)
         ax.set_xlabel(label)
-        ax.set_ylabel("held-out value")
+        ax.set_ylabel(f"{measure} value")
         ax.grid(alpha=0.3)
     panels[0].legend(fontsize="small")
     profile = panels[3]
@@ -98,7 +100,7 @@ def study_figure(study: dict[str, Any], results: dict[str, Any]) -> Any:
             if values:
                 profile.step(thresholds, [sum(v > t for v in values) / len(values) for t in thresholds],
                              where="post", label=arm["name"], linewidth=1.4)
-    profile.set_xlabel("threshold on the final held-out value")
+    profile.set_xlabel(f"threshold on the final {measure} value")
     profile.set_ylabel("share of runs above it")
     profile.set_ylim(-0.02, 1.02)
     profile.grid(alpha=0.3)

@@ -6,6 +6,11 @@ seed, so the jobs of one seed index see the same training scenarios in
 every arm (``service.engine.seeds``); and every job scores its incumbent on
 the same held-out set, drawn from ``validation_seed``. Differences between
 arms on one seed are therefore paired (common random numbers).
+
+The arms are compared on their final held-out value; a study without
+held-out scenarios (``pegasus.validation`` 0: a deterministic objective has
+none to hold out) compares their final incumbent value instead
+(``service.analysis.study_results.compared_on``).
 """
 
 from __future__ import annotations
@@ -71,9 +76,6 @@ def check_study(study: StudySpec, registry: ObjectiveRegistry, settings: Setting
     for i, name in enumerate(names):
         if name in names[:i]:
             raise SpecError(("arms", i, "name"), f"arm {name!r} is given twice")
-    if study.pegasus.validation < 1:
-        raise SpecError(("pegasus", "validation"), "a study needs held-out scenarios (at least 1): its results "
-                                                   "compare the arms on them")
     longest = f"{study.name}/{max(names, key=len)}/{max(study.seeds)}"
     if len(longest) > NAME_MAX_LENGTH:
         raise SpecError(("name",), f"the job names <name>/<arm>/<seed> must be at most {NAME_MAX_LENGTH} characters; "

@@ -23,7 +23,8 @@
     const facts = [
       ["objective", `${PS.esc(spec.objective.name)} ${PS.esc(JSON.stringify(spec.objective.params || {}))}`],
       ["seeds", PS.esc(study.seeds.join(", "))], ["budget", PS.esc(JSON.stringify(spec.budget))],
-      ["scenarios", `${spec.pegasus.scenarios} training per seed, ${spec.pegasus.validation} held out (common to every job)`],
+      ["scenarios", `${spec.pegasus.scenarios} training per seed, ${spec.pegasus.validation ?
+        `${spec.pegasus.validation} held out (common to every job)` : "none held out (arms compared on incumbents)"}`],
       ["target", spec.target === null ? "–" : PS.num(spec.target)], ["created", PS.when(study.created_at)],
     ];
     $("facts").innerHTML = facts.map(([k, v]) => `<dt>${k}</dt><dd>${v}</dd>`).join("");
@@ -38,7 +39,7 @@
       const band = results.curves[arm.name][view.xAxis];
       return {name: arm.name, x: band.x, y: band.median, low: band.low, high: band.high};
     });
-    PSPlot.lines($("curves"), {series, xLabel: AXIS_LABELS[view.xAxis], yLabel: "held-out value"});
+    PSPlot.lines($("curves"), {series, xLabel: AXIS_LABELS[view.xAxis], yLabel: `${results.compared_on} value`});
   }
 
   function renderTables() {
@@ -49,7 +50,7 @@
       <td class="num">${PS.num(arm.iqm)}</td><td>${interval(arm.iqm_interval)}</td><td class="num">${PS.num(arm.median)}</td>
       <td>${arm.reached_target === null ? "–" : `${arm.reached_target} of ${arm.runs.length}`}</td>
       <td class="num">${PS.num(arm.evaluations_to_target_median)}</td></tr>`).join("");
-    $("arms-note").textContent = `Final held-out value of each run; intervals: percentile bootstrap over seeds, ` +
+    $("arms-note").textContent = `Final ${results.compared_on} value of each run; intervals: percentile bootstrap over seeds, ` +
       `${results.bootstrap.resamples} resamples, seed ${results.bootstrap.seed}.`;
     $("pairs").querySelector("tbody").innerHTML = results.pairs.length ? results.pairs.map((p) => `<tr>
       <td>${PS.esc(p.a)}</td><td>${PS.esc(p.b)}</td><td class="num">${p.seeds}</td>
@@ -69,7 +70,7 @@
       const share = (t) => values.length ? values.filter((v) => v > t).length / values.length : null;
       return {name: arm.name, x: thresholds, y: thresholds.map(share)};
     });
-    PSPlot.lines($("profile"), {series, xLabel: "threshold on the final held-out value", yLabel: "share of runs",
+    PSPlot.lines($("profile"), {series, xLabel: `threshold on the final ${results.compared_on} value`, yLabel: "share of runs",
                                 height: 260});
   }
 
