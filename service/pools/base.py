@@ -301,15 +301,16 @@ class DispatchingPool(WorkerPool):
     def submit(self, fn: Callable[[Any], Any], items: Iterable[Any], *, owner: Hashable = None,
                on_done: Callable[[Batch], None] | None = None) -> Batch:
         batch = Batch(_pickled(fn, items), owner, on_done)
+        nothing_to_run = not batch.pending  # decided now: the dispatcher empties ``pending`` as it hands tasks out
         with self._lock:
             if self._closed:
                 raise RuntimeError("pool is closed")
             if self._broken is not None:
                 raise RuntimeError(self._broken)
-            if batch.pending:
+            if not nothing_to_run:
                 self._batches[batch.number] = batch
                 self._wake()
-        if not batch.pending:
+        if nothing_to_run:
             batch.complete()
         return batch
 
