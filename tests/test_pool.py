@@ -251,3 +251,21 @@ def test_cancel_ends_one_batch_and_leaves_the_other(pool):
     assert time.perf_counter() - start < 1.0
     assert [o.value for o in kept.result(timeout=10)] == [0.2, 0.2]
     assert pool.size == 2 and all(_alive(pid) for pid in pool.pids if pid is not None)
+
+
+def test_many_callers_submitting_at_once_each_get_every_outcome(pool):
+    """Batches submitted from several threads while the dispatcher hands out the earlier ones."""
+    import threading
+
+    got: list[list[int]] = []
+
+    def caller(base: int) -> None:
+        batches = [pool.submit(pool_tasks.square, [base + k], owner=base) for k in range(50)]
+        got.append([b.result(timeout=30)[0].value for b in batches])
+
+    threads = [threading.Thread(target=caller, args=(1000 * t,)) for t in range(4)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(60)
+    assert sorted(got) == [[(1000 * t + k) ** 2 for k in range(50)] for t in range(4)]

@@ -272,13 +272,16 @@ class RayPool(DispatchingPool):
 
     def _events(self, waited: Any) -> list[SlotEvent]:
         ray = self._ray
+        current = {ref: slot for ref, slot in waited.items() if not slot.retired and slot.ref is ref}
+        try:  # one call for every answer that is in; one at a time only when some actor died
+            answers = dict(zip(current, ray.get(list(current))))
+        except ray.exceptions.RayError:
+            answers = {}
         events: list[SlotEvent] = []
-        for ref, slot in waited.items():
-            if slot.retired or slot.ref is not ref:
-                continue
+        for ref, slot in current.items():
             slot.ref = None
             try:
-                answer = ray.get(ref)
+                answer = answers[ref] if ref in answers else ray.get(ref)
             except ray.exceptions.RayError as exc:
                 events.append((slot, "died", _death_message(exc)))
                 continue
