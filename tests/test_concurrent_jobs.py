@@ -121,3 +121,22 @@ def test_cancelling_one_of_several_running_jobs_leaves_the_others_untouched(serv
     assert [results(service, ids[0]), results(service, ids[2])] == expected
     cancelled = results(service, ids[1])
     assert len(cancelled["curve"]) < 3 and len(cancelled["evaluations"]) == 4 * len(cancelled["curve"])
+
+
+def test_sixteen_jobs_at_once_of_every_kind_each_equal_their_solo_run(service, pool):
+    """Episodic jobs of several algorithms and a TRPO job, all on one runner at once, each as if alone."""
+    sphere = {"objective": {"name": "sphere", "params": {"dimension": 4, "noise": 0.1}},
+              "pegasus": {"scenarios": 2, "validation": 1}, "budget": {"max_iterations": 3}}
+    algorithms = [{"name": "cmaes", "params": {"popsize": 6}}, {"name": "cem", "params": {"popsize": 5}},
+                  {"name": "fd", "params": {}}, {"name": "ars", "params": {"num_directions": 2}},
+                  {"name": "pi2", "params": {"popsize": 4}}]
+    specs = [{**sphere, "algorithm": algorithms[k % len(algorithms)], "seed": k} for k in range(15)]
+    specs.append({"algorithm": {"name": "trpo", "params": {"batch_timesteps": 400, "rollout_chunks": 2,
+                                                           "hidden_sizes": [8]}},
+                  "objective": {"name": "gymnasium", "params": {"env_id": "InvertedPendulum-v5", "episode_steps": 100}},
+                  "pegasus": {"scenarios": 2, "validation": 1}, "budget": {"max_iterations": 2}, "seed": 3})
+    expected = [solo(service, spec) for spec in specs]
+    ids = [submit(service, spec) for spec in specs]
+    with RunnerThread(service, pool, max_running_jobs=16):
+        wait_until(lambda: set(job_states(service, ids).values()) == {"succeeded"}, "every job done", 120)
+    assert [results(service, job_id) for job_id in ids] == expected
