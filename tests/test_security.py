@@ -8,6 +8,7 @@ import warnings
 import httpx
 import pytest
 
+import service.api.dashboard
 import service.api.dependencies
 from service.api.app import create_app
 from service.cli.main import build_parser
@@ -74,6 +75,22 @@ def test_protected_reads_need_the_token_except_health_and_pages(tmp_path):
         assert client.get("/healthz").status_code == 200
         assert client.get("/").status_code == 200 and client.get("/jobs/1").status_code == 200
         assert client.get("/openapi.json").status_code == 200  # the API's shape, no data
+
+
+def test_protected_reads_leave_every_dashboard_page_open(tmp_path):
+    """Each HTML page (every dashboard route outside the schema) opens without the token; its data does not."""
+    with local_client(tmp_path, api_token=TOKEN, protect_reads=True) as client:
+        pages = [route.path for route in service.api.dashboard.router.routes
+                 if not route.include_in_schema and route.path != "/static/{path:path}"]
+        assert {"/", "/compare", "/jobs/{job_id}", "/jobs/{job_id}/flight", "/studies",
+                "/studies/{study_id}"} <= set(pages)
+        for page in pages:
+            url = page.replace("{job_id}", "1").replace("{study_id}", "1")
+            answer = client.get(url)
+            assert answer.status_code == 200 and answer.headers["content-type"].startswith("text/html"), url
+        assert client.get("/static/style.css").status_code == 200  # and so are the assets
+        for data in ("/v1/studies", "/v1/studies/1", "/v1/dashboard/summary", "/metrics"):
+            assert client.get(data).status_code == 401, data
 
 
 def test_operator_caps_refuse_oversized_jobs_with_the_field(tmp_path):

@@ -125,3 +125,8 @@ def static_file(path: str) -> FileResponse:
         raise store.NotFound(f"no asset {path!r}")
     media_type = mimetypes.guess_type(target.name)[0] or "application/octet-stream"
     return FileResponse(target, media_type=media_type, headers=_NO_CACHE)
+
+
+# Every route above outside the OpenAPI schema: the HTML pages and the assets, which carry no data (their
+# data calls are reads under /v1), so service.api.security leaves them open under POLSEARCH_PROTECT_READS.
+PAGE_ROUTES = frozenset(route.path for route in router.routes if not getattr(route, "include_in_schema", True))

@@ -21,21 +21,20 @@ from typing import Any, Awaitable, Callable
 
 from fastapi import HTTPException, Request
 
+from service.api.dashboard import PAGE_ROUTES
 from service.api.dependencies import require_write_access
 from service.config import Settings
 from service.storage import store
 
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
-# Open even with POLSEARCH_PROTECT_READS: liveness probes and the dashboard's static pages.
-OPEN_READ_PATHS = ("/healthz",)
-OPEN_READ_PREFIXES = ("/static/",)
-DASHBOARD_PAGES = ("/", "/compare")
-DASHBOARD_JOB_PAGES = ("/jobs/",)  # /jobs/{id} and /jobs/{id}/flight: HTML only; their data is under /v1
+# Routes (by template) open even with POLSEARCH_PROTECT_READS: liveness probes, and every page and asset of
+# the dashboard (each of its routes outside the API schema, so that a new page cannot be forgotten here).
+OPEN_READ_ROUTES = frozenset({"/healthz"}) | PAGE_ROUTES
 
 
-def _is_open_read(path: str) -> bool:
-    return (path in OPEN_READ_PATHS or path in DASHBOARD_PAGES
-            or path.startswith(OPEN_READ_PREFIXES + DASHBOARD_JOB_PAGES))
+def _is_open_read(request: Request) -> bool:
+    """Whether the request's route is open to reads without the token (the dependency runs after routing)."""
+    return getattr(request.scope.get("route"), "path", None) in OPEN_READ_ROUTES
 
 
 async def require_token(request: Request) -> None:
@@ -44,7 +43,7 @@ async def require_token(request: Request) -> None:
     ``async`` because it only reads headers: FastAPI runs it in the event loop, not in a worker thread.
     """
     settings: Settings = request.app.state.settings
-    if request.method in SAFE_METHODS and (not settings.protect_reads or _is_open_read(request.url.path)):
+    if request.method in SAFE_METHODS and (not settings.protect_reads or _is_open_read(request)):
         return
     require_write_access(request, settings)
 
