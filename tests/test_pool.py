@@ -244,7 +244,10 @@ def test_batches_of_two_owners_share_the_workers_fairly(pool):
 def test_cancel_ends_one_batch_and_leaves_the_other(pool):
     doomed = pool.submit(pool_tasks.sleep_then_return, [30.0, 30.0, 30.0], owner="a")
     kept = pool.submit(pool_tasks.sleep_then_return, [0.2, 0.2], owner="b")
-    time.sleep(0.1)
+    deadline = time.perf_counter() + 10
+    while pool.busy < 2:  # both workers have taken a task
+        assert time.perf_counter() < deadline, "the tasks did not start"
+        time.sleep(0.01)
     start = time.perf_counter()
     pool.cancel(doomed)
     assert [o.error for o in doomed.result(timeout=5)] == ["batch cancelled"] * 3
