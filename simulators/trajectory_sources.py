@@ -16,9 +16,10 @@ objectives that can:
   the same gain vector the episodic optimizers tune, and the score is
   exactly ``HelicopterHover.evaluate(gains, seed)``.
 
-:func:`collect_chunk` and :func:`score_mean_policy` are the pool's units of
-work (module-level, picklable arguments); :func:`mean_policy_from_metadata`
-rebuilds the deterministic policy from stored best parameters.
+:func:`collect_chunk`, :func:`score_mean_policy` and :func:`score_bound_policy`
+are the pool's units of work (module-level, picklable arguments);
+:func:`policy_from_metadata` rebuilds the deterministic policy from stored best
+parameters (:func:`mean_policy_from_metadata`: its clipped ``act``).
 """
 
 from __future__ import annotations
@@ -182,12 +183,22 @@ def score_mean_policy(source: TrajectorySource, policy: GaussianPolicy, params: 
 
     ``normalization`` is ``(obs_mean, obs_std, obs_clip)``, or None for raw observations.
     """
-    bound = BoundGaussianPolicy(policy, params, *(normalization or ()))
+    return score_bound_policy(source, BoundGaussianPolicy(policy, params, *(normalization or ())), seeds)
+
+
+def score_bound_policy(source: TrajectorySource, bound: BoundGaussianPolicy,
+                       seeds: Sequence[int]) -> list[ScenarioResult]:
+    """The mean action of ``bound`` (e.g. :func:`policy_from_metadata`'s) scored on every scenario seed."""
     return [source.score(bound, int(s)) for s in seeds]
 
 
-def mean_policy_from_metadata(metadata: dict[str, Any], params: Sequence[float]) -> Callable[[np.ndarray], np.ndarray]:
-    """``act(obs)`` of stored best mean parameters and the ``metadata`` stored with them (a TRPO job's best)."""
+def policy_from_metadata(metadata: Any, params: Sequence[float]) -> BoundGaussianPolicy:
+    """The policy of stored best mean parameters and the ``metadata`` stored with them (a TRPO job's best).
+
+    Its ``act(obs)`` is the mean action, before any clip to the action space.
+    ``ValueError`` saying what is missing or does not fit: no policy layout,
+    ``params`` of another length, a normalization of another size.
+    """
     try:
         spec = metadata["policy"]
         if spec["kind"] == "hover-controller":
@@ -196,9 +207,27 @@ def mean_policy_from_metadata(metadata: dict[str, Any], params: Sequence[float])
             policy = GaussianMLP(spec["obs_dim"], spec["act_dim"], tuple(spec["hidden_sizes"]))
     except (KeyError, TypeError):
         raise ValueError("metadata must have policy.kind and the policy's layout") from None
-    full = np.concatenate([np.asarray(params, dtype=float), np.zeros(policy.act_dim)])
-    bound = BoundGaussianPolicy(policy, full, metadata.get("obs_mean"), metadata.get("obs_std"),
-                                metadata.get("obs_clip"))
+    mean = np.asarray(params, dtype=float)
+    if mean.shape != (policy.n_mean_params,):
+        raise ValueError(f"the policy of the metadata has {policy.n_mean_params} mean parameters, "
+                         f"the params {mean.size}")
+    normalization = [metadata.get(key) for key in ("obs_mean", "obs_std")]
+    for key, value in zip(("obs_mean", "obs_std"), normalization):
+        if value is not None and np.shape(value) != (policy.obs_dim,):
+            raise ValueError(f"metadata {key} must have {policy.obs_dim} entries (the observation's), "
+                             f"got shape {np.shape(value)}")
+    try:
+        return BoundGaussianPolicy(policy, np.concatenate([mean, np.zeros(policy.act_dim)]), *normalization,
+                                   metadata.get("obs_clip"))
+    except TypeError as exc:  # a normalization or clip that is not numbers
+        raise ValueError(f"metadata obs_mean, obs_std and obs_clip must be numbers: {exc}") from None
+
+
+def mean_policy_from_metadata(metadata: dict[str, Any], params: Sequence[float]) -> Callable[[np.ndarray], np.ndarray]:
+    """``act(obs)`` of stored best mean parameters and the ``metadata`` stored with them (a TRPO job's best),
+    clipped to the action space; ``ValueError`` as :func:`policy_from_metadata`."""
+    bound = policy_from_metadata(metadata, params)
+    spec = metadata["policy"]
     if spec["kind"] == "hover-controller":  # the environment clips to Box(-1, 1)
         return lambda obs: np.clip(bound.act(obs), -1.0, 1.0)
     low, high = np.asarray(spec["action_low"]), np.asarray(spec["action_high"])

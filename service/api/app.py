@@ -3,7 +3,9 @@
 Error contract: bad input is a 422 whose ``detail`` is a list of
 ``{loc, msg, type}`` naming the field (the same shape FastAPI uses for
 schema errors); an unknown job is a 404, an operation that does not fit
-the job's state a 409. None of them changes stored data.
+the job's state a 409, and so is a job whose stored state cannot be used
+(``service.errors``, mapped here once: :data:`ERROR_STATUS`). None of them
+changes stored data.
 """
 
 from __future__ import annotations
@@ -31,8 +33,7 @@ from service.config import Settings
 from service.storage.db import session_factory
 from service.spec.registry import ObjectiveRegistry
 from service.api.security import BodySizeLimit, limit_active_jobs, require_token
-from service.spec import SpecError
-from service.storage.store import Conflict, NotFound
+from service.errors import BadInput, BadState, Conflict, NotFound, ServiceError
 
 
 log = logging.getLogger("polsearch.api")
@@ -71,17 +72,18 @@ async def _schema_error(_request: Request, exc: RequestValidationError) -> JSONR
     return JSONResponse(status_code=422, content={"detail": detail})
 
 
-async def _spec_error(_request: Request, exc: SpecError) -> JSONResponse:
+async def _bad_input(_request: Request, exc: BadInput) -> JSONResponse:
     return JSONResponse(status_code=422, content={"detail": [
         {"loc": ["body", *exc.loc], "msg": exc.message, "type": "value_error"}]})
 
 
-async def _not_found(_request: Request, exc: NotFound) -> JSONResponse:
-    return JSONResponse(status_code=404, content={"detail": str(exc)})
+# The one place where the service's refusals (service.errors) become statuses; BadInput has its own body.
+ERROR_STATUS: dict[type[ServiceError], int] = {NotFound: 404, Conflict: 409, BadState: 409}
 
 
-async def _conflict(_request: Request, exc: Conflict) -> JSONResponse:
-    return JSONResponse(status_code=409, content={"detail": str(exc)})
+async def _refusal(_request: Request, exc: ServiceError) -> JSONResponse:
+    status = next(ERROR_STATUS[kind] for kind in type(exc).__mro__ if kind in ERROR_STATUS)
+    return JSONResponse(status_code=status, content={"detail": str(exc)})
 
 
 def create_app(*, settings: Settings, engine: Engine, registry: ObjectiveRegistry,
@@ -116,7 +118,7 @@ def create_app(*, settings: Settings, engine: Engine, registry: ObjectiveRegistr
     app.add_exception_handler(StarletteHTTPException, _http_error)
     app.add_exception_handler(OperationalError, _database_error)
     app.add_exception_handler(RequestValidationError, _schema_error)
-    app.add_exception_handler(SpecError, _spec_error)
-    app.add_exception_handler(NotFound, _not_found)
-    app.add_exception_handler(Conflict, _conflict)
+    app.add_exception_handler(BadInput, _bad_input)
+    for error in ERROR_STATUS:
+        app.add_exception_handler(error, _refusal)
     return app

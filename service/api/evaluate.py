@@ -10,6 +10,7 @@ import numpy as np
 from fastapi import APIRouter, Request
 
 import optimizers
+from service.errors import BadState
 from service.storage import store
 from service.api.dependencies import RegistryDep, SettingsDep, WriteAccess
 from service.engine.tasks import EvaluationTask, evaluate_task
@@ -20,7 +21,7 @@ from service.spec import SEED_MAX, JobSpec, SpecError, build_objective, build_op
 from common.jsonable import finite_or_none, jsonable
 from simulators.objective import mean_value
 from simulators.rollout import evaluate
-from simulators.trajectory_sources import score_mean_policy, trajectory_source
+from simulators.trajectory_sources import policy_from_metadata, score_bound_policy, trajectory_source
 
 router = APIRouter(prefix="/v1", tags=["evaluate"])
 
@@ -33,7 +34,8 @@ def evaluate_params(body: EvaluateRequest, request: Request, settings: SettingsD
 
     Runs in the service's evaluation worker (in process when there is none).
     An objective that raises, crashes or times out yields 422 naming ``params`` (or ``job``);
-    an unknown job is a 404, a job without a best yet a 409.
+    an unknown job is a 404, a job without a best yet a 409, and so is a job whose stored best
+    cannot be scored (its spec no longer builds, its metadata does not rebuild the policy).
     """
     if len(body.scenarios) > settings.max_evaluate_scenarios:
         raise SpecError(("scenarios",), f"at most {settings.max_evaluate_scenarios} scenarios per request")
@@ -76,21 +78,28 @@ def _best_of_job(job_id: int, spec: JobSpec, params: list[float], metadata: dict
 
     Episodic jobs: the job's objective configured by its algorithm (``Objective.follow``) with the
     adaptive state frozen with the best (``best.metadata``, e.g. observation statistics). Trajectory
-    jobs: the mean action of the job's policy with the normalization and noise level stored with it.
+    jobs: the mean action of the policy that the metadata stored with the best describes (layout,
+    observation normalization: :func:`~simulators.trajectory_sources.policy_from_metadata`), which
+    must fit the job's objective; a best without such metadata is a :class:`~service.errors.BadState` (409).
     """
     try:
         objective = build_objective(spec.objective, registry)
         optimizer = build_optimizer(spec, objective)
     except SpecError as exc:
-        raise store.Conflict(f"job {job_id} can no longer be built: {exc}") from None
+        raise BadState(f"job {job_id} can no longer be built: {exc}") from None
     if optimizers.kind(spec.algorithm.name) == optimizers.TRAJECTORY:
-        policy = optimizer.policy
-        log_std = metadata.get("log_std") or optimizer.policy.split(optimizer.params)[1].tolist()
-        normalization = (None if metadata.get("obs_mean") is None
-                         else (metadata["obs_mean"], metadata["obs_std"], metadata.get("obs_clip")))
-        return score_mean_policy, (trajectory_source(objective), policy, [*params, *log_std], normalization, seeds)
+        try:
+            bound = policy_from_metadata(metadata, params)
+        except ValueError as exc:
+            raise BadState(f"job {job_id}: the metadata stored with its best does not rebuild its policy: "
+                           f"{exc}") from None
+        stored, built = [(p.obs_dim, p.act_dim, p.n_mean_params) for p in (bound.policy, optimizer.policy)]
+        if stored != built:
+            raise BadState(f"job {job_id}: the policy stored with its best (observations, actions, mean "
+                           f"parameters: {stored}) does not fit the job's objective {built}")
+        return score_bound_policy, (trajectory_source(objective), bound, seeds)
     try:
         objective.load_state_dict(metadata)
     except (KeyError, TypeError, ValueError) as exc:
-        raise store.Conflict(f"job {job_id}: the state stored with its best does not fit its objective: {exc}") from None
+        raise BadState(f"job {job_id}: the state stored with its best does not fit its objective: {exc}") from None
     return evaluate, (objective, np.asarray(params, dtype=float), seeds)

@@ -21,6 +21,7 @@ from typing import Any
 from fastapi import APIRouter, HTTPException, Query, Request
 from pydantic import BaseModel
 
+from service.errors import BadState
 from service.storage import store
 from service.spec.registry import ObjectiveRegistry
 from service.api.dependencies import JobIdDep, RegistryDep, SessionDep
@@ -102,14 +103,15 @@ def _fly(request: Request, objective: HelicopterHover, params: list[float], seed
 
 
 def _hover_objective(job_id: int, spec: dict[str, Any], registry: ObjectiveRegistry) -> HelicopterHover:
-    """The job's objective, when it is the helicopter hover; :class:`store.Conflict` otherwise."""
+    """The job's objective, when it is the helicopter hover; :class:`store.Conflict` otherwise
+    (:class:`~service.errors.BadState` when its spec no longer builds)."""
     if spec.get("name") != HELICOPTER:
         raise store.Conflict(f"job {job_id} optimizes {spec.get('name')!r}, not {HELICOPTER!r}: "
                              "only helicopter jobs have a flight to replay")
     try:
         objective = build_objective(ObjectiveSpec(**spec), registry)
     except SpecError as exc:
-        raise store.Conflict(f"job {job_id}'s objective cannot be built any more: {exc}") from None
+        raise BadState(f"job {job_id}'s objective cannot be built any more: {exc}") from None
     if not isinstance(objective, HelicopterHover):
         raise store.Conflict(f"job {job_id}'s {HELICOPTER!r} objective is not the built-in hover task")
     return objective

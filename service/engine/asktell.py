@@ -24,13 +24,11 @@ threads, processes and API servers, and each trial is counted at most once.
 from __future__ import annotations
 
 import datetime as dt
-import functools
 import threading
 from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
-from sqlalchemy import Row, Update, and_, bindparam, func, insert, or_, select, update
 from sqlalchemy.orm import Session
 
 from common.jsonable import jsonable
@@ -39,14 +37,14 @@ from service.engine.metrics import TRIALS_LEASED, TRIALS_REISSUED, TRIALS_TOLD
 from service.engine.progress import IterationOutcome, JobProgress
 from service.engine.rows import evaluation_row, row_values
 from service.engine.seeds import training_seeds
+from service.errors import BadState
 from service.spec import JobSpec, build_objective, build_optimizer
 from service.spec.external import ExternalObjective
 from service.spec.registry import Maximized, ObjectiveRegistry
-from service.storage import store
-from service.storage.models import FINISHED_STATES, JobModel, TrialModel, utcnow
+from service.storage import store, trials as trial_rows
+from service.storage.models import FINISHED_STATES, JobModel, utcnow
 from simulators.objective import ScenarioResult
 
-OPEN_STATES = ("pending", "leased")
 TOLD_STATES = ("done", "failed")
 # Two populations must be the same numbers up to float noise (they are: same state, same rng draws).
 _SAME_POPULATION_ATOL = 1e-9
@@ -94,45 +92,6 @@ def is_external(objective: Any) -> bool:
     return isinstance(inner, ExternalObjective)
 
 
-# -- statements of the hot path -----------------------------------------------------------------
-# Core statements built once: every ask and tell runs them with new parameters, so SQLAlchemy
-# neither builds nor compiles them again, and no ORM object is loaded unless an iteration ends.
-_JOBS, _TRIALS = JobModel.__table__, TrialModel.__table__
-_HEAD_COLUMNS = (_JOBS.c.id, _JOBS.c.created_at, _JOBS.c.state, _JOBS.c.cancel_requested, _JOBS.c.iterations)
-# A no-op write of an unindexed column: the lock, without touching keys or indexes.
-_LOCK = (update(_JOBS).where(_JOBS.c.id == bindparam("b_job"), _JOBS.c.external.is_(True))
-         .values(external=_JOBS.c.external))
-_OPEN_TRIALS = _TRIALS.alias("open_trials")
-_OPEN_COUNT = (select(func.count()).select_from(_OPEN_TRIALS)
-               .where(_OPEN_TRIALS.c.job_id == bindparam("b_job"), _OPEN_TRIALS.c.iteration == bindparam("b_iteration"),
-                      _OPEN_TRIALS.c.state.in_(OPEN_STATES)))
-_LEASABLE = (select(_TRIALS.c.id, _TRIALS.c.index, _TRIALS.c.params, _TRIALS.c.seed, _TRIALS.c.leases,
-                    _OPEN_COUNT.scalar_subquery().label("open"))
-             .where(_TRIALS.c.job_id == bindparam("b_job"), _TRIALS.c.iteration == bindparam("b_iteration"),
-                    or_(_TRIALS.c.state == "pending",
-                        and_(_TRIALS.c.state == "leased", _TRIALS.c.lease_expires_at < bindparam("b_now"))))
-             .order_by(_TRIALS.c.index, _TRIALS.c.scenario).limit(bindparam("b_n")))
-_LEASE = (update(_TRIALS).where(_TRIALS.c.id.in_(bindparam("b_ids", expanding=True)))
-          .values(state="leased", leases=_TRIALS.c.leases + 1, leased_at=bindparam("b_now"),
-                  lease_expires_at=bindparam("b_expires")))
-_REPORTED = (select(_TRIALS.c.id, _TRIALS.c.iteration, _TRIALS.c.state, _TRIALS.c.leases, _TRIALS.c.lease_expires_at,
-                    _OPEN_COUNT.scalar_subquery().label("open"))
-             .where(_TRIALS.c.job_id == bindparam("b_job"), _TRIALS.c.id.in_(bindparam("b_ids", expanding=True))))
-_POPULATION = (select(_TRIALS)
-               .where(_TRIALS.c.job_id == bindparam("b_job"), _TRIALS.c.iteration == bindparam("b_iteration"))
-               .order_by(_TRIALS.c.index, _TRIALS.c.scenario))
-_RECORD = (update(_TRIALS).where(_TRIALS.c.id == bindparam("b_id"))
-           .values(state=bindparam("b_state"), value=bindparam("b_value"), error=bindparam("b_error"),
-                   steps=bindparam("b_steps"), metrics=bindparam("b_metrics"), told_at=bindparam("b_now")))
-
-
-@functools.cache
-def _lock_statement(dialect: str) -> Update:
-    """The locking UPDATE returning the job's head, and the database clock where it is not this machine's."""
-    clock = store.db_clock(dialect)
-    return _LOCK.returning(*_HEAD_COLUMNS) if clock is None else _LOCK.returning(*_HEAD_COLUMNS, clock.label("now"))
-
-
 @dataclass(frozen=True)
 class JobHead:
     """What ask and tell need of the job they lock, read by the locking statement itself."""
@@ -165,14 +124,12 @@ def lock_job(session: Session, *, job_id: int) -> JobHead:
     objective is not ``external``. On PostgreSQL the same statement reads the
     database clock (``now()`` is the transaction's start).
     """
-    row = session.connection().execute(_lock_statement(session.get_bind().dialect.name),
-                                       {"b_job": job_id}).one_or_none()
+    row = trial_rows.lock_external_job(session, job_id=job_id)
     if row is None:
-        job = session.get(JobModel, job_id)
-        objective = None if job is None else job.spec["objective"]["name"]
-        session.rollback()
-        if job is None:
-            raise store.NotFound(f"job {job_id} not found")
+        try:
+            objective = store.get_job(session, job_id=job_id).spec["objective"]["name"]
+        finally:
+            session.rollback()
         raise store.Conflict(f"job {job_id} optimizes {objective!r}, which the service evaluates itself; "
                              "ask/tell is for jobs of the 'external' objective")
     return JobHead(*row[:5], now=row.now if len(row) > 5 else utcnow())
@@ -182,7 +139,7 @@ def _refuse_finished(session: Session, head: JobHead) -> None:
     """Conflict when the job has ended (a cancel request ends an external job at once)."""
     state = head.state
     if state not in FINISHED_STATES and head.cancel_requested:
-        store.end_job(session.get(JobModel, head.id), "cancelled")
+        store.end_job(store.get_job(session, job_id=head.id), "cancelled")
         session.commit()
         state = "cancelled"
     if state in FINISHED_STATES:
@@ -199,22 +156,21 @@ def ask(session: Session, *, job_id: int, n: int, lease_s: float, registry: Obje
     head = lock_job(session, job_id=job_id)
     _refuse_finished(session, head)
     now, index = head.now, head.iterations
-    where = {"b_job": job_id, "b_iteration": index, "b_now": now, "b_n": n}
-    connection = session.connection()
-    rows = connection.execute(_LEASABLE, where).all()
-    open_count = rows[0].open if rows else connection.scalar(_OPEN_COUNT, where)
+    where = {"job_id": job_id, "iteration": index}
+    rows = trial_rows.leasable_trials(session, **where, now=now, n=n)
+    open_count = rows[0].open if rows else trial_rows.open_trial_count(session, **where)
     # No open trial at the job's current iteration means no population yet: the tell
     # of its last trial completes it and moves the job on in the same transaction.
     population = None
     if open_count == 0:
-        job = session.get(JobModel, job_id)
+        job = store.get_job(session, job_id=job_id)
         built = _cache.take(job, index, asked=False) or _build(session, job, registry)
         population = _create_population(session, job, built, index, now)
-        rows = connection.execute(_LEASABLE, where).all()
+        rows = trial_rows.leasable_trials(session, **where, now=now, n=n)
         open_count = rows[0].open if rows else 0
     expires = now + dt.timedelta(seconds=lease_s)
     if rows:
-        connection.execute(_LEASE, {"b_ids": [r.id for r in rows], "b_now": now, "b_expires": expires})
+        trial_rows.lease_trials(session, trial_ids=[r.id for r in rows], now=now, expires=expires)
     session.commit()
     if population is not None:
         _cache.put(head, index, asked=True, built=population)
@@ -238,8 +194,7 @@ def tell(session: Session, *, job_id: int, reports: Sequence[Report], registry: 
     """
     head = lock_job(session, job_id=job_id)
     index, ids = head.iterations, [r.trial_id for r in reports]
-    connection = session.connection()
-    trials = {t.id: t for t in connection.execute(_REPORTED, {"b_job": job_id, "b_iteration": index, "b_ids": ids})}
+    trials = trial_rows.reported_trials(session, job_id=job_id, iteration=index, trial_ids=ids)
     missing = [i for i in ids if i not in trials]
     if missing:
         session.rollback()
@@ -261,20 +216,18 @@ def tell(session: Session, *, job_id: int, reports: Sequence[Report], registry: 
         if expired or (report.lease is not None and report.lease != trial.leases):
             late.append(trial.id)
         failed = report.error is not None
-        records.append({"b_id": trial.id, "b_state": "failed" if failed else "done", "b_error": report.error,
-                        "b_value": None if failed else float(report.value),
-                        "b_steps": 0 if failed else int(report.steps),
-                        "b_metrics": {} if failed else jsonable(report.metrics or {}), "b_now": now})
-    if records:
-        connection.execute(_RECORD, records)
+        records.append({"id": trial.id, "state": "failed" if failed else "done", "error": report.error,
+                        "value": None if failed else float(report.value), "steps": 0 if failed else int(report.steps),
+                        "metrics": {} if failed else jsonable(report.metrics or {}), "now": now})
+    trial_rows.record_trials(session, records)
     # Every reported trial was open (leased); those of the current iteration close now.
     open_before = next((t.open for t in trials.values()), None)
     if open_before is None:
-        open_before = connection.scalar(_OPEN_COUNT, {"b_job": job_id, "b_iteration": index})
+        open_before = trial_rows.open_trial_count(session, job_id=job_id, iteration=index)
     open_count = open_before - sum(t.iteration == index for t in trials.values())
     completed, state = open_count == 0, head.state
     if completed:
-        job = session.get(JobModel, job_id)
+        job = store.get_job(session, job_id=job_id)
         built = _cache.take(job, index, asked=True) or _build(session, job, registry)
         _complete_population(session, job, built, index, settings, now)
         state = job.state
@@ -336,15 +289,21 @@ _cache = _OptimizerCache()
 
 
 def _build(session: Session, job: JobModel, registry: ObjectiveRegistry) -> _Built:
-    """Spec, objective and optimizer of ``job``, the optimizer restored from the last checkpoint."""
-    spec = JobSpec.model_validate(job.spec)
-    objective = build_objective(spec.objective, registry)
-    optimizer = build_optimizer(spec, objective)
+    """Spec, objective and optimizer of ``job``, the optimizer restored from the last checkpoint.
+
+    :class:`~service.errors.BadState` (409) when the stored spec no longer builds or the checkpoint does not fit.
+    """
+    try:
+        spec = JobSpec.model_validate(job.spec)
+        objective = build_objective(spec.objective, registry)
+        optimizer = build_optimizer(spec, objective)
+    except ValueError as exc:  # SpecError, or pydantic's: the stored spec, not this request, is at fault
+        raise BadState(f"job {job.id} can no longer be built: {' '.join(str(exc).split())}") from None
     checkpoint = store.latest_checkpoint(session, job_id=job.id)
     if checkpoint is not None:
         if checkpoint.iteration != job.iterations - 1:
-            raise RuntimeError(f"job {job.id}: the last checkpoint is of iteration {checkpoint.iteration}, "
-                               f"the job has {job.iterations} iterations")
+            raise BadState(f"job {job.id}: the last checkpoint is of iteration {checkpoint.iteration}, "
+                           f"the job has {job.iterations} iterations")
         optimizer.load_state_dict(checkpoint.optimizer_state)
         objective.load_state_dict(checkpoint.objective_state or {})
     return _Built(spec, objective, optimizer, -1.0 if isinstance(objective, Maximized) else 1.0)
@@ -372,7 +331,7 @@ def _create_population(session: Session, job: JobModel, built: _Built, index: in
     X = _ask_population(built)
     candidates = list(X) + ([built.incumbent] if _scores_incumbent_apart(built, X) else [])
     seeds = built.seeds(index)
-    session.connection().execute(insert(_TRIALS), [
+    trial_rows.insert_trials(session, [
         {"job_id": job.id, "iteration": index, "index": i, "scenario": k, "seed": seed,
          "params": [float(v) for v in x], "state": "pending", "leases": 0, "steps": 0, "metrics": {},
          "created_at": now}
@@ -385,13 +344,13 @@ def _create_population(session: Session, job: JobModel, built: _Built, index: in
 def _complete_population(session: Session, job: JobModel, built: _Built, index: int, settings: Settings,
                          now: dt.datetime) -> None:
     """Tell the optimizer the population's values, then count, write and judge the iteration as the runner does."""
-    trials = session.connection().execute(_POPULATION, {"b_job": job.id, "b_iteration": index}).all()
+    trials = trial_rows.population(session, job_id=job.id, iteration=index)
     X = built.population if built.population is not None else _ask_population(built)
     n = len(X)
     stored = np.array([t.params for t in trials if t.scenario == 0 and t.index < n], dtype=float)
     if stored.shape != X.shape or not np.allclose(stored, X, rtol=0, atol=_SAME_POPULATION_ATOL):
-        raise RuntimeError(f"job {job.id}: the optimizer restored from its checkpoint proposes another population "
-                           f"than the trials of iteration {index}")
+        raise BadState(f"job {job.id}: the optimizer restored from its checkpoint proposes another population "
+                       f"than the trials of iteration {index}")
     rows = [_evaluation_row(i, x, [t for t in trials if t.index == i], built.sign) for i, x in enumerate(X)]
     if _scores_incumbent_apart(built, X):
         incumbent = _evaluation_row(n, built.incumbent, [t for t in trials if t.index == n], built.sign)["value"]
@@ -416,7 +375,7 @@ def _complete_population(session: Session, job: JobModel, built: _Built, index: 
         store.end_job(job, end.state, error=end.error, stop_reason=end.stop_reason)
 
 
-def _evaluation_row(index: int, x: np.ndarray, trials: list[Row], sign: float) -> dict[str, Any]:
+def _evaluation_row(index: int, x: np.ndarray, trials: list[Any], sign: float) -> dict[str, Any]:
     """The evaluation row of one candidate from its told trials (failed if any trial failed)."""
     wall_s = sum(_trial_wall_s(t) for t in trials)
     failed = [t for t in trials if t.state == "failed"]
@@ -433,7 +392,7 @@ def _evaluation_row(index: int, x: np.ndarray, trials: list[Row], sign: float) -
     return evaluation_row(index, x, results, seeds=[t.seed for t in trials], wall_s=wall_s)
 
 
-def _trial_wall_s(trial: Row) -> float:
+def _trial_wall_s(trial: Any) -> float:
     if trial.leased_at is None or trial.told_at is None:
         return 0.0
     return max(0.0, (trial.told_at - trial.leased_at).total_seconds())

@@ -10,19 +10,16 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from service.errors import BadInput
+
 NAME_MAX_LENGTH = 200
 SEED_MAX = 2**32 - 1
 # Static upper limits that no setting can raise (the operator's caps are in Settings).
 _ABSURD = 10**12
 
 
-class SpecError(ValueError):
-    """A job spec field is invalid; ``loc`` is the field's path, e.g. ``("algorithm", "params", "popsize")``."""
-
-    def __init__(self, loc: tuple[str | int, ...], message: str) -> None:
-        super().__init__(f"{'.'.join(map(str, loc))}: {message}")
-        self.loc = loc
-        self.message = message
+# A job spec field is invalid: the spec layer's name for the service's one bad-input error (a 422 naming ``loc``).
+SpecError = BadInput
 
 
 class Strict(BaseModel):

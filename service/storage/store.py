@@ -1,7 +1,8 @@
 """Plain database functions over the models (keyword-only arguments, no web types).
 
-Errors: :class:`NotFound` (no such job) and :class:`Conflict` (the job's
-state does not allow the operation); the API turns them into 404 and 409.
+Errors: :class:`~service.errors.NotFound` (no such job) and
+:class:`~service.errors.Conflict` (the job's state does not allow the
+operation), re-exported here; the API turns them into 404 and 409.
 Functions that change data commit their own transaction unless noted.
 """
 
@@ -14,20 +15,13 @@ from common.jsonable import jsonable
 from sqlalchemy import ColumnElement, case, delete, func, insert, or_, select, update
 from sqlalchemy.orm import Session
 
+from service.errors import Conflict, NotFound  # callers also know them as store.NotFound, store.Conflict
 from service.storage.models import (FINISHED_STATES, CheckpointModel, EvaluationModel, IterationModel, JobModel,
                                     RunnerModel, TrialModel, utcnow)
 
 
 # Jobs of this objective are driven by the API's ask/tell (service.engine.asktell), never by a runner.
 EXTERNAL_OBJECTIVE = "external"
-
-
-class NotFound(LookupError):
-    """No row with the given id."""
-
-
-class Conflict(RuntimeError):
-    """The operation does not fit the job's current state."""
 
 
 # -- jobs ------------------------------------------------------------------------------
