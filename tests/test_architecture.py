@@ -5,7 +5,9 @@
 - lower layers never import higher ones: ``common`` imports no project
   package; ``optimizers``, ``simulators`` and ``policies`` never import
   ``service``; ``service.storage``, ``service.pools``, ``service.spec`` and
-  ``service.engine`` never import the API, the CLI or the composition root.
+  ``service.engine`` never import the API, the CLI or the composition root;
+  ``service.errors``, which every layer raises, imports nothing of the service;
+- only ``service.storage`` builds or runs SQL (SQLAlchemy's statements and a session's ``execute``).
 """
 
 from __future__ import annotations
@@ -97,6 +99,8 @@ def test_no_private_name_is_imported_from_another_module():
     ("service.engine", ("service.api", "service.cli", "service.launch")),
     ("service.analysis", ("service.api", "service.cli", "service.launch", "service.engine", "service.storage",
                           "service.pools", "service.spec")),
+    ("service.errors", ("service.config", "service.storage", "service.pools", "service.spec", "service.analysis",
+                        "service.engine", "service.api", "service.cli", "service.launch")),
 ])
 def test_lower_layers_never_import_higher_ones(lower, higher):
     def inside(module: str, package: str) -> bool:
@@ -104,4 +108,36 @@ def test_lower_layers_never_import_higher_ones(lower, higher):
 
     wrong = [(name, dep) for name, deps in GRAPH.items() if inside(name, lower)
              for dep in deps if any(inside(dep, h) for h in higher)]
+    assert wrong == []
+
+
+# What a module outside service/storage/ may take from SQLAlchemy: types to hold engines and sessions, and its
+# errors. Statements (select, update, insert, delete, func, text, ...) and running them belong to storage/.
+SQLALCHEMY_OUTSIDE_STORAGE = {"sqlalchemy": {"Engine"}, "sqlalchemy.orm": {"Session", "sessionmaker"},
+                              "sqlalchemy.exc": None}  # None: any name
+# Session and Connection methods that run SQL or load rows.
+RUNS_SQL = {"execute", "scalar", "scalars", "query", "connection", "get_bind"}
+
+
+def test_only_storage_builds_or_runs_sql():
+    """docs/architecture.md: storage/ owns every read and write; elsewhere no statement is built or run."""
+    wrong = []
+    for name, path in MODULES.items():
+        if name == "service.storage" or name.startswith("service.storage."):
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                wrong += [(name, alias.name) for alias in node.names if alias.name.split(".")[0] == "sqlalchemy"]
+            elif isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "sqlalchemy":
+                allowed = SQLALCHEMY_OUTSIDE_STORAGE.get(node.module, set())
+                wrong += [(name, f"{node.module}.{alias.name}") for alias in node.names
+                          if allowed is not None and alias.name not in allowed]
+            elif isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr in RUNS_SQL:
+                owner = node.func.value
+                who = owner.id if isinstance(owner, ast.Name) else getattr(owner, "attr", "")
+                if "session" in who.lower() or "connection" in who.lower() or who == "conn":
+                    wrong.append((name, f"{who}.{node.func.attr}() at line {node.lineno}"))
+            elif isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "get" \
+                    and node.args and isinstance(node.args[0], ast.Name) and node.args[0].id.endswith("Model"):
+                wrong.append((name, f"get({node.args[0].id}, ...) at line {node.lineno}"))
     assert wrong == []

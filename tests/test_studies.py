@@ -254,3 +254,46 @@ def test_the_cli_submits_a_study_waits_prints_its_table_and_plots_it(server, tmp
     bad.write_text(json.dumps({**STUDY, "seeds": [1, 1]}))
     assert main(["--url", server.url, "study", str(bad)]) == 2
     assert "seeds" in capsys.readouterr().err
+
+
+def test_a_page_of_studies_is_read_in_a_fixed_number_of_queries(tmp_path):
+    """GET /v1/studies: the jobs of the whole page in one query, not one query per study."""
+    import warnings
+
+    from sqlalchemy import event
+
+    from service.api.app import create_app
+    from service.config import Settings
+    from service.launch import registry_for
+    from service.storage import studies
+    from service.storage.db import prepare
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from fastapi.testclient import TestClient
+
+    settings = Settings(database_url=f"sqlite:///{tmp_path / 'studies.db'}")
+    engine = prepare(settings)
+    statements: list[str] = []
+    event.listen(engine, "before_cursor_execute", lambda *args: statements.append(args[2]))
+    job = {"algorithm": {"name": "cem"}, "objective": {"name": "sphere", "params": {"dimension": 2}},
+           "budget": {"max_iterations": 1}, "seed": 0}
+
+    def queries_for_the_page(count: int) -> int:
+        with app.state.sessions() as session:
+            for i in range(count - len(studies.list_studies(session, limit=1000)[0])):
+                studies.create_study(session, name=f"s{i}", spec={**STUDY, "name": f"s{i}"},
+                                     jobs=[(arm, f"s{i}/{arm}/0", job) for arm in ("a", "b")])
+        statements.clear()
+        page = client.get("/v1/studies", params={"limit": 1000}).json()
+        assert len(page["items"]) == page["total"] == count
+        assert all(len(item["jobs"]) == 2 for item in page["items"])
+        return len([s for s in statements if s.lstrip().upper().startswith("SELECT")])
+
+    app = create_app(settings=settings, engine=engine, registry=registry_for(settings))
+    try:
+        with TestClient(app) as client:
+            few, many = queries_for_the_page(2), queries_for_the_page(12)
+        assert few == many <= 3  # the page, its total, the jobs of all its studies
+    finally:
+        engine.dispose()

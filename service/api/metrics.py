@@ -17,11 +17,9 @@ from fastapi import APIRouter, Request, Response
 from prometheus_client import REGISTRY, CollectorRegistry, Counter, Histogram, generate_latest
 from prometheus_client.core import GaugeMetricFamily, Metric
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
-from sqlalchemy import func, select
 
 import service.engine.metrics  # noqa: F401  (registers this process's engine figures)
-from service.storage import store
-from service.storage.models import JOB_STATES, JobModel
+from service.storage import dashboard, store
 
 router = APIRouter(tags=["metrics"])
 
@@ -66,13 +64,12 @@ class StoreCollector:
 
     def collect(self) -> Iterator[Metric]:
         with self.sessions() as session:
-            by_state = dict(session.execute(select(JobModel.state, func.count()).group_by(JobModel.state)).all())
-            evaluations, failed = session.execute(select(func.coalesce(func.sum(JobModel.evaluations), 0),
-                                                         func.coalesce(func.sum(JobModel.failed_evaluations), 0))).one()
+            by_state = dashboard.state_counts(session)
+            evaluations, failed = dashboard.evaluation_totals(session)
             runners = store.live_runners(session, lease_s=self.lease_s)
         jobs = GaugeMetricFamily("polsearch_jobs", "Jobs by state", labels=["state"])
-        for state in JOB_STATES:
-            jobs.add_metric([state], by_state.get(state, 0))
+        for state, count in by_state.items():
+            jobs.add_metric([state], count)
         yield jobs
         yield GaugeMetricFamily("polsearch_evaluations", "Evaluations stored, over all jobs", value=evaluations)
         yield GaugeMetricFamily("polsearch_failed_evaluations", "Failed evaluations stored, over all jobs",

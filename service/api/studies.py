@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import time
 from fastapi import APIRouter, HTTPException, Query, Response
-from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from service.analysis.study_results import Run, study_results
@@ -12,7 +11,7 @@ from service.api.dependencies import Offset, RegistryDep, SessionDep, SettingsDe
 from service.api.schemas import Page, StudyPublic, StudyResults, errors, study_public
 from service.spec.study import StudySpec, check_study
 from service.storage import store, studies
-from service.storage.models import IterationModel, StudyModel
+from service.storage.models import StudyModel
 
 router = APIRouter(prefix="/v1/studies", tags=["studies"])
 
@@ -44,7 +43,9 @@ def create_study(spec: StudySpec, session: SessionDep, settings: SettingsDep, re
 def list_studies(session: SessionDep, limit: int = Query(50, ge=1, le=1000), offset: Offset = 0) -> Page[StudyPublic]:
     """Studies, newest first."""
     items, total = studies.list_studies(session, limit=limit, offset=offset)
-    return Page[StudyPublic](items=[_public(session, s) for s in items], total=total, limit=limit, offset=offset)
+    jobs = studies.jobs_of_studies(session, study_ids=[s.id for s in items])  # one query for the page's jobs
+    return Page[StudyPublic](items=[study_public(s, jobs[s.id]) for s in items], total=total, limit=limit,
+                             offset=offset)
 
 
 @router.get("/{study_id}", response_model=StudyPublic, responses=errors(404))
@@ -59,14 +60,7 @@ def get_results(study_id: StudyIdDep, session: SessionDep) -> StudyResults:
     pairwise comparisons, and curves with bands (so far)."""
     study = studies.get_study(session, study_id=study_id)
     jobs = studies.study_jobs(session, study_id=study_id)
-    columns = (IterationModel.evaluations, IterationModel.timesteps, IterationModel.incumbent,
-               IterationModel.validation, IterationModel.wall_s)
-    rows = session.execute(select(IterationModel.job_id, *columns)
-                           .where(IterationModel.job_id.in_([job.id for job in jobs]))
-                           .order_by(IterationModel.job_id, IterationModel.index))
-    curves: dict[int, list[dict]] = {job.id: [] for job in jobs}
-    for job_id, *values in rows:  # plain tuples of the five columns a result needs, not ORM rows
-        curves[job_id].append(dict(zip(("evaluations", "timesteps", "incumbent", "validation", "wall_s"), values)))
+    curves = studies.study_curves(session, job_ids=[job.id for job in jobs])
     runs = [Run(arm=job.study_arm, seed=job.spec["seed"], job_id=job.id, state=job.state, curve=curves[job.id])
             for job in jobs]
     return StudyResults(study_id=study.id, state=studies.study_state([job.state for job in jobs]),

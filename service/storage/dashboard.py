@@ -1,4 +1,5 @@
-"""Read-only queries of the dashboard: job counts by state and downsampled learning curves.
+"""Read-only summary queries of the dashboard and of ``/metrics``: job counts by state, evaluation totals,
+and downsampled learning curves.
 
 Curves are downsampled on the server by min-max bucketing (:func:`minmax_indices`):
 a job with 10,000 iterations is drawn from at most ``max_points`` points per series,
@@ -28,6 +29,13 @@ def state_counts(session: Session) -> dict[str, int]:
     counts = {state: 0 for state in JOB_STATES}
     counts.update({state: int(n) for state, n in rows})
     return counts
+
+
+def evaluation_totals(session: Session) -> tuple[int, int]:
+    """Evaluations and failed evaluations stored, summed over all jobs."""
+    evaluations, failed = session.execute(select(func.coalesce(func.sum(JobModel.evaluations), 0),
+                                                 func.coalesce(func.sum(JobModel.failed_evaluations), 0))).one()
+    return int(evaluations), int(failed)
 
 
 def minmax_indices(values: np.ndarray, max_points: int) -> np.ndarray:

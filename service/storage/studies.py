@@ -13,7 +13,7 @@ from sqlalchemy import delete, func, select, update
 from sqlalchemy.orm import Session
 
 from service.storage import store
-from service.storage.models import FINISHED_STATES, JobModel, StudyModel, utcnow
+from service.storage.models import FINISHED_STATES, IterationModel, JobModel, StudyModel, utcnow
 
 
 def create_study(session: Session, *, name: str, spec: dict[str, Any],
@@ -45,6 +45,29 @@ def list_studies(session: Session, *, limit: int = 50, offset: int = 0) -> tuple
 def study_jobs(session: Session, *, study_id: int) -> Sequence[JobModel]:
     """The study's jobs in creation order (arm by arm, seed by seed)."""
     return session.scalars(select(JobModel).where(JobModel.study_id == study_id).order_by(JobModel.id)).all()
+
+
+def jobs_of_studies(session: Session, *, study_ids: Sequence[int]) -> dict[int, list[JobModel]]:
+    """The jobs of each of ``study_ids`` in creation order, read in one query (a page of studies)."""
+    jobs: dict[int, list[JobModel]] = {study_id: [] for study_id in study_ids}
+    if jobs:
+        for job in session.scalars(select(JobModel).where(JobModel.study_id.in_(list(jobs))).order_by(JobModel.id)):
+            jobs[job.study_id].append(job)
+    return jobs
+
+
+CURVE_COLUMNS = ("evaluations", "timesteps", "incumbent", "validation", "wall_s")
+
+
+def study_curves(session: Session, *, job_ids: Sequence[int]) -> dict[int, list[dict[str, Any]]]:
+    """Each job's learning-curve rows with the columns a study's results use (:data:`CURVE_COLUMNS`), in order."""
+    curves: dict[int, list[dict[str, Any]]] = {job_id: [] for job_id in job_ids}
+    columns = [getattr(IterationModel, name) for name in CURVE_COLUMNS]
+    rows = session.execute(select(IterationModel.job_id, *columns).where(IterationModel.job_id.in_(list(curves)))
+                           .order_by(IterationModel.job_id, IterationModel.index))
+    for job_id, *values in rows:  # plain tuples of the columns a result needs, not ORM rows
+        curves[job_id].append(dict(zip(CURVE_COLUMNS, values)))
+    return curves
 
 
 def study_state(states: Sequence[str]) -> str:
