@@ -16,6 +16,9 @@ from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 DEFAULT_DATABASE_URL = "sqlite:///./polsearch.db"
+# The longest lease of an ask/tell trial, by setting or by request: a week (a longer one overflows no clock, but
+# is no lease any more).
+MAX_TRIAL_LEASE_S = 7 * 24 * 3600.0
 
 
 class Settings(BaseSettings):
@@ -31,13 +34,18 @@ class Settings(BaseSettings):
     max_failed_fraction: float = Field(
         0.5, ge=0, le=1, description="a job fails once more than this share of its evaluations failed")
     min_evaluations_before_failing: int = Field(
-        10, ge=1, description="the failed share is only judged after this many evaluations")
+        10, ge=1, description="the failed share is only judged after this many evaluations; at most max_evaluations "
+                              "(beyond it no job would ever be failed for its failed evaluations)")
     max_running_jobs: int | None = Field(
         None, ge=1, description="jobs one runner drives at once over its pool (None: the pool's worker count, so "
                                 "that even jobs of one candidate keep every worker busy)")
-    lease_s: float = Field(30.0, gt=0, description="how long a runner's claim on a job lasts without a heartbeat")
-    heartbeat_s: float = Field(5.0, gt=0, description="how often a runner renews its lease")
-    poll_s: float = Field(0.5, gt=0, description="how often an idle runner looks for queued jobs")
+    lease_s: float = Field(30.0, gt=0, description="how long a runner's claim on a job (and its runner row) lasts "
+                                                   "without a heartbeat; more than heartbeat_s")
+    heartbeat_s: float = Field(5.0, gt=0, description="how often a runner renews its leases; less than lease_s (else "
+                                                      "every lease lapses between two heartbeats and another runner "
+                                                      "takes the job), best a few times less")
+    poll_s: float = Field(0.5, gt=0, description="how often an idle runner looks for queued jobs (any value fits "
+                                                 "any lease: a runner's leases are renewed by heartbeat_s alone)")
     keep_checkpoints: int = Field(2, ge=1, description="optimizer checkpoints kept per job (the newest ones)")
     max_dimension: int = Field(5000, ge=1, description="largest accepted parameter dimension")
     max_study_jobs: int = Field(200, ge=1, description="most jobs (arms x seeds) one study may create")
@@ -63,7 +71,9 @@ class Settings(BaseSettings):
     max_active_jobs: int = Field(
         1000, ge=1, description="queued plus running jobs at most; a submission beyond it gets 429")
     trial_lease_s: float = Field(
-        300.0, gt=0, description="how long an asked trial of an external job stays leased before it is handed out again")
+        300.0, gt=0, le=MAX_TRIAL_LEASE_S,
+        description="how long an asked trial of an external job stays leased before it is handed out again (at most "
+                    "a week, as a lease_s an ask may request; unrelated to lease_s, which is a runner's)")
 
     @field_validator("database_url")
     @classmethod
@@ -76,9 +86,20 @@ class Settings(BaseSettings):
         return url
 
     @model_validator(mode="after")
-    def _reads_need_a_token(self) -> Settings:
+    def _no_contradiction(self) -> Settings:
+        """Refuse settings that contradict each other, in one line that names both of each pair."""
+        problems = []
         if self.protect_reads and not self.api_token:
-            raise ValueError("POLSEARCH_PROTECT_READS needs POLSEARCH_API_TOKEN (the token reads must carry)")
+            problems.append("POLSEARCH_PROTECT_READS needs POLSEARCH_API_TOKEN (the token reads must carry)")
+        if self.heartbeat_s >= self.lease_s:
+            problems.append(f"POLSEARCH_HEARTBEAT_S ({self.heartbeat_s:g} s) must be less than POLSEARCH_LEASE_S "
+                            f"({self.lease_s:g} s): every lease would lapse between two heartbeats")
+        if self.min_evaluations_before_failing > self.max_evaluations:
+            problems.append(f"POLSEARCH_MIN_EVALUATIONS_BEFORE_FAILING ({self.min_evaluations_before_failing}) must "
+                            f"be at most POLSEARCH_MAX_EVALUATIONS ({self.max_evaluations}): no job would ever be "
+                            "failed for its failed evaluations")
+        if problems:
+            raise ValueError("; ".join(problems))
         return self
 
     @property

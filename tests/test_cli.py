@@ -218,6 +218,47 @@ def test_worker_option_errors_are_one_line() -> None:
         _assert_one_line_error(polsearch("worker", "--backend", "ray"), 2, "ray", "polsearch[ray]")
 
 
+@pytest.mark.parametrize("env, needles", [
+    ({"POLSEARCH_HEARTBEAT_S": "60", "POLSEARCH_LEASE_S": "10"}, ("POLSEARCH_HEARTBEAT_S (60 s)", "POLSEARCH_LEASE_S")),
+    ({"POLSEARCH_HEARTBEAT_S": "5", "POLSEARCH_LEASE_S": "5"}, ("POLSEARCH_HEARTBEAT_S", "POLSEARCH_LEASE_S (5 s)")),
+    ({"POLSEARCH_MIN_EVALUATIONS_BEFORE_FAILING": "50", "POLSEARCH_MAX_EVALUATIONS": "20"},
+     ("POLSEARCH_MIN_EVALUATIONS_BEFORE_FAILING (50)", "POLSEARCH_MAX_EVALUATIONS (20)")),
+    ({"POLSEARCH_PROTECT_READS": "true"}, ("POLSEARCH_PROTECT_READS", "POLSEARCH_API_TOKEN")),
+    ({"POLSEARCH_LEASE_S": "-1"}, ("POLSEARCH_LEASE_S: Input should be greater than 0",)),
+    ({"POLSEARCH_TRIAL_LEASE_S": "1e12"}, ("POLSEARCH_TRIAL_LEASE_S",)),
+])
+@pytest.mark.parametrize("command", ["serve", "worker"])
+def test_settings_that_contradict_each_other_are_refused_at_start_in_one_line(command, env, needles, monkeypatch,
+                                                                                capsys) -> None:
+    from service import launch
+    from service.cli.main import main
+    from service.config import Settings, get_settings
+
+    for name in [n for n in os.environ if n.startswith("POLSEARCH_")]:
+        monkeypatch.delenv(name)
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
+
+    def started(*_args, **_kwargs):
+        raise AssertionError(f"polsearch {command} started with {env}")
+
+    monkeypatch.setattr(launch, "prepare", started)  # refused settings never reach the database
+    get_settings.cache_clear()
+    try:
+        assert main([command]) == 2
+    finally:
+        get_settings.cache_clear()
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("polsearch: error: "), lines
+    assert "Value error" not in lines[0] and "Traceback" not in lines[0]
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+    with pytest.raises(ValueError):
+        Settings(**{name.removeprefix("POLSEARCH_").lower(): value for name, value in env.items()})
+    monkeypatch.undo()
+    Settings(heartbeat_s=9.9, lease_s=10, min_evaluations_before_failing=20, max_evaluations=20)  # consistent
+
+
 class _Terminal(io.StringIO):
     def isatty(self) -> bool:
         return True

@@ -19,11 +19,11 @@ from service.engine import asktell
 from service.api.dependencies import (MAX_REQUEST_INTEGER, JobIdDep, RegistryDep, SessionsDep, SettingsDep,
                                       WriteAccess)
 from service.api.schemas import JsonInt, as_utc, errors, integral
+from service.config import MAX_TRIAL_LEASE_S
 from service.spec import SpecError
 
 router = APIRouter(prefix="/v1/jobs", tags=["ask/tell"])
 
-MAX_LEASE_S = 7 * 24 * 3600.0
 MAX_ERROR_LENGTH = 10_000
 # Trials one ask may lease and one tell may report.
 MAX_ASK = 10_000
@@ -37,7 +37,7 @@ class AskRequest(_Body):
     """How many trials to lease, and for how long (default: the service's ``POLSEARCH_TRIAL_LEASE_S``)."""
 
     n: JsonInt = Field(1, ge=1, le=MAX_ASK, strict=True, description="trials wanted at most")
-    lease_s: float | None = Field(None, gt=0, le=MAX_LEASE_S, description="lease length in seconds")
+    lease_s: float | None = Field(None, gt=0, le=MAX_TRIAL_LEASE_S, description="lease length in seconds")
 
 
 class TrialPublic(BaseModel):

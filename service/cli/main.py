@@ -73,7 +73,11 @@ def positive_float(text: str) -> float:
 
 
 def _validation_message(exc: Exception) -> str:
-    """One line from a ValueError, with pydantic's errors as ``field.path: reason``."""
+    """One line from a ValueError, with pydantic's errors as ``field.path: reason``.
+
+    A settings field is named by its environment variable (``POLSEARCH_LEASE_S``), and a
+    validator's own message (settings that contradict each other) stands without pydantic's prefix.
+    """
     errors = getattr(exc, "errors", None)
     if callable(errors):
         try:
@@ -84,7 +88,12 @@ def _validation_message(exc: Exception) -> str:
             parts = []
             for item in items:
                 where = ".".join(str(p) for p in item.get("loc", ()))
-                parts.append(f"{where}: {item.get('msg', '')}" if where else str(item.get("msg", "")))
+                if where and getattr(exc, "title", None) == "Settings":
+                    where = f"POLSEARCH_{where.upper()}"
+                msg = str(item.get("msg", ""))
+                if item.get("type") == "value_error":
+                    msg = msg.removeprefix("Value error, ")
+                parts.append(f"{where}: {msg}" if where else msg)
             return "; ".join(parts)
     return " ".join(str(exc).split())
 
