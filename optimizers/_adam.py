@@ -6,6 +6,8 @@ from typing import Any
 
 import numpy as np
 
+from optimizers.base import array_data, load_array, load_fields, load_int
+
 
 class AdamMoments:
     """First and second moment estimates of a gradient; :meth:`step` gives Adam's bias-corrected step.
@@ -31,10 +33,11 @@ class AdamMoments:
 
     def state_dict(self) -> dict[str, Any]:
         """``{"m", "v", "steps"}`` as JSON-able values."""
-        return {"m": self.m.tolist(), "v": self.v.tolist(), "steps": self.steps}
+        return {"m": array_data(self.m), "v": array_data(self.v), "steps": self.steps}
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore what :meth:`state_dict` saved."""
-        self.m = np.asarray(state["m"], dtype=float)
-        self.v = np.asarray(state["v"], dtype=float)
-        self.steps = int(state["steps"])
+    def load_state_dict(self, state: Any, field: str = "adam") -> None:
+        """Restore what :meth:`state_dict` saved; :class:`CheckpointError` naming ``field`` on anything else."""
+        state = load_fields(state, field, ("m", "v", "steps"))
+        m = load_array(state["m"], f"{field}.m", self.m.shape)
+        v = load_array(state["v"], f"{field}.v", self.v.shape)
+        self.m, self.v, self.steps = m, v, load_int(state["steps"], f"{field}.steps")

@@ -21,12 +21,24 @@ from typing import Any, Sequence
 import numpy as np
 
 from optimizers._adam import AdamMoments
-from optimizers.base import check_interrupt
+from optimizers.base import CheckpointError, array_data, check_interrupt, load_array, load_fields, load_int
 from policies.linear import RunningStats
 from policies.mlp import MLPMean
 
 OBS_CLIP = 10.0
 TIME_SCALE = 100.0
+
+
+def load_stats(value: Any, field: str, dim: int) -> RunningStats:
+    """Running statistics of ``dim`` values from their ``to_dict`` form, every field checked."""
+    value = load_fields(value, field, ("count", "mean", "m2"))
+    count = load_int(value["count"], f"{field}.count")
+    mean = load_array(value["mean"], f"{field}.mean", (dim,))
+    m2 = load_array(value["m2"], f"{field}.m2", (dim,))
+    try:
+        return RunningStats.from_dict({"count": count, "mean": mean.tolist(), "m2": m2.tolist()})
+    except ValueError as exc:
+        raise CheckpointError(f"{field}: {exc}") from None
 
 
 class ValueBaseline(abc.ABC):
@@ -46,8 +58,8 @@ class ValueBaseline(abc.ABC):
         """JSON-able state."""
 
     @abc.abstractmethod
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Inverse of :meth:`state_dict`."""
+    def load_state_dict(self, state: Any, field: str = "baseline") -> None:
+        """Inverse of :meth:`state_dict`; :class:`optimizers.base.CheckpointError` naming ``field`` on anything else."""
 
 
 class LinearFeatureBaseline(ValueBaseline):
@@ -89,11 +101,12 @@ class LinearFeatureBaseline(ValueBaseline):
 
     def state_dict(self) -> dict[str, Any]:
         """``{"coeffs": list | None}``."""
-        return {"coeffs": None if self.coeffs is None else self.coeffs.tolist()}
+        return {"coeffs": None if self.coeffs is None else array_data(self.coeffs)}
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
+    def load_state_dict(self, state: Any, field: str = "baseline") -> None:
         """Restore the coefficients."""
-        self.coeffs = None if state["coeffs"] is None else np.asarray(state["coeffs"], dtype=float)
+        state = load_fields(state, field, ("coeffs",))
+        self.coeffs = load_array(state["coeffs"], f"{field}.coeffs", (2 * self.obs_dim + 4,), optional=True)
 
 
 class MLPValueFunction(ValueBaseline):
@@ -151,15 +164,17 @@ class MLPValueFunction(ValueBaseline):
     def state_dict(self) -> dict[str, Any]:
         """Weights, Adam moments and step count, input and target statistics."""
         return {
-            "params": self.params.tolist(),
+            "params": array_data(self.params),
             "adam": self.adam.state_dict(),
             "obs_stats": self.obs_stats.to_dict(),
             "target_stats": self.target_stats.to_dict(),
         }
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
+    def load_state_dict(self, state: Any, field: str = "baseline") -> None:
         """Restore everything :meth:`state_dict` saved."""
-        self.params = np.asarray(state["params"], dtype=float)
-        self.adam.load_state_dict(state["adam"])
-        self.obs_stats = RunningStats.from_dict(state["obs_stats"])
-        self.target_stats = RunningStats.from_dict(state["target_stats"])
+        state = load_fields(state, field, ("params", "adam", "obs_stats", "target_stats"))
+        params = load_array(state["params"], f"{field}.params", self.params.shape)
+        obs_stats = load_stats(state["obs_stats"], f"{field}.obs_stats", self.obs_stats.dim)
+        target_stats = load_stats(state["target_stats"], f"{field}.target_stats", 1)
+        self.adam.load_state_dict(state["adam"], f"{field}.adam")
+        self.params, self.obs_stats, self.target_stats = params, obs_stats, target_stats

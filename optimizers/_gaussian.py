@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from common.checks import check_choice, check_fraction, check_positive_float, check_positive_int
-from optimizers.base import Optimizer
+from optimizers.base import Optimizer, array_data, load_array, load_fields
 
 COVARIANCES = ("diagonal", "full")
 
@@ -193,9 +193,17 @@ class GaussianSearchOptimizer(Optimizer):
             return {"tol_std": largest}
         return {}
 
-    def _get_state(self) -> dict[str, Any]:
-        return {"mean": self._mean.tolist(), "cov": self._cov.tolist()}
+    _state_fields: tuple[str, ...] = ("mean", "cov")
 
-    def _set_state(self, state: dict[str, Any]) -> None:
-        self._mean = np.asarray(state["mean"], dtype=float)
-        self._cov = np.asarray(state["cov"], dtype=float)
+    def _get_state(self) -> dict[str, Any]:
+        return {"mean": array_data(self._mean), "cov": array_data(self._cov)}
+
+    def _set_state(self, state: Any) -> None:
+        state = load_fields(state, "algorithm_state", self._state_fields)
+        mean = load_array(state["mean"], "algorithm_state.mean", (self.dim,))
+        cov = load_array(state["cov"], "algorithm_state.cov", self._cov.shape)
+        self._load_extra_state(state)
+        self._mean, self._cov = mean, cov
+
+    def _load_extra_state(self, state: dict[str, Any]) -> None:
+        """A subclass's own fields of ``state`` (listed in ``_state_fields``), checked and set."""

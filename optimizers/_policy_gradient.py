@@ -30,10 +30,11 @@ from typing import Any, ClassVar, Iterator, Sequence
 
 import numpy as np
 
-from optimizers._baselines import LinearFeatureBaseline, MLPValueFunction, ValueBaseline
+from optimizers._baselines import LinearFeatureBaseline, MLPValueFunction, ValueBaseline, load_stats
 from optimizers._gae import gae
 from common.checks import check_choice, check_fraction, check_positive_float, check_positive_int
-from optimizers.base import MAX_INNER_ITERATIONS, MAX_LAYER_WIDTH, MAX_LAYERS, check_interrupt
+from optimizers.base import (MAX_INNER_ITERATIONS, MAX_LAYER_WIDTH, MAX_LAYERS, CheckpointError, array_data,
+                             check_interrupt, load_array, load_fields, load_float, load_int, load_rng_state, rng_data)
 from policies.linear import RunningStats
 from policies.mlp import BoundGaussianPolicy, GaussianPolicy, MLPMean, clip_observations
 
@@ -405,49 +406,99 @@ class PolicyGradient(abc.ABC):
         """The subclass's own state for :meth:`state_dict` (none by default)."""
         return {}
 
-    def _load_step_state(self, state: dict[str, Any]) -> None:
-        """Inverse of :meth:`_step_state`."""
+    def _load_step_state(self, state: Any) -> None:
+        """Inverse of :meth:`_step_state`, checking the fields (named ``step.<name>``)."""
+        load_fields(state, "step", ())
 
     # -- serialization ------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        """A JSON-able snapshot from which :meth:`load_state_dict` resumes exactly."""
+        """A JSON-able snapshot (plain data) from which :meth:`load_state_dict` resumes exactly."""
         return {
             "algorithm": self.name,
             "n_params": self.policy.n_params,
             "iteration": self.iteration,
             "timesteps": self.timesteps,
             "episodes": self.episodes,
-            "rng": self.rng.bit_generator.state,
-            "params": self.params.tolist(),
+            "rng": rng_data(self.rng),
+            "params": array_data(self.params),
             "baseline": self.baseline.state_dict(),
             "obs_stats": self.obs_stats.to_dict(),
-            "best_x": None if self._best_x is None else self._best_x.tolist(),
+            "best_x": None if self._best_x is None else array_data(self._best_x),
             "best_value": self._best_value if math.isfinite(self._best_value) else None,
-            "best_norm": None if self._best_norm is None else [a.tolist() for a in self._best_norm],
+            "best_norm": None if self._best_norm is None else [array_data(a) for a in self._best_norm],
             "pending": None if self._pending is None else self._pending.to_dict(),
             "history": [dict(h) for h in self.history],
             "step": self._step_state(),
         }
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore a snapshot taken by :meth:`state_dict` on an optimizer built with the same arguments."""
-        if state.get("algorithm") != self.name or state.get("n_params") != self.policy.n_params:
-            raise ValueError(f"state is for {state.get('algorithm')!r} with {state.get('n_params')} policy "
-                             f"parameters, not {self.name!r} with {self.policy.n_params}")
-        self.iteration = int(state["iteration"])
-        self.timesteps = int(state["timesteps"])
-        self.episodes = int(state["episodes"])
-        self.rng.bit_generator.state = state["rng"]
-        self.params = np.asarray(state["params"], dtype=float)
-        self.baseline.load_state_dict(state["baseline"])
-        self.obs_stats = RunningStats.from_dict(state["obs_stats"])
-        self._best_x = None if state["best_x"] is None else np.asarray(state["best_x"], dtype=float)
-        self._best_value = -math.inf if state["best_value"] is None else float(state["best_value"])
-        self._best_norm = (None if state["best_norm"] is None
-                           else tuple(np.asarray(a, dtype=float) for a in state["best_norm"]))
-        self._pending = None if state["pending"] is None else RolloutRequest.from_dict(state["pending"])
-        self.history = [dict(h) for h in state["history"]]
-        self._load_step_state(state.get("step", {}))
+    def load_state_dict(self, state: Any) -> None:
+        """Restore a snapshot taken by :meth:`state_dict` on an optimizer built with the same arguments.
+
+        Only plain data is accepted and every field is checked first: anything
+        else raises :class:`optimizers.base.CheckpointError` (a ``ValueError``)
+        naming the field. After a refused state, build a new optimizer.
+        """
+        fields = load_fields(state, "state", _STATE_FIELDS, ("step",))
+        if fields["algorithm"] != self.name or fields["n_params"] != self.policy.n_params:
+            raise CheckpointError(f"{'algorithm' if fields['algorithm'] != self.name else 'n_params'}: the state is "
+                                  f"for {fields['algorithm']!r:.40} with {fields['n_params']!r:.20} policy "
+                                  f"parameters, not {self.name!r} with {self.policy.n_params}")
+        obs_dim, n_mean = self.policy.obs_dim, self.policy.n_mean_params
+        counters = {name: load_int(fields[name], name) for name in ("iteration", "timesteps", "episodes")}
+        rng_state = load_rng_state(self.rng, fields["rng"], "rng")
+        params = load_array(fields["params"], "params", (self.policy.n_params,))
+        obs_stats = load_stats(fields["obs_stats"], "obs_stats", obs_dim)
+        best_x = load_array(fields["best_x"], "best_x", (n_mean,), optional=True)
+        best_value = load_float(fields["best_value"], "best_value", optional=True)
+        best_norm = fields["best_norm"]
+        if best_norm is not None:
+            if not isinstance(best_norm, list) or len(best_norm) != 2:
+                raise CheckpointError(f"best_norm: must be [mean, std] or null, got {best_norm!r:.60}")
+            best_norm = tuple(load_array(a, f"best_norm[{i}]", (obs_dim,)) for i, a in enumerate(best_norm))
+        pending = None if fields["pending"] is None else self._load_request(fields["pending"], "pending")
+        history = _load_history(fields["history"], "history")
+        self.baseline.load_state_dict(fields["baseline"], "baseline")
+        self._load_step_state(fields.get("step", {}))
+        self.iteration, self.timesteps, self.episodes = (counters[k] for k in ("iteration", "timesteps", "episodes"))
+        self.rng.bit_generator.state = rng_state
+        self.params, self.obs_stats = params, obs_stats
+        self._best_x, self._best_norm = best_x, best_norm
+        self._best_value = -math.inf if best_value is None else best_value
+        self._pending, self.history = pending, history
+
+    def _load_request(self, value: Any, field: str) -> RolloutRequest:
+        """A pending :class:`RolloutRequest` from its ``to_dict`` form, every field checked."""
+        value = load_fields(value, field, ("iteration", "params", "obs_mean", "obs_std", "seeds", "timesteps"),
+                            ("obs_clip",))
+        obs_dim = self.policy.obs_dim
+        seeds = value["seeds"]
+        if not isinstance(seeds, list) or not seeds:
+            raise CheckpointError(f"{field}.seeds: must be a non-empty list of seeds, got {seeds!r:.60}")
+        return RolloutRequest(
+            load_int(value["iteration"], f"{field}.iteration"),
+            load_array(value["params"], f"{field}.params", (self.policy.n_params,)),
+            load_array(value["obs_mean"], f"{field}.obs_mean", (obs_dim,), optional=True),
+            load_array(value["obs_std"], f"{field}.obs_std", (obs_dim,), optional=True),
+            [load_int(s, f"{field}.seeds[{i}]") for i, s in enumerate(seeds)],
+            load_int(value["timesteps"], f"{field}.timesteps", minimum=1),
+            load_float(value.get("obs_clip"), f"{field}.obs_clip", optional=True, finite=True))
+
+
+_STATE_FIELDS = ("algorithm", "n_params", "iteration", "timesteps", "episodes", "rng", "params", "baseline",
+                 "obs_stats", "best_x", "best_value", "best_norm", "pending", "history")
+
+
+def _load_history(value: Any, field: str) -> list[dict[str, Any]]:
+    """The per-iteration statistics: a list of objects of numbers, strings, booleans and nulls."""
+    if not isinstance(value, list):
+        raise CheckpointError(f"{field}: must be a list of objects, got {value!r:.60}")
+    for i, row in enumerate(value):
+        if not isinstance(row, dict):
+            raise CheckpointError(f"{field}[{i}]: must be an object, got {row!r:.60}")
+        for key, v in row.items():
+            if not isinstance(key, str) or not (v is None or isinstance(v, (bool, int, float, str))):
+                raise CheckpointError(f"{field}[{i}].{key}: must be a number, string, boolean or null, got {v!r:.60}")
+    return [dict(row) for row in value]
 
 
 def _explained_variance(predictions: np.ndarray, targets: np.ndarray) -> float | None:

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from common.checks import check_choice, check_positive_float, check_positive_int
-from optimizers.base import MAX_DIRECTIONS, Optimizer
+from optimizers.base import MAX_DIRECTIONS, Optimizer, array_data, load_array, load_fields
 
 
 class ARS(Optimizer):
@@ -102,7 +102,8 @@ class ARS(Optimizer):
         return self.theta.copy()
 
     def _get_state(self) -> dict[str, Any]:
-        return {"theta": self.theta.tolist()}
+        return {"theta": array_data(self.theta)}
 
-    def _set_state(self, state: dict[str, Any]) -> None:
-        self.theta = np.asarray(state["theta"], dtype=float)
+    def _set_state(self, state: Any) -> None:
+        state = load_fields(state, "algorithm_state", ("theta",))
+        self.theta = load_array(state["theta"], "algorithm_state.theta", (self.dim,))

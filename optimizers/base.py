@@ -65,6 +65,153 @@ def sanitize_returns(returns: np.ndarray) -> np.ndarray:
     return out
 
 
+# -- checkpoints: plain data out, checked data in ------------------------------------------------
+# Every optimizer's state_dict() is made of JSON values only, and load_state_dict() builds nothing but
+# numbers and float arrays from it, so a checkpoint row can hold data but never code. Arrays are
+# (nested) lists of their numbers; JSON has no NaN or infinity, so those entries are the strings
+# "nan", "inf" and "-inf" (floats round-trip exactly through JSON's shortest repr).
+class CheckpointError(ValueError):
+    """A state that ``load_state_dict`` refuses; the message starts with the name of the field at fault."""
+
+
+_NON_FINITE = {"inf": math.inf, "-inf": -math.inf, "nan": math.nan}
+_NUMBER_TYPES = {"float": (int, float), "int": (int,), "bool": (bool,)}
+_DTYPES = {"float": np.float64, "int": np.int64, "bool": np.bool_}
+
+
+def float_data(value: float) -> float | str:
+    """A float as JSON: itself when finite, else ``"inf"``, ``"-inf"`` or ``"nan"``."""
+    value = float(value)
+    if math.isfinite(value):
+        return value
+    return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
+
+
+def array_data(array: Any) -> Any:
+    """An array as JSON: nested lists of its numbers (non-finite floats as :func:`float_data` writes them)."""
+    array = np.asarray(array)
+    if array.dtype.kind == "f" and not np.all(np.isfinite(array)):
+        return np.vectorize(float_data, otypes=[object])(array).tolist()
+    return array.tolist()
+
+
+def _describe(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def load_float(value: Any, field: str, *, optional: bool = False, finite: bool = False) -> float | None:
+    """A float from JSON (a number or ``"inf"``/``"-inf"``/``"nan"``); None when ``optional`` and null."""
+    if value is None and optional:
+        return None
+    if isinstance(value, str) and value in _NON_FINITE and not finite:
+        return _NON_FINITE[value]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise CheckpointError(f"{field}: must be a {'finite ' if finite else ''}number"
+                              f"{' or null' if optional else ''}, got {_describe(value)}")
+    out = float(value)
+    if finite and not math.isfinite(out):
+        raise CheckpointError(f"{field}: must be finite, got {_describe(value)}")
+    return out
+
+
+def load_int(value: Any, field: str, *, minimum: int | None = 0, optional: bool = False) -> int | None:
+    """An integer (not a bool) ``>= minimum`` from JSON; None when ``optional`` and null."""
+    if value is None and optional:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int) or (minimum is not None and value < minimum):
+        bound = "" if minimum is None else f" >= {minimum}"
+        raise CheckpointError(f"{field}: must be an integer{bound}{' or null' if optional else ''}, "
+                              f"got {_describe(value)}")
+    return int(value)
+
+
+def load_bool(value: Any, field: str) -> bool:
+    """``true`` or ``false`` from JSON."""
+    if not isinstance(value, bool):
+        raise CheckpointError(f"{field}: must be true or false, got {_describe(value)}")
+    return value
+
+
+def load_choice(value: Any, field: str, choices: tuple[str, ...]) -> str:
+    """One of ``choices`` (strings)."""
+    if not isinstance(value, str) or value not in choices:
+        raise CheckpointError(f"{field}: must be one of {', '.join(map(repr, choices))}, got {_describe(value)}")
+    return value
+
+
+def load_array(value: Any, field: str, shape: tuple[int | None, ...] | None = None, *, dtype: str = "float",
+               optional: bool = False) -> np.ndarray | None:
+    """The array :func:`array_data` wrote: nested lists of numbers of a regular ``shape`` (None: any length).
+
+    ``dtype`` is ``"float"`` (numbers; the strings ``"inf"``, ``"-inf"``, ``"nan"``), ``"int"`` or
+    ``"bool"``. None when ``optional`` and null. An empty list is an array of 0 rows of any ``shape``
+    whose first length is free.
+    """
+    if value is None and optional:
+        return None
+    wanted = f"{'a number' if dtype == 'float' else 'an ' + dtype} array" + (
+        "" if shape is None else " of shape (" + ", ".join("n" if n is None else str(n) for n in shape)
+        + ("," if len(shape) == 1 else "") + ")")
+    if not isinstance(value, (list, int, float)) or (isinstance(value, bool) and dtype != "bool"):
+        raise CheckpointError(f"{field}: must be {wanted}{' or null' if optional else ''}, got {_describe(value)}")
+    try:
+        cells = np.array(value, dtype=object)
+    except ValueError:
+        raise CheckpointError(f"{field}: must be {wanted}: its lists do not have a regular shape") from None
+    flat = cells.reshape(-1)
+    allowed = _NUMBER_TYPES[dtype]
+    if not set(map(type, flat)) <= set(allowed):
+        for v in flat:
+            if type(v) not in allowed and not (dtype == "float" and isinstance(v, str) and v in _NON_FINITE):
+                raise CheckpointError(f"{field}: must be {wanted}, found {_describe(v)} in it")
+        flat = np.array([_NON_FINITE[v] if isinstance(v, str) else v for v in flat], dtype=object)
+    try:
+        array = flat.astype(_DTYPES[dtype]).reshape(cells.shape)
+    except OverflowError:
+        raise CheckpointError(f"{field}: a number in it is out of range") from None
+    if shape is not None:
+        if array.shape == (0,) and len(shape) > 1 and shape[0] in (None, 0) and None not in shape[1:]:
+            array = array.reshape((0, *shape[1:]))
+        if len(array.shape) != len(shape) or any(n is not None and n != m for n, m in zip(shape, array.shape)):
+            raise CheckpointError(f"{field}: must be {wanted}, got shape {array.shape}")
+    return array
+
+
+def load_fields(value: Any, field: str, required: tuple[str, ...], optional: tuple[str, ...] = ()) -> dict[str, Any]:
+    """``value`` as a dict with every key of ``required``, perhaps some of ``optional``, and no other."""
+    if not isinstance(value, dict):
+        raise CheckpointError(f"{field}: must be an object with {', '.join(required)}, got {_describe(value)}")
+    prefix = "" if field == "state" else f"{field}."
+    missing = [k for k in required if k not in value]
+    if missing:
+        raise CheckpointError(f"{prefix}{missing[0]}: is missing")
+    unknown = [k for k in value if k not in required and k not in optional]
+    if unknown:
+        raise CheckpointError(f"{prefix}{unknown[0]}: is not a field of this state")
+    return value
+
+
+def rng_data(rng: np.random.Generator) -> dict[str, Any]:
+    """The generator's bit-generator state: a JSON-able dict (numpy's ``bit_generator.state``)."""
+    return rng.bit_generator.state
+
+
+def load_rng_state(rng: np.random.Generator, value: Any, field: str) -> dict[str, Any]:
+    """``value`` checked to be a state of ``rng``'s bit generator (set it with ``rng.bit_generator.state = ...``)."""
+    kind = type(rng.bit_generator)
+    if not isinstance(value, dict) or value.get("bit_generator") != kind.__name__:
+        raise CheckpointError(f"{field}: must be the state of a {kind.__name__} generator, got {_describe(value)}")
+    scratch = kind()
+    try:
+        scratch.state = value
+    except (TypeError, ValueError, KeyError, OverflowError) as exc:
+        raise CheckpointError(f"{field}: is not a {kind.__name__} state ({exc})") from None
+    if scratch.state != value:
+        raise CheckpointError(f"{field}: is not a {kind.__name__} state (it does not read back the same)")
+    return value
+
+
 class Optimizer(abc.ABC):
     """Base class of all ask/tell optimizers.
 
@@ -193,33 +340,45 @@ class Optimizer(abc.ABC):
 
     # -- serialization ------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        """A JSON-able snapshot from which :meth:`load_state_dict` resumes exactly."""
+        """A snapshot of plain JSON data from which :meth:`load_state_dict` resumes exactly."""
         return {
             "algorithm": self.name,
             "dim": self.dim,
             "iteration": self.iteration,
             "evaluations": self.evaluations,
-            "rng": self.rng.bit_generator.state,
-            "best_x": None if self._best_x is None else self._best_x.tolist(),
+            "rng": rng_data(self.rng),
+            "best_x": None if self._best_x is None else array_data(self._best_x),
             "best_value": self._best_value if math.isfinite(self._best_value) else None,
-            "pending": None if self._pending is None else self._pending.tolist(),
+            "pending": None if self._pending is None else array_data(self._pending),
             "algorithm_state": self._get_state(),
         }
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore a snapshot taken by :meth:`state_dict` on an optimizer built with the same arguments."""
-        if state.get("algorithm") != self.name or state.get("dim") != self.dim:
-            raise ValueError(
-                f"state is for {state.get('algorithm')!r} with dim {state.get('dim')}, "
-                f"not {self.name!r} with dim {self.dim}"
+    def load_state_dict(self, state: Any) -> None:
+        """Restore a snapshot taken by :meth:`state_dict` on an optimizer built with the same arguments.
+
+        Only plain data is accepted, and every field is checked (type, shape)
+        before use: anything else raises :class:`CheckpointError` (a
+        ``ValueError``) whose message starts with the field's name. After a
+        refused state the optimizer may be partly restored: build a new one.
+        """
+        fields = load_fields(state, "state", _BASE_FIELDS)
+        if fields["algorithm"] != self.name or fields["dim"] != self.dim:
+            raise CheckpointError(
+                f"{'algorithm' if fields['algorithm'] != self.name else 'dim'}: the state is for "
+                f"{fields['algorithm']!r:.40} with dim {fields['dim']!r:.20}, not {self.name!r} with dim {self.dim}"
             )
-        self.iteration = int(state["iteration"])
-        self.evaluations = int(state["evaluations"])
-        self.rng.bit_generator.state = state["rng"]
-        self._best_x = None if state["best_x"] is None else np.asarray(state["best_x"], dtype=float)
-        self._best_value = -math.inf if state["best_value"] is None else float(state["best_value"])
-        self._pending = None if state["pending"] is None else np.asarray(state["pending"], dtype=float)
-        self._set_state(state["algorithm_state"])
+        iteration = load_int(fields["iteration"], "iteration")
+        evaluations = load_int(fields["evaluations"], "evaluations")
+        rng_state = load_rng_state(self.rng, fields["rng"], "rng")
+        best_x = load_array(fields["best_x"], "best_x", (self.dim,), optional=True)
+        best_value = load_float(fields["best_value"], "best_value", optional=True)
+        pending = load_array(fields["pending"], "pending", (None, self.dim), optional=True)
+        self.iteration, self.evaluations = iteration, evaluations
+        self.rng.bit_generator.state = rng_state
+        self._best_x = best_x
+        self._best_value = -math.inf if best_value is None else best_value
+        self._pending = pending
+        self._set_state(fields["algorithm_state"])
 
     # -- what subclasses provide -------------------------------------------------
     @abc.abstractmethod
@@ -232,8 +391,14 @@ class Optimizer(abc.ABC):
 
     @abc.abstractmethod
     def _get_state(self) -> Any:
-        """JSON-able algorithm state (arrays as lists)."""
+        """The algorithm's state as plain data (arrays through :func:`array_data`)."""
 
     @abc.abstractmethod
     def _set_state(self, state: Any) -> None:
-        """Inverse of :meth:`_get_state`."""
+        """Inverse of :meth:`_get_state`: check every field (``load_*`` helpers, fields named
+        ``algorithm_state.<name>``) before changing anything; :class:`CheckpointError` otherwise."""
+
+
+_BASE_FIELDS = ("algorithm", "dim", "iteration", "evaluations", "rng", "best_x", "best_value", "pending",
+                "algorithm_state")
+

@@ -28,7 +28,8 @@ import numpy as np
 
 from optimizers._adam import AdamMoments
 from common.checks import check_choice, check_decay, check_positive_float, check_positive_int
-from optimizers.base import MAX_DIRECTIONS, Optimizer
+from optimizers.base import (MAX_DIRECTIONS, CheckpointError, Optimizer, array_data, load_array, load_choice, load_fields,
+                             load_float, load_int)
 
 
 def random_orthonormal_directions(rng: np.random.Generator, dim: int, n: int) -> np.ndarray:
@@ -229,27 +230,37 @@ class FiniteDifferences(Optimizer):
     def mean(self) -> np.ndarray:
         return self.theta.copy()
 
+    _VECTORS = ("g", "d", "s", "g_prev")
+
     def _get_state(self) -> dict[str, Any]:
         def arr(a: np.ndarray | None) -> list | None:
-            return None if a is None else a.tolist()
+            return None if a is None else array_data(a)
 
-        return {"theta": self.theta.tolist(), "adam": self._adam.state_dict(), "phase": self._phase, "g": arr(self._g), "d": arr(self._d),
-                "h": arr(self._h), "s": arr(self._s), "g_prev": arr(self._g_prev), "length": self._length,
-                "shrink": self._shrink, "failures": self._failures,
+        return {"theta": array_data(self.theta), "adam": self._adam.state_dict(), "phase": self._phase,
+                **{name: arr(getattr(self, f"_{name}")) for name in self._VECTORS}, "h": arr(self._h),
+                "length": self._length, "shrink": self._shrink, "failures": self._failures,
                 "eps_factor": self._eps_factor}
 
-    def _set_state(self, state: dict[str, Any]) -> None:
-        def arr(a: list | None) -> np.ndarray | None:
-            return None if a is None else np.asarray(a, dtype=float)
-
-        self.theta = np.asarray(state["theta"], dtype=float)
-        self._adam.load_state_dict(state["adam"])
-        self._phase = state["phase"]
-        self._g, self._d, self._h = arr(state["g"]), arr(state["d"]), arr(state["h"])
-        self._s, self._g_prev = arr(state["s"]), arr(state["g_prev"])
-        self._length = None if state["length"] is None else float(state["length"])
-        self._shrink, self._failures = float(state["shrink"]), int(state["failures"])
-        self._eps_factor = float(state["eps_factor"])
+    def _set_state(self, state: Any) -> None:
+        f = "algorithm_state"
+        state = load_fields(state, f, ("theta", "adam", "phase", *self._VECTORS, "h", "length", "shrink",
+                                       "failures", "eps_factor"))
+        theta = load_array(state["theta"], f"{f}.theta", (self.dim,))
+        vectors = {name: load_array(state[name], f"{f}.{name}", (self.dim,), optional=True)
+                   for name in self._VECTORS}
+        h = load_array(state["h"], f"{f}.h", (self.dim, self.dim), optional=True)
+        phase = load_choice(state["phase"], f"{f}.phase", ("gradient", "line"))
+        length = load_float(state["length"], f"{f}.length", optional=True)
+        shrink = load_float(state["shrink"], f"{f}.shrink", finite=True)
+        failures = load_int(state["failures"], f"{f}.failures")
+        eps_factor = load_float(state["eps_factor"], f"{f}.eps_factor", finite=True)
+        if phase == "line" and vectors["d"] is None:
+            raise CheckpointError(f"{f}.d: the line phase needs its direction, got null")
+        self._adam.load_state_dict(state["adam"], f"{f}.adam")
+        self.theta, self._phase, self._h = theta, phase, h
+        for name, value in vectors.items():
+            setattr(self, f"_{name}", value)
+        self._length, self._shrink, self._failures, self._eps_factor = length, shrink, failures, eps_factor
 
 
 def check_line_steps(value: Any) -> tuple[float, ...]:

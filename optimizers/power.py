@@ -8,7 +8,7 @@ import numpy as np
 
 from optimizers._gaussian import GaussianSearchOptimizer, exponential_weights, shifted_weights
 from common.checks import check_choice, check_positive_float, check_positive_int
-from optimizers.base import MAX_MEMORY
+from optimizers.base import MAX_MEMORY, CheckpointError, array_data, load_array
 
 TRANSFORMS = ("exponential", "shifted")
 
@@ -101,13 +101,18 @@ class PoWER(GaussianSearchOptimizer):
             self._refit(self._memory_X, self._weights(), around_old_mean=True,
                         update_covariance=self.adapt_covariance)
 
+    _state_fields = ("mean", "cov", "memory_X", "memory_returns")
+
     def _get_state(self) -> dict[str, Any]:
         state = super()._get_state()
-        state["memory_X"] = self._memory_X.tolist()
-        state["memory_returns"] = self._memory_returns.tolist()
+        state["memory_X"] = array_data(self._memory_X)
+        state["memory_returns"] = array_data(self._memory_returns)
         return state
 
-    def _set_state(self, state: dict[str, Any]) -> None:
-        super()._set_state(state)
-        self._memory_X = np.asarray(state["memory_X"], dtype=float).reshape(-1, self.dim)
-        self._memory_returns = np.asarray(state["memory_returns"], dtype=float)
+    def _load_extra_state(self, state: dict[str, Any]) -> None:
+        memory_X = load_array(state["memory_X"], "algorithm_state.memory_X", (None, self.dim))
+        returns = load_array(state["memory_returns"], "algorithm_state.memory_returns", (memory_X.shape[0],))
+        if memory_X.shape[0] > self.memory:
+            raise CheckpointError(f"algorithm_state.memory_X: holds {memory_X.shape[0]} roll-outs, "
+                                  f"more than memory ({self.memory})")
+        self._memory_X, self._memory_returns = memory_X, returns

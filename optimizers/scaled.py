@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from optimizers import make
-from optimizers.base import Optimizer
+from optimizers.base import CheckpointError, Optimizer, array_data, load_array, load_fields
 
 
 class Scaled(Optimizer):
@@ -65,11 +65,16 @@ class Scaled(Optimizer):
         return self.to_x(self.inner.mean)
 
     def _get_state(self) -> dict[str, Any]:
-        return {"inner": self.inner.state_dict(), "z": None if self._z is None else self._z.tolist()}
+        return {"inner": self.inner.state_dict(), "z": None if self._z is None else array_data(self._z)}
 
-    def _set_state(self, state: dict[str, Any]) -> None:
-        self.inner.load_state_dict(state["inner"])
-        self._z = None if state["z"] is None else np.asarray(state["z"], dtype=float)
+    def _set_state(self, state: Any) -> None:
+        state = load_fields(state, "algorithm_state", ("inner", "z"))
+        z = load_array(state["z"], "algorithm_state.z", (None, self.dim), optional=True)
+        try:
+            self.inner.load_state_dict(state["inner"])
+        except CheckpointError as exc:
+            raise CheckpointError(f"algorithm_state.inner.{exc}") from None
+        self._z = z
 
 
 def check_scale(scale: Any, dim: int) -> np.ndarray:

@@ -20,7 +20,7 @@ import numpy as np
 from optimizers._adam import AdamMoments
 from optimizers._policy_gradient import PolicyGradient
 from common.checks import check_positive_float, check_positive_int
-from optimizers.base import MAX_INNER_ITERATIONS, check_interrupt
+from optimizers.base import MAX_INNER_ITERATIONS, check_interrupt, load_fields
 from policies.mlp import GaussianPolicy
 
 
@@ -70,5 +70,5 @@ class VPG(PolicyGradient):
     def _step_state(self) -> dict[str, Any]:
         return {"adam": self.adam.state_dict()}
 
-    def _load_step_state(self, state: dict[str, Any]) -> None:
-        self.adam.load_state_dict(state["adam"])
+    def _load_step_state(self, state: Any) -> None:
+        self.adam.load_state_dict(load_fields(state, "step", ("adam",))["adam"], "step.adam")

@@ -11,12 +11,18 @@ import numpy as np
 import pytest
 
 import optimizers
+from common.jsonable import jsonable
 from policies.mlp import GaussianMLP
 from simulators.benchmarks import BenchmarkFunction
 from tests.schema_rules import violations
 
 ALGORITHMS = optimizers.episodic_names()
 DIM = 5
+
+
+def through_database(state: dict) -> dict:
+    """The state as a checkpoint row holds it: sanitized as the store does, then standard JSON (no NaN)."""
+    return json.loads(json.dumps(jsonable(state), allow_nan=False))
 
 
 def objective_returns(X: np.ndarray) -> np.ndarray:
@@ -49,7 +55,7 @@ def test_resume_through_json_is_bit_identical(name):
 
     first = optimizers.make(name, DIM, np.ones(DIM), seed=1)
     head = run(first, 3)
-    state = json.loads(json.dumps(first.state_dict()))
+    state = through_database(first.state_dict())
     second = optimizers.make(name, DIM, np.ones(DIM), seed=1)
     second.load_state_dict(state)
     tail = run(second, 3)
@@ -68,7 +74,7 @@ def test_resume_between_ask_and_tell(name):
     run(a, 2)
     X = a.ask()
     b = optimizers.make(name, DIM, np.ones(DIM), seed=2)
-    b.load_state_dict(json.loads(json.dumps(a.state_dict())))
+    b.load_state_dict(through_database(a.state_dict()))
     a.tell(X, objective_returns(X))
     b.tell(X, objective_returns(X))
     np.testing.assert_array_equal(a.ask(), b.ask())

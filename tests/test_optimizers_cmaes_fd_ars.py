@@ -4,16 +4,19 @@ Targets are on ``f`` (the benchmark to minimize; the objective returns ``-f``)
 of 10-D functions shifted so the optimum is not at the origin.
 """
 
+import base64
 import json
 import os
 import subprocess
 import sys
+import types
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import optimizers
+from common.jsonable import jsonable
 from simulators.benchmarks import BenchmarkFunction
 
 DIM = 10
@@ -125,6 +128,7 @@ RESUME_IN_ANOTHER_PROCESS = """
 import json, sys
 import numpy as np
 import optimizers
+from common.jsonable import jsonable
 from simulators.benchmarks import BenchmarkFunction
 objective = BenchmarkFunction("sphere", 10, shift=0.5)
 opt = optimizers.make("cmaes", 10, objective.x0, seed=5, bounds=(-4.0, 4.0))
@@ -145,7 +149,7 @@ def test_cmaes_resumes_a_pending_ask_in_another_process_bit_for_bit():
         X = opt.ask()
         opt.tell(X, returns_of(objective, X))
     X = opt.ask()
-    state = json.dumps(opt.state_dict())
+    state = json.dumps(jsonable(opt.state_dict()), allow_nan=False)
     for _ in range(4):
         opt.tell(X, returns_of(objective, X))
         X = opt.ask()
@@ -154,6 +158,128 @@ def test_cmaes_resumes_a_pending_ask_in_another_process_bit_for_bit():
                           capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert done.returncode == 0, done.stderr
     np.testing.assert_array_equal(np.array(json.loads(done.stdout)), X)
+
+
+def through_database(state):
+    return json.loads(json.dumps(jsonable(state), allow_nan=False))
+
+
+# What of pycma's strategy a checkpoint does not hold: the job's arguments rebuild it (options, parameters,
+# transformations, boundary handler, sampler's draws: compared all the same), or it is a cache, a wall clock,
+# the logger's, or the stop dict.
+NOT_STATE = {"logger", "more_to_write", "timer", "_stopdict", "_tell2_args", "_parameters", "_mueff", "_lam",
+             "randn"}
+
+
+def strategy_tree(es):
+    """Every attribute of pycma's strategy and its objects, by path: arrays by bytes, shared arrays as such."""
+    out, arrays, objects = {}, {}, {}
+
+    def walk(value, path):
+        if isinstance(value, np.ndarray):
+            out[path] = ("same as", arrays[id(value)]) if id(value) in arrays else (
+                value.dtype.str, value.shape, value.tobytes())
+            arrays.setdefault(id(value), path)
+        elif value is None or isinstance(value, (bool, int, float, str, np.generic)):
+            out[path] = (type(value).__name__, repr(value))
+        elif type(value) in (list, tuple):
+            out[path] = (type(value).__name__, len(value))
+            for i, item in enumerate(value):
+                walk(item, f"{path}[{i}]")
+        elif isinstance(value, (types.FunctionType, types.BuiltinFunctionType, type)):
+            out[path] = "function"
+        elif id(value) in objects:
+            out[path] = ("same as", objects[id(value)])
+        else:
+            objects[id(value)] = path
+            out[path] = type(value).__qualname__
+            items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else []
+            for key, item in [*items, *getattr(value, "__dict__", {}).items()]:
+                if key not in NOT_STATE:
+                    walk(item, f"{path}.{key}")
+
+    walk(es, "es")
+    return out
+
+
+CMAES_CONFIGURATIONS = [{}, {"bounds": (-0.2, 4.0)}, {"diagonal": True}, {"active": False, "popsize": 12},
+                        {"diagonal": True, "bounds": (-0.2, 4.0), "active": False}, {"dim": 3}]
+
+
+@pytest.mark.parametrize("params", CMAES_CONFIGURATIONS)
+def test_cmaes_state_restores_every_attribute_of_pycmas_strategy(params):
+    """Resumed from its JSON state (after a tell, or between ask and tell), pycma's strategy is the same object
+    tree, attribute for attribute, type for type and bit for bit, up to pycma's own termination."""
+    params = dict(params)
+    dim = params.pop("dim", 5)
+    objective = BenchmarkFunction("ellipsoid", dim, shift=0.5)
+
+    def make():
+        return optimizers.make("cmaes", dim, np.ones(dim), seed=1, **params)
+
+    opt = make()
+    for iteration in range(400):
+        if iteration % 5 == 0:
+            resumed = make()
+            resumed.load_state_dict(through_database(opt.state_dict()))
+            assert strategy_tree(resumed._es) == strategy_tree(opt._es)
+        X = opt.ask()
+        if iteration % 11 == 0:
+            resumed = make()
+            resumed.load_state_dict(through_database(opt.state_dict()))
+            assert strategy_tree(resumed._es) == strategy_tree(opt._es)
+        opt.tell(X, returns_of(objective, X))
+        if opt.done:
+            break
+    assert opt.stop_reasons(), "pycma did not stop: the test did not reach its termination"
+
+
+def previous_version_state(opt, before_ask=None):
+    """The state as optimizers/cmaes.py wrote it before issue 23: pycma's pickle, base64-encoded."""
+    state = opt.state_dict()
+    if before_ask is None:
+        state["algorithm_state"] = {"es": base64.b64encode(opt._es.pickle_dumps()).decode(), "pending_ask": False}
+    else:
+        state["algorithm_state"] = {"es": before_ask[0], "pending_ask": True, "rng_before_ask": before_ask[1]}
+    return through_database(state)
+
+
+@pytest.mark.parametrize("params", [*CMAES_CONFIGURATIONS[:3], {"dim": 3}])  # dim 3: pycma rescales its weights
+@pytest.mark.parametrize("pending", [False, True])
+@pytest.mark.parametrize("version", ["data", "previous"])
+def test_cmaes_resumes_bit_for_bit_to_its_end_from_this_and_the_previous_versions_state(params, pending, version):
+    params = dict(params)
+    dim = params.pop("dim", 5)
+    objective = BenchmarkFunction("sphere", dim, shift=0.5)
+
+    def make():
+        return optimizers.make("cmaes", dim, np.ones(dim), seed=2, **params)
+
+    def run_to_end(opt, X=None):
+        asked = []
+        while not opt.done:
+            X = opt.ask() if X is None else X
+            asked.append(X)
+            opt.tell(X, returns_of(objective, X))
+            X = None
+        return asked, opt.stop_reasons()
+
+    full, reference = make(), make()
+    for _ in range(9):
+        X = reference.ask()
+        reference.tell(X, returns_of(objective, X))
+    before_ask = (base64.b64encode(reference._es.pickle_dumps()).decode(), reference.rng.bit_generator.state)
+    X = reference.ask() if pending else None
+    resumed = make()
+    resumed.load_state_dict(through_database(reference.state_dict()) if version == "data" else
+                            previous_version_state(reference, before_ask if pending else None))
+    assert strategy_tree(resumed._es) == strategy_tree(reference._es)
+    tail, stop = run_to_end(resumed, X)
+    asked, full_stop = run_to_end(full)
+    assert len(asked) == 9 + len(tail) and stop == full_stop
+    for x, y in zip(asked[9:], tail):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(resumed.mean, full.mean)
 
 
 # -- fd --------------------------------------------------------------------------------
@@ -297,7 +423,7 @@ def test_fd_line_search_resumes_bit_for_bit_mid_search():
         X = a.ask()
         a.tell(X, [U(x) for x in X])
     b = optimizers.make("fd", 8, np.zeros(8), seed=4)
-    b.load_state_dict(json.loads(json.dumps(a.state_dict())))
+    b.load_state_dict(through_database(a.state_dict()))
     for _ in range(20):
         Xa, Xb = a.ask(), b.ask()
         np.testing.assert_array_equal(Xa, Xb)

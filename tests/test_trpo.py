@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import optimizers
+from common.jsonable import jsonable
 from common.docstrings import parameter_docs
 from optimizers._baselines import LinearFeatureBaseline, MLPValueFunction
 from optimizers._gae import gae
@@ -281,7 +282,7 @@ def test_resume_through_json_is_bit_identical(algorithm, params):
     for _ in range(2):
         first.tell(*collect(env, first, T))
     first.ask()  # checkpoint between ask and tell: the pending request survives
-    state = json.loads(json.dumps(first.state_dict()))
+    state = json.loads(json.dumps(jsonable(first.state_dict()), allow_nan=False))  # as a checkpoint row
     _, second = pendulum_trpo(7, algorithm, batch_timesteps=400, **params)
     second.load_state_dict(state)
     assert json.dumps(second.state_dict()) == json.dumps(state)

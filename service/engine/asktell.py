@@ -304,8 +304,12 @@ def _build(session: Session, job: JobModel, registry: ObjectiveRegistry) -> _Bui
         if checkpoint.iteration != job.iterations - 1:
             raise BadState(f"job {job.id}: the last checkpoint is of iteration {checkpoint.iteration}, "
                            f"the job has {job.iterations} iterations")
-        optimizer.load_state_dict(checkpoint.optimizer_state)
-        objective.load_state_dict(checkpoint.objective_state or {})
+        try:  # a checkpoint is data; one its job's optimizer and objective did not write cannot be used (409)
+            optimizer.load_state_dict(checkpoint.optimizer_state)
+            objective.load_state_dict(checkpoint.objective_state or {})
+        except (ValueError, TypeError, KeyError) as exc:
+            raise BadState(f"job {job.id}: checkpoint of iteration {checkpoint.iteration} cannot be "
+                           f"loaded: {exc}") from exc
     return _Built(spec, objective, optimizer, -1.0 if isinstance(objective, Maximized) else 1.0)
 
 

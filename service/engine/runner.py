@@ -411,8 +411,13 @@ class JobRunner:
             return
         progress = JobProgress.of(job)
         if checkpoint is not None:
-            optimizer.load_state_dict(checkpoint.optimizer_state)
-            objective.load_state_dict(checkpoint.objective_state or {})
+            try:  # a checkpoint is data; one that is not what its job's optimizer and objective wrote ends the job
+                optimizer.load_state_dict(checkpoint.optimizer_state)
+                objective.load_state_dict(checkpoint.objective_state or {})
+            except (ValueError, TypeError, KeyError) as exc:
+                self._finish(job_id, JobEnd("failed", error=f"checkpoint of iteration {checkpoint.iteration} "
+                                                            f"cannot be loaded: {exc}"))
+                return
             progress.next_index, progress.last_incumbent = checkpoint.iteration + 1, last_row.incumbent
         running = RunningJob(spec, objective, optimizer, Scenarios(spec.seed, spec.pegasus), progress,
                              halt=active.halt)
