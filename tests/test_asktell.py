@@ -368,3 +368,37 @@ def test_asktell_target_is_judged_on_the_incumbent_as_the_runner_judges_it(in_pr
     assert trials == [7] * len(rows)  # 6 candidates and the incumbent
     assert total == 6 * len(rows)  # the incumbent is scored, not stored as a candidate
     assert best == max(values)  # the job's best is a candidate's, as for the runner
+
+
+def test_optimize_stops_at_its_timeout_as_wait_does(in_process, monkeypatch):
+    """Client.optimize(timeout_s=...) raises TimeoutError once the job has not ended in time; the job carries on."""
+    import warnings
+
+    from service.api.app import create_app
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from fastapi.testclient import TestClient
+
+    sessions, registry, settings = in_process
+    app = create_app(settings=settings, engine=sessions.kw["bind"], registry=registry)
+    monkeypatch.setattr(httpx, "Client", lambda **kw: TestClient(app, base_url=kw["base_url"],
+                                                                 headers=kw.get("headers")))
+    with Client("http://testserver") as client:
+        held = client.submit(external_job("held", popsize=4))["id"]
+        client.ask(held, 4, lease_s=3600)  # another client holds the whole population: nothing to ask for
+        started = time.monotonic()
+        with pytest.raises(TimeoutError, match=f"job {held} still running after 0.3s"):
+            client.optimize(bowl, DIMENSION, name="held", budget={"max_iterations": 6}, timeout_s=0.3, poll_s=0.05)
+        assert time.monotonic() - started < 5
+
+        def slow(x: np.ndarray) -> float:
+            time.sleep(0.02)
+            return bowl(x)
+
+        with pytest.raises(TimeoutError, match="still running"):  # between rounds of a slow black box too
+            client.optimize(slow, DIMENSION, params={"popsize": 4}, budget={"max_iterations": 10_000}, name="slow",
+                            timeout_s=0.3, batch=1)
+        assert any(j["name"] == "slow" for j in client.jobs("running")["items"])  # it carries on
+        done = client.optimize(bowl, DIMENSION, params={"popsize": 4}, budget={"max_iterations": 2}, timeout_s=60)
+        assert done["state"] == "succeeded" and done["progress"]["iterations"] == 2

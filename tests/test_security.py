@@ -93,6 +93,29 @@ def test_protected_reads_leave_every_dashboard_page_open(tmp_path):
             assert client.get(data).status_code == 401, data
 
 
+def test_the_cli_sends_the_token_of_protected_reads_plot_too(tmp_path, monkeypatch, capsys):
+    """`polsearch plot` reads through the Client, so it carries POLSEARCH_API_TOKEN (it sent none and got 401)."""
+    pytest.importorskip("matplotlib")
+    from service.cli.main import main
+
+    with local_client(tmp_path, api_token=TOKEN, protect_reads=True) as api:
+        job_id = api.post("/v1/jobs", json=EXTERNAL_JOB, headers=AUTH).json()["id"]
+        trials = api.post(f"/v1/jobs/{job_id}/ask", json={"n": 100}, headers=AUTH).json()["trials"]
+        api.post(f"/v1/jobs/{job_id}/tell", headers=AUTH, json={"results": [
+            {"trial_id": t["trial_id"], "value": -sum(v * v for v in t["params"])} for t in trials]})
+        # Every client the CLI opens talks to this app, with the headers it was given.
+        monkeypatch.setattr(httpx, "Client", lambda **kw: TestClient(api.app, base_url=kw["base_url"],
+                                                                     headers=kw.get("headers")))
+        url, out = "http://testserver", tmp_path / "curve.png"
+        monkeypatch.setenv("POLSEARCH_API_TOKEN", TOKEN)
+        assert main(["--url", url, "plot", str(job_id), "-o", str(out)]) == 0, capsys.readouterr().err
+        assert out.read_bytes()[:4] == b"\x89PNG"
+        monkeypatch.delenv("POLSEARCH_API_TOKEN")
+        capsys.readouterr()
+        assert main(["--url", url, "plot", str(job_id), "-o", str(out)]) == 2
+        assert "401" in capsys.readouterr().err
+
+
 def test_operator_caps_refuse_oversized_jobs_with_the_field(tmp_path):
     caps = dict(max_population=20, max_dimension=10, max_scenarios=10, max_evaluations=1000)
     with local_client(tmp_path, **caps) as client:

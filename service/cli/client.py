@@ -183,6 +183,14 @@ class Client:
         """``GET /v1/jobs/{id}/best``: ``{params, value, iteration}`` of the best candidate so far."""
         return self._request("GET", f"/v1/jobs/{job_id}/best")
 
+    def curve(self, job_id: JobId, *, max_points: int | None = None) -> dict[str, Any]:
+        """``GET /v1/jobs/{id}/curve``: the learning curve downsampled to at most ``max_points`` per series."""
+        return self._request("GET", f"/v1/jobs/{job_id}/curve", params={"max_points": max_points})
+
+    def replay(self, job_id: JobId, *, seed: int = 0) -> dict[str, Any]:
+        """``GET /v1/jobs/{id}/replay``: a helicopter job's best controller flown on scenario ``seed``."""
+        return self._request("GET", f"/v1/jobs/{job_id}/replay", params={"seed": seed})
+
     def cancel(self, job_id: JobId) -> dict[str, Any]:
         """``POST /v1/jobs/{id}/cancel``: ask the runner to stop the job (within one iteration)."""
         return self._request("POST", f"/v1/jobs/{job_id}/cancel")
@@ -255,7 +263,7 @@ class Client:
                  params: dict[str, Any] | None = None, budget: dict[str, Any] | int | None = None,
                  name: str | None = None, bounds: Sequence[Any] | None = None, x0: Sequence[float] | None = None,
                  direction: str = "maximize", scenarios: int | None = None, seed: int = 0, batch: int = 8,
-                 lease_s: float | None = None, poll_s: float = 0.2) -> dict[str, Any]:
+                 lease_s: float | None = None, poll_s: float = 0.2, timeout_s: float | None = None) -> dict[str, Any]:
         """Optimize the local function ``fn`` with the service keeping the optimizer's state; returns the final job.
 
         Submits a job of the ``external`` objective and runs the ask/tell loop:
@@ -268,6 +276,10 @@ class Client:
         instead of submitting a new one, so a script that died carries on
         where the service's state is: after the last completed population, its
         lost trials handed out again when their lease (``lease_s``) runs out.
+        ``timeout_s`` raises ``TimeoutError`` when the job has not ended after
+        that many seconds, as :meth:`wait` does (the job keeps its state; the
+        trials this call leased and did not tell are handed out again when
+        their lease runs out, so ``optimize`` with the same ``name`` carries on).
 
         Parameters
         ----------
@@ -285,7 +297,9 @@ class Client:
         batch: trials asked for per round trip.
         lease_s: how long a trial is leased (default: the server's ``POLSEARCH_TRIAL_LEASE_S``).
         poll_s: pause before asking again while other clients hold the population's open trials.
+        timeout_s: seconds until ``TimeoutError`` (None: no limit), checked after every round of ask and tell.
         """
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
         job_id = self._external_job(dimension, algorithm=algorithm, params=params, budget=budget, name=name,
                                     bounds=bounds, x0=x0, direction=direction, scenarios=scenarios, seed=seed)
         while True:
@@ -295,10 +309,15 @@ class Client:
                 if exc.status_code == 409:  # the job has ended (budget reached, cancelled, failed)
                     break
                 raise
+            if trials:
+                self._tell_all(job_id, [_run_trial(fn, trial, scenarios is not None) for trial in trials])
+            if deadline is not None and time.monotonic() >= deadline:
+                job = self.job(job_id)
+                if job["state"] in TERMINAL_STATES:  # the last tell ended it
+                    return job
+                raise TimeoutError(f"job {job_id} still {job['state']} after {timeout_s}s")
             if not trials:
                 time.sleep(poll_s)
-                continue
-            self._tell_all(job_id, [_run_trial(fn, trial, scenarios is not None) for trial in trials])
         return self.job(job_id)
 
     def _external_job(self, dimension: int, *, algorithm: str, params: dict[str, Any] | None,

@@ -2,18 +2,18 @@
 
 Needs matplotlib (the optional extra ``plot``); it is imported only when a plot
 is drawn, and its object-oriented API is used (no pyplot state, no GUI backend).
-The data come from the server: ``GET /v1/jobs/{id}``, ``/curve`` and ``/replay``; for a
-study, ``GET /v1/studies/{id}`` and ``/results``.
+The data come from the server through :class:`service.cli.client.Client` (so with its API
+token): ``GET /v1/jobs/{id}``, ``/curve`` and ``/replay``; for a study, ``GET /v1/studies/{id}``
+and ``/results``.
 """
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from pathlib import Path
-from typing import Any
+from typing import Any, ContextManager
 
-import httpx
-
-from service.cli.client import Client, ClientError, ServerUnreachable, error_message
+from service.cli.client import Client
 
 CURVE_SERIES = (("best", "best of population", "-"), ("mean", "population mean", "-"),
                 ("incumbent", "incumbent", "-"), ("validation", "validation (held out)", "-"),
@@ -21,6 +21,8 @@ CURVE_SERIES = (("best", "best of population", "-"), ("mean", "population mean",
 X_AXES = (("evaluations", "evaluations"), ("elapsed_s", "wall time (s)"))
 CURVE_POINTS = 2000
 DPI = 120
+# Seconds to wait for each answer when given a URL (a replay flies its episode before it answers).
+TIMEOUT_S = 120.0
 
 
 class PlotError(ValueError):
@@ -31,21 +33,20 @@ def plot_job(client_or_url: Client | str, job_id: int | str, out: str | Path,
              replay_seed: int | None = None) -> Path:
     """Save job ``job_id``'s learning curve, or with ``replay_seed`` its hover flight on that scenario, to ``out``.
 
-    ``client_or_url`` is a :class:`service.cli.client.Client` or the server's base URL.
+    ``client_or_url`` is a :class:`service.cli.client.Client` or the server's base URL (then a
+    client with ``POLSEARCH_API_TOKEN`` from the environment).
     The file type follows the extension of ``out`` (``.png``, ``.pdf``, ``.svg``, ...).
     Raises :class:`PlotError` (no matplotlib, unknown file type) and
     :class:`~service.cli.client.ClientError` (the server's answer, e.g. 404 or 409).
     """
     out = Path(out)
     _check_file_type(out)
-    base_url = client_or_url if isinstance(client_or_url, str) else client_or_url.base_url
-    with httpx.Client(base_url=base_url.rstrip("/"), timeout=120.0) as http:
-        job = _get(http, f"/v1/jobs/{job_id}")
+    with _client(client_or_url) as client:
+        job = client.job(job_id)
         if replay_seed is None:
-            figure = learning_curve_figure(job, _get(
-                http, f"/v1/jobs/{job_id}/curve", {"max_points": CURVE_POINTS}))
+            figure = learning_curve_figure(job, client.curve(job_id, max_points=CURVE_POINTS))
         else:
-            figure = flight_figure(job, _get(http, f"/v1/jobs/{job_id}/replay", {"seed": replay_seed}))
+            figure = flight_figure(job, client.replay(job_id, seed=replay_seed))
     out.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(out, dpi=DPI)
     return out
@@ -55,10 +56,9 @@ def plot_study(client_or_url: Client | str, study_id: int | str, out: str | Path
     """Save study ``study_id``'s curves per arm (median and interquartile band) and its performance profile."""
     out = Path(out)
     _check_file_type(out)
-    base_url = client_or_url if isinstance(client_or_url, str) else client_or_url.base_url
-    with httpx.Client(base_url=base_url.rstrip("/"), timeout=120.0) as http:
-        study = _get(http, f"/v1/studies/{study_id}")
-        results = _get(http, f"/v1/studies/{study_id}/results")
+    with _client(client_or_url) as client:
+        study = client.study(study_id)
+        results = client.study_results(study_id)
     figure = study_figure(study, results)
     out.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(out, dpi=DPI)
@@ -186,16 +186,8 @@ def _check_file_type(out: Path) -> None:
         raise PlotError(f"output {str(out)!r}: the file type must be one of {', '.join(sorted(supported))}")
 
 
-def _get(http: httpx.Client, path: str, params: dict[str, Any] | None = None) -> Any:
-    """GET ``path`` as JSON; the server's error as :class:`ClientError`."""
-    try:
-        response = http.get(path, params=params)
-    except httpx.TransportError as exc:
-        raise ServerUnreachable(str(http.base_url), str(exc) or type(exc).__name__) from exc
-    if response.is_error:
-        try:
-            detail = response.json().get("detail", response.text)
-        except (ValueError, AttributeError):
-            detail = response.text
-        raise ClientError(response.status_code, error_message(detail) or response.reason_phrase, detail)
-    return response.json()
+def _client(client_or_url: Client | str) -> ContextManager[Client]:
+    """The given client (left open), or a new one of the URL (closed after use)."""
+    if isinstance(client_or_url, Client):
+        return nullcontext(client_or_url)
+    return Client(client_or_url, timeout=TIMEOUT_S)
