@@ -65,6 +65,7 @@ def _told_one_iteration(client: TestClient) -> int:
 
 
 @pytest.mark.parametrize("damage, needle", [
+    ({"optimizer_state": {"not": "a cmaes state"}}, "checkpoint of iteration 0 cannot be loaded"),
     ({"iteration": 7}, "the last checkpoint is of iteration 7"),
 ])
 def test_a_checkpoint_that_does_not_fit_is_a_409_naming_it(api, damage, needle):
