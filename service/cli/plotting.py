@@ -9,9 +9,9 @@ and ``/results``.
 
 from __future__ import annotations
 
-from contextlib import nullcontext
+from contextlib import AbstractContextManager, nullcontext
 from pathlib import Path
-from typing import Any, ContextManager
+from typing import Any
 
 from service.cli.client import Client
 
@@ -186,7 +186,7 @@ def _check_file_type(out: Path) -> None:
         raise PlotError(f"output {str(out)!r}: the file type must be one of {', '.join(sorted(supported))}")
 
 
-def _client(client_or_url: Client | str) -> ContextManager[Client]:
+def _client(client_or_url: Client | str) -> AbstractContextManager[Client]:
     """The given client (left open), or a new one of the URL (closed after use)."""
     if isinstance(client_or_url, Client):
         return nullcontext(client_or_url)
