@@ -65,7 +65,8 @@ class _NormalDraws:
 # "__items__" the items of one that is a list. Array kinds name their axes: "N" the dimension, "lam" the
 # population size ("scaling": a 0-d array or one of length N). "scalar" is a number whose type is kept
 # (a numpy float64 is written {"float64": x}), "int" and "bool" are exactly those, and "scalars",
-# "flags" and "vectors" are lists of scalars, booleans and N-vectors ("scalars:lam": lam of them). A
+# "flags" and "vectors" are lists of scalars, booleans and N-vectors ("scalars:lam": lam of them),
+# "range" a Python range of indices (written [start, stop]) or a list of them. A
 # trailing "?" admits None. An array that is also another listed one (pycma shares some:
 # _stoptolxstagnation.x is the mean it saw) is written {"same_as": "<that one's path>"} and comes back
 # shared. What is not listed is rebuilt by pycma's constructor from the job's arguments (options, the
@@ -87,6 +88,9 @@ _STRATEGY: dict[str, Any] = {
     "evaluations_per_f_value": "int", "number_of_injections": "int", "number_of_injections_delivered": "int",
     "number_of_solutions_asked": "int", "_flgtelldone": "bool", "_is_independent_sample": "flags",
     "hsiglist": "scalars", "noiseS": "scalar", "_sigma_rescaled_by": "scalar",
+    # what the next ask injects (mean shift, pc line samples, selective mirrors of the worst) and which of
+    # those are mirrors: with mirrored sampling (pycma's default below popsize 6) the next ask depends on them
+    "pop_injection_directions": "vectors", "_indices_of_selective_mirrors": "range",
     "sm": _SAMPLERS,  # the attributes of the job's sampler class
     "adapt_sigma": {"ps": "N", "delta": "scalar", "_last_multiplier": "scalar", "_ps_updated_iteration": "int"},
     "fit": {"fit": "scalars", "fvals": "scalars", "bndpen": "scalars", "fit_plus_pen": "lam", "idx": "lam:int",
@@ -184,9 +188,13 @@ class _Codec:
             if not isinstance(value, (bool, np.bool_)):
                 raise refuse()
             return bool(value)
+        if kind == "range":
+            if isinstance(value, range) and value.step == 1:
+                return {"range": [value.start, value.stop]}
+            kind = "ints"
         if not isinstance(value, list):
             raise refuse()
-        item = {"scalars": "scalar", "scalars:lam": "scalar", "flags": "bool", "vectors": "N"}[kind]
+        item = {"scalars": "scalar", "scalars:lam": "scalar", "flags": "bool", "vectors": "N", "ints": "int"}[kind]
         return [self._dump_value(v, item, f"{path}[{i}]") for i, v in enumerate(value)]
 
     # -- reading ------------------------------------------------------------------------------------
@@ -239,11 +247,19 @@ class _Codec:
             return load_int(value, field, minimum=None)
         if kind == "bool":
             return load_bool(value, field)
+        if kind == "range":
+            if isinstance(value, dict):
+                bounds = value.get("range") if len(value) == 1 else None
+                if not isinstance(bounds, list) or len(bounds) != 2:
+                    raise CheckpointError(f"{field}: must be {{\"range\": [start, stop]}} or a list of indices, "
+                                          f"got {value!r:.60}")
+                return range(load_int(bounds[0], field, minimum=0), load_int(bounds[1], field, minimum=0))
+            kind = "ints"
         if not isinstance(value, list):
             raise CheckpointError(f"{field}: must be a list, got {value!r:.60}")
         if kind == "scalars:lam" and len(value) != self.dims["lam"]:
             raise CheckpointError(f"{field}: must be a list of {self.dims['lam']} numbers, got {len(value)}")
-        item = {"scalars": "scalar", "scalars:lam": "scalar", "flags": "bool", "vectors": "N"}[kind]
+        item = {"scalars": "scalar", "scalars:lam": "scalar", "flags": "bool", "vectors": "N", "ints": "int"}[kind]
         return [self._load_value(v, item, f"{path}[{i}]") for i, v in enumerate(value)]
 
 
@@ -336,7 +352,7 @@ class LegacyUnpickler(pickle.Unpickler):
 
     ``find_class`` admits only the names such a pickle holds
     (:data:`_LEGACY_CLASSES`, :data:`_LEGACY_FUNCTIONS`, numpy's array,
-    dtype and scalar) and gives stand-ins, never the real objects:
+    dtype and scalar, and ``range`` of integers) and gives stand-ins, never the real objects:
     allow-listed classes become record types that pickle can fill but not
     call, functions become names, and numpy's constructors are replaced by
     ones that build float64, int64 and bool arrays and scalars only. Any
@@ -365,8 +381,13 @@ class LegacyUnpickler(pickle.Unpickler):
                 raise pickle.UnpicklingError("a numpy scalar of the pickle is not a float64, int64 or bool")
             return np.frombuffer(data, kind)[0]
 
+        def index_range(*bounds: Any) -> range:  # pycma's _indices_of_selective_mirrors (mirrored sampling)
+            if not 1 <= len(bounds) <= 3 or not all(type(b) is int for b in bounds):
+                raise pickle.UnpicklingError("a range of the pickle is not one of plain integers")
+            return range(*bounds)
+
         self._standins: dict[str, Any] = {
-            "numpy.ndarray": ndarray, "numpy.dtype": dtype,
+            "numpy.ndarray": ndarray, "numpy.dtype": dtype, "builtins.range": index_range,
             **{f"{module}.{name}": function for module in ("numpy.core.multiarray", "numpy._core.multiarray")
                for name, function in (("_reconstruct", reconstruct), ("scalar", scalar))},
             **{name: _RecordType(name.rsplit(".", 1)[1], (_Record,), {"pickled_name": name})

@@ -203,7 +203,8 @@ def strategy_tree(es):
 
 
 CMAES_CONFIGURATIONS = [{}, {"bounds": (-0.2, 4.0)}, {"diagonal": True}, {"active": False, "popsize": 12},
-                        {"diagonal": True, "bounds": (-0.2, 4.0), "active": False}, {"dim": 3}]
+                        {"diagonal": True, "bounds": (-0.2, 4.0), "active": False}, {"dim": 3},
+                        {"dim": 3, "popsize": 4}]  # popsize < 6: pycma's mirrored sampling (injected directions)
 
 
 @pytest.mark.parametrize("params", CMAES_CONFIGURATIONS)
@@ -244,7 +245,8 @@ def previous_version_state(opt, before_ask=None):
     return through_database(state)
 
 
-@pytest.mark.parametrize("params", [*CMAES_CONFIGURATIONS[:3], {"dim": 3}])  # dim 3: pycma rescales its weights
+@pytest.mark.parametrize("params", [*CMAES_CONFIGURATIONS[:3], *CMAES_CONFIGURATIONS[-2:]])  # dim 3: pycma rescales
+# its weights; popsize 4: the next ask mirrors the worst candidates of the last one
 @pytest.mark.parametrize("pending", [False, True])
 @pytest.mark.parametrize("version", ["data", "previous"])
 def test_cmaes_resumes_bit_for_bit_to_its_end_from_this_and_the_previous_versions_state(params, pending, version):
