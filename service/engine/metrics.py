@@ -50,6 +50,3 @@ class MeteredPool:
     def cancel(self, batch: Any) -> None:
         """``pool.cancel``."""
         self.pool.cancel(batch)
-
-    def close(self) -> None:
-        self.pool.close()

@@ -582,10 +582,8 @@ def positive_seconds(name: str, value: float | None, *, allow_none: bool) -> flo
     return float(value)
 
 
-def worker_count(workers: int | None, default: Callable[[], int]) -> int:
-    """``workers`` checked (a positive integer), or ``default()`` when None."""
-    if workers is None:
-        return default()
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+def checked_workers(workers: int | None) -> int | None:
+    """``workers`` if it is a positive integer or None; ValueError naming ``workers`` otherwise."""
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ValueError(f"workers must be a positive integer or None, got {workers!r}")
     return workers

@@ -12,7 +12,7 @@ import weakref
 from typing import Any, Sequence
 
 from service.pools import worker as pool_worker
-from service.pools.base import DispatchingPool, Slot, SlotEvent, worker_count
+from service.pools.base import DispatchingPool, Slot, SlotEvent, checked_workers
 
 # How long close() lets idle workers exit on their own before killing them.
 _STOP_GRACE_S = 1.0
@@ -114,7 +114,7 @@ class LocalPool(DispatchingPool):
 
     def __init__(self, workers: int | None = None, *, timeout_s: float | None = None,
                  preload: Sequence[str] = (), start_timeout_s: float = 60.0) -> None:
-        count = worker_count(workers, lambda: os.cpu_count() or 1)
+        count = checked_workers(workers) or os.cpu_count() or 1
         super().__init__(timeout_s=timeout_s, start_timeout_s=start_timeout_s)
         if isinstance(preload, str) or not all(isinstance(name, str) for name in preload):
             raise ValueError(f"preload must be a sequence of module names, got {preload!r}")

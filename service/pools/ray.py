@@ -82,7 +82,7 @@ import time
 from typing import Any
 
 from service.pools import worker as pool_worker
-from service.pools.base import DispatchingPool, Slot, SlotEvent, worker_count
+from service.pools.base import DispatchingPool, Slot, SlotEvent, checked_workers
 
 __all__ = ["RayPool", "RAY_MISSING"]
 
@@ -178,8 +178,7 @@ class RayPool(DispatchingPool):
     def __init__(self, workers: int | None = None, *, timeout_s: float | None = None,
                  address: str | None = None, cpus_per_worker: float = 1.0,
                  runtime_env: dict | None = None, start_timeout_s: float = 120.0) -> None:
-        if workers is not None:
-            worker_count(workers, lambda: 1)
+        checked_workers(workers)
         super().__init__(timeout_s=timeout_s, start_timeout_s=start_timeout_s)
         if isinstance(cpus_per_worker, bool) or not isinstance(cpus_per_worker, (int, float)) \
                 or not math.isfinite(cpus_per_worker) or cpus_per_worker <= 0 \
