@@ -44,8 +44,11 @@ class Settings(BaseSettings):
     heartbeat_s: float = Field(5.0, gt=0, description="how often a runner renews its leases; less than lease_s (else "
                                                       "every lease lapses between two heartbeats and another runner "
                                                       "takes the job), best a few times less")
-    poll_s: float = Field(0.5, gt=0, description="how often an idle runner looks for queued jobs (any value fits "
-                                                 "any lease: a runner's leases are renewed by heartbeat_s alone)")
+    poll_s: float = Field(2.0, gt=0, description="how often an idle runner looks for claimable jobs: queued ones "
+                                                 "wake it at once when its own process's API queued them or, on "
+                                                 "PostgreSQL, any process did (LISTEN/NOTIFY); jobs whose lease ran "
+                                                 "out, and jobs queued by another process on SQLite, wait for this "
+                                                 "poll (any value fits any lease: leases are renewed by heartbeat_s)")
     keep_checkpoints: int = Field(2, ge=1, description="optimizer checkpoints kept per job (the newest ones)")
     max_dimension: int = Field(5000, ge=1, description="largest accepted parameter dimension")
     max_study_jobs: int = Field(200, ge=1, description="most jobs (arms x seeds) one study may create")

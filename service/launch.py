@@ -5,6 +5,7 @@ registry, worker pool, job runner and, for ``serve``, the API app."""
 
 from __future__ import annotations
 
+import faulthandler
 import logging
 import signal
 import sys
@@ -92,7 +93,13 @@ class _ContextFields(logging.Filter):
 
 
 def configure_logging() -> None:
-    """INFO-level log lines with time, source and the job and runner they concern, on stderr (the entry points)."""
+    """INFO-level log lines with time, source and the job and runner they concern, on stderr (the entry points).
+
+    Also ``kill -USR1 <pid>`` prints every thread's stack on stderr (a runner
+    that seems stuck shows where), in the main thread of a process started here.
+    """
+    if threading.current_thread() is threading.main_thread():
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s%(context)s %(message)s")
     for handler in logging.getLogger().handlers:
         if not any(isinstance(f, _ContextFields) for f in handler.filters):

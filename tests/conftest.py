@@ -176,7 +176,7 @@ def service_env(database_url: str, **extra: str) -> dict[str, str]:
     """The environment of a service subprocess: no inherited POLSEARCH_* settings, test plugins, fast polling."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("POLSEARCH_")}
     env.update(POLSEARCH_DATABASE_URL=database_url, POLSEARCH_AUTO_MIGRATE="true", POLSEARCH_PLUGINS=TEST_PLUGINS,
-               POLSEARCH_HEARTBEAT_S="1", POLSEARCH_POLL_S="0.1", PYTHONPATH=str(ROOT))
+               POLSEARCH_HEARTBEAT_S="1", POLSEARCH_POLL_S="1", PYTHONPATH=str(ROOT))
     env.update(extra)
     return env
 
@@ -205,13 +205,14 @@ class ServiceProcess:
         self.process.wait(timeout=30)
 
     def stop(self) -> None:
-        """Shut down as Ctrl-C would; kill what is left if it does not exit in time."""
+        """Shut down as Ctrl-C would; kill what is left if it does not exit in time (its stacks go to the log first)."""
         if self.process.poll() is None:
             self.process.send_signal(signal.SIGINT)
             try:
                 self.process.wait(timeout=20)
             except subprocess.TimeoutExpired:
-                pass
+                self.process.send_signal(signal.SIGUSR1)  # every thread's stack into the log: where it hangs
+                time.sleep(1)
         self.kill()
 
 

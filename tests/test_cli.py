@@ -60,7 +60,7 @@ def server(database_url: str, tmp_path_factory: pytest.TempPathFactory):
     """``polsearch db upgrade``, then ``polsearch serve`` on a free port with an API token; yields the URL."""
     tmp = tmp_path_factory.mktemp("cli-server")
     env = _env(POLSEARCH_DATABASE_URL=database_url, POLSEARCH_API_TOKEN=TOKEN, POLSEARCH_AUTO_MIGRATE="false",
-               POLSEARCH_POLL_S="0.1", POLSEARCH_PLUGINS=TEST_PLUGINS, PYTHONPATH=str(ROOT))
+               POLSEARCH_POLL_S="1", POLSEARCH_PLUGINS=TEST_PLUGINS, PYTHONPATH=str(ROOT))
     upgraded = subprocess.run([*POLSEARCH, "db", "upgrade"], cwd=tmp, env=env, capture_output=True, text=True,
                               timeout=60)
     assert upgraded.returncode == 0, upgraded.stderr
@@ -310,7 +310,7 @@ def test_serve_with_the_ray_backend_starts_runs_a_hover_job_and_evaluates(tmp_pa
     port = free_port()
     url = f"http://127.0.0.1:{port}"
     env = _env(POLSEARCH_DATABASE_URL=f"sqlite:///{tmp_path / 'ray.db'}", POLSEARCH_AUTO_MIGRATE="true",
-               POLSEARCH_POLL_S="0.1", PYTHONPATH=str(ROOT), RAY_ADDRESS="")
+               POLSEARCH_POLL_S="1", PYTHONPATH=str(ROOT), RAY_ADDRESS="")
     log = open(tmp_path / "serve.log", "wb")
     command = [*POLSEARCH, "serve", "--port", str(port), "--backend", "ray", *(["--workers", workers] if workers else [])]
     proc = subprocess.Popen(command, cwd=tmp_path, env=env, stdout=log, stderr=subprocess.STDOUT)
@@ -359,7 +359,7 @@ def test_worker_with_the_ray_backend_on_an_existing_cluster_runs_a_hover_job(tmp
     port = free_port()
     url = f"http://127.0.0.1:{port}"
     env = _env(POLSEARCH_DATABASE_URL=f"sqlite:///{tmp_path / 'ray.db'}", POLSEARCH_AUTO_MIGRATE="true",
-               POLSEARCH_POLL_S="0.1", PYTHONPATH=str(ROOT))
+               POLSEARCH_POLL_S="1", PYTHONPATH=str(ROOT))
     processes = []
     try:
         for command in (["serve", "--port", str(port), "--no-runner"],

@@ -10,6 +10,7 @@ as for a runner on another machine.
 from __future__ import annotations
 
 import random
+import re
 import time
 from pathlib import Path
 
@@ -25,7 +26,8 @@ from tests.conftest import LiveServer, ServiceProcess, free_port, make_database
 from tests.service_helpers import all_pages, curve_without_timing, migrated_sessions, wait_for
 
 LEASE_S = 3.0
-RUNNER_ENV = {"POLSEARCH_LEASE_S": str(LEASE_S), "POLSEARCH_HEARTBEAT_S": "1"}
+# a poll of 0.1 s: the takeover test measures how soon after the lease a job is taken (docs/workers.md)
+RUNNER_ENV = {"POLSEARCH_LEASE_S": str(LEASE_S), "POLSEARCH_HEARTBEAT_S": "1", "POLSEARCH_POLL_S": "0.1"}
 ITERATIONS = 10
 POPSIZE = 6
 SPEC = {
@@ -118,19 +120,23 @@ def test_two_workers_run_each_queued_job_once_and_are_listed(tmp_path):
                 assert [j["state"] for j in jobs.values()] == ["succeeded"] * 4
                 assert all(j["runner"] is None for j in jobs.values())  # a finished job is held by no one
                 worker_ids = {w["id"] for w in listed.values()}
-                for job_id in ids:
-                    assert len(holders[job_id]) == 1 and holders[job_id] <= worker_ids, holders
+                # Who took each job, from the runners' own logs (a short job may run between two polls above).
+                took: dict[int, list[str]] = {job_id: [] for job_id in ids}
+                for worker in workers:
+                    for runner_id, job_id in re.findall(r"runner (\S+) took job (\d+)\n", worker.log()):
+                        took[int(job_id)].append(runner_id)
+                for job_id in ids:  # each job claimed exactly once over both workers, and seen held by that one only
+                    assert len(took[job_id]) == 1 and set(took[job_id]) <= worker_ids, took
+                    assert holders[job_id] <= set(took[job_id]), (holders, took)
                     rows = evaluation_rows(client, job_id)
                     assert sorted((r["iteration"], r["index"]) for r in rows) == [
                         (i, j) for i in range(4) for j in range(POPSIZE)]
                     assert [r["index"] for r in all_pages(client, f"/v1/jobs/{job_id}/iterations")] == list(range(4))
-                assert {next(iter(h)) for h in holders.values()} == worker_ids, "both workers should have run jobs"
-            for job_id in ids:  # each job claimed exactly once over both workers
-                assert sum(f"took job {job_id}\n" in w.log() for w in workers) == 1
+                assert {t[0] for t in took.values()} == worker_ids, "both workers should have run jobs"
 
             stop_all(*workers)  # a graceful exit leaves the list at once
             with httpx.Client(base_url=api.url, timeout=30) as client:
-                assert live_workers(client) == {}
+                assert live_workers(client) == {}, "\n".join(w.log() for w in workers)
         finally:
             stop_all(*workers, api)
         assert all(w.process.returncode == 0 for w in workers)

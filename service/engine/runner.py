@@ -37,7 +37,10 @@ exactly what the dead one would have. The unique keys on iteration and
 evaluation rows make a duplicate write impossible.
 
 Another runner takes over a running job when its lease expired, or at once
-when the holder was a process on this machine that no longer exists.
+when the holder was a process on this machine that no longer exists. An idle
+runner claims a job at once when this process's API queued it or, on
+PostgreSQL, when any process did (:mod:`polsearch.service.storage.wakeups`);
+otherwise (SQLite shared by processes, an expired lease) within ``poll_s``.
 """
 
 from __future__ import annotations
@@ -66,7 +69,7 @@ from polsearch.service.engine.trajectory import TrajectoryIteration
 from polsearch.service.pools.base import Batch, TaskOutcome
 from polsearch.service.spec import JobSpec, SpecError, build_objective, build_optimizer
 from polsearch.service.spec.registry import ObjectiveRegistry
-from polsearch.service.storage import store
+from polsearch.service.storage import store, wakeups
 from polsearch.service.storage.db import session_factory
 
 log = logging.getLogger("polsearch.runner")
@@ -146,6 +149,7 @@ class _Watcher(threading.Thread):
             if runner.stop.is_set():
                 for job in jobs:
                     runner.halt(job)
+                runner.wake()  # the claim loop ends without waiting out its poll
                 continue
             now = time.monotonic()
             for job in jobs:
@@ -205,7 +209,7 @@ class JobRunner:
                  on_iteration: Callable[[dict[str, Any]], None] | None = None, backend: str = "local",
                  max_running_jobs: int | None = None) -> None:
         self.settings, self.pool, self.registry = settings, MeteredPool(pool), registry
-        self.sessions = session_factory(engine)
+        self.engine, self.sessions = engine, session_factory(engine)
         self.runner_id = new_runner_id()
         self.on_iteration = on_iteration
         self.backend = backend
@@ -224,12 +228,18 @@ class JobRunner:
         self._beat()
         beat = _RunnerBeat(self._beat, self.settings.heartbeat_s)
         beat.start()
+        # a queued job wakes the claim loop at once (this process's API; PostgreSQL's NOTIFY from elsewhere)
+        listener = wakeups.listen_for_queued_jobs(self.engine, self._changed, self.settings.poll_s)
         try:
-            self._drive(keep_claiming=True)
+            with wakeups.woken_by_queued_jobs(self._changed):
+                self._drive(keep_claiming=True)
         finally:
+            if listener is not None:
+                listener.close()
             beat.halt.set()
             beat.join(self.settings.heartbeat_s + _SIGN_OFF_WAIT_S)  # its last beat must not undo the sign-off
             self._sign_off()
+            log.info("runner %s stopped", self.runner_id, extra=_context(None, self.runner_id))
 
     def run_next(self) -> bool:
         """Claim one job and run it to its end (or until stopped); False when none was waiting.
@@ -242,6 +252,10 @@ class JobRunner:
         if self._database_error is not None:
             raise self._database_error
         return ran
+
+    def wake(self) -> None:
+        """Make the claim loop look at once (for room, the queue and :attr:`stop`) rather than at its next poll."""
+        self._changed.set()
 
     def active_jobs(self) -> list[_ActiveJob]:
         """The jobs this runner drives now."""
@@ -281,6 +295,8 @@ class JobRunner:
                 self._changed.wait(self.settings.poll_s)
                 self._changed.clear()
         except KeyboardInterrupt:  # Ctrl-C or SIGTERM of `polsearch worker`: the jobs go back to the queue now
+            log.info("runner %s interrupted: giving back %d job(s)", self.runner_id, len(self.active_jobs()),
+                     extra=_context(None, self.runner_id))
             self._give_back_all()
             raise
         finally:

@@ -17,6 +17,7 @@ from sqlalchemy import ColumnElement, case, delete, func, insert, or_, select, u
 from sqlalchemy.orm import Session
 
 from polsearch.service.errors import Conflict, NotFound  # callers also know them as store.NotFound, store.Conflict
+from polsearch.service.storage import wakeups
 from polsearch.service.storage.models import (FINISHED_STATES, CheckpointModel, EvaluationModel, IterationModel, JobModel,
                                     RunnerModel, TrialModel, utcnow)
 
@@ -26,6 +27,13 @@ EXTERNAL_OBJECTIVE = "external"
 
 
 # -- jobs ------------------------------------------------------------------------------
+def commit_queued(session: Session) -> None:
+    """Commit a transaction that queued jobs, and wake the runners for them (:mod:`~.wakeups`)."""
+    wakeups.notify(session)
+    session.commit()
+    wakeups.wake_here()
+
+
 def new_job(*, name: str, spec: dict[str, Any], study_id: int | None = None, study_arm: str | None = None) -> JobModel:
     """A job row to insert: queued, or running for the ``external`` objective (ask/tell drives it)."""
     external = spec.get("objective", {}).get("name") == EXTERNAL_OBJECTIVE
@@ -38,7 +46,7 @@ def create_job(session: Session, *, name: str, spec: dict[str, Any]) -> JobModel
     """Insert a queued job (see :func:`new_job`)."""
     job = new_job(name=name, spec=spec)
     session.add(job)
-    session.commit()
+    commit_queued(session)
     return job
 
 
@@ -355,7 +363,7 @@ def release_job(session: Session, *, job_id: int, runner_id: str) -> bool:
         session.rollback()
         return False
     job.state, job.runner_id, job.lease_expires_at = "queued", None, None
-    session.commit()
+    commit_queued(session)
     return True
 
 

@@ -24,7 +24,7 @@ def create_study(session: Session, *, name: str, spec: dict[str, Any],
     session.flush()
     session.add_all(store.new_job(name=job_name, spec=job_spec, study_id=study.id, study_arm=arm)
                     for arm, job_name, job_spec in jobs)
-    session.commit()
+    store.commit_queued(session)
     return study
 
 
