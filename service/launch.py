@@ -99,7 +99,10 @@ def configure_logging() -> None:
     that seems stuck shows where), in the main thread of a process started here.
     """
     if threading.current_thread() is threading.main_thread():
-        faulthandler.register(signal.SIGUSR1, all_threads=True)
+        try:
+            faulthandler.register(signal.SIGUSR1, all_threads=True)
+        except (ValueError, OSError):  # stderr is no file (captured in process): no dumps then
+            pass
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s%(context)s %(message)s")
     for handler in logging.getLogger().handlers:
         if not any(isinstance(f, _ContextFields) for f in handler.filters):
@@ -134,6 +137,9 @@ def work(workers: int | None, backend: str = "local", *, settings: Settings | No
     runner = JobRunner(settings=settings, engine=engine, pool=pool, registry=registry, backend=backend)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _interrupt)  # `kill`, systemd, docker stop: shut down as Ctrl-C does
+        # Ctrl-C and `kill -INT` too, also where the shell started us with SIGINT ignored (`polsearch worker &`
+        # in a script), which Python would otherwise keep
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         runner.run_forever()
     except KeyboardInterrupt:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import random
 import re
+import signal
 import time
 from pathlib import Path
 
@@ -56,10 +57,14 @@ class ApiServer(LiveServer):
         self._wait_ready()
 
 
-def start_cli_worker(database_url: str, tmp: Path, name: str, host: str | None = None) -> ServiceProcess:
-    """``polsearch worker --workers 1``; with ``host``, it believes it runs on that machine."""
+def start_cli_worker(database_url: str, tmp: Path, name: str, host: str | None = None,
+                     sigint_ignored: bool = False) -> ServiceProcess:
+    """``polsearch worker --workers 1``; with ``host``, it believes it runs on that machine; with
+    ``sigint_ignored``, it starts with SIGINT ignored, as a shell script's ``polsearch worker &`` does."""
     fake_host = f"import socket; socket.gethostname = lambda: {host!r}; " if host else ""
-    code = f"{fake_host}from service.cli.main import main; raise SystemExit(main(['worker', '--workers', '1']))"
+    ignore = "import signal; signal.signal(signal.SIGINT, signal.SIG_IGN); " if sigint_ignored else ""
+    code = (f"{fake_host}{ignore}from polsearch.service.cli.main import main; "
+            "raise SystemExit(main(['worker', '--workers', '1']))")
     return ServiceProcess(code, database_url, tmp / f"worker-{name}.log", RUNNER_ENV)
 
 
@@ -140,6 +145,21 @@ def test_two_workers_run_each_queued_job_once_and_are_listed(tmp_path):
         finally:
             stop_all(*workers, api)
         assert all(w.process.returncode == 0 for w in workers)
+
+
+def test_sigint_stops_a_worker_started_with_sigint_ignored(tmp_path):
+    with make_database("sqlite", tmp_path) as url, migrated_sessions(url) as sessions:
+        worker = start_cli_worker(url, tmp_path, "background", sigint_ignored=True)
+        try:
+            def listed():
+                with sessions() as session:
+                    return [r for r, _ in store.live_runners(session, lease_s=LEASE_S)]
+            wait_until(listed, "the worker listed", 60, worker)
+            worker.process.send_signal(signal.SIGINT)
+            assert worker.process.wait(timeout=20) == 0, worker.log()
+            assert listed() == [] and "stopped" in worker.log()
+        finally:
+            worker.stop()
 
 
 def test_kill_minus_nine_of_a_worker_the_other_takes_over_after_the_lease(tmp_path):
