@@ -353,21 +353,22 @@ def test_flight_page_renders_the_replay(page, client, hover_job):
 
 
 def test_api_answers_while_a_replay_flies(client, server):
-    job = client.post("/v1/jobs", json={**HOVER_JOB, "name": "hover-30s", "budget": {"max_iterations": 1},
-                                        "objective": {"name": "helicopter-hover", "params": {"duration_s": 30.0}}})
+    # a flight long enough that its replay takes several times a /healthz round trip also on a fast machine
+    job = client.post("/v1/jobs", json={**HOVER_JOB, "name": "hover-120s", "budget": {"max_iterations": 1},
+                                        "objective": {"name": "helicopter-hover", "params": {"duration_s": 120.0}}})
     job = wait_for(client, job.raise_for_status().json()["id"], timeout_s=120)
     assert job["state"] == "succeeded", job["error"]
     with ThreadPoolExecutor(1) as executor, httpx.Client(base_url=server.url, timeout=60.0) as other:
         started = time.perf_counter()
         replay = executor.submit(client.get, f"/v1/jobs/{job['id']}/replay", params={"seed": 123})
-        time.sleep(0.05)  # the replay request is on its way: about a second of flying in the evaluation worker
+        time.sleep(0.05)  # the replay request is on its way: seconds of flying in the evaluation worker
         health = other.get("/healthz")
         answered = time.perf_counter()
         still_flying = not replay.done()
         response = replay.result()
         replay_s = time.perf_counter() - started
     assert health.status_code == 200 and response.status_code == 200, response.text
-    assert len(response.json()["t"]) == 3600
+    assert len(response.json()["t"]) == 14400
     assert still_flying, f"/healthz was answered only after the replay ({replay_s:.2f} s)"
     assert answered - started < replay_s / 2
 
