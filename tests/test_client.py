@@ -71,7 +71,9 @@ def test_submit_wait_and_read_results(client: Client) -> None:
 
 
 def test_wait_timeout_then_cancel(client: Client) -> None:
-    job = client.submit(dict(SPHERE_JOB, name="client-long", budget={"max_iterations": 100_000}))
+    # evaluations that sleep: the job cannot end by itself (CMA-ES converged on a fast machine) before the cancel
+    job = client.submit(dict(SPHERE_JOB, name="client-long", budget={"max_iterations": 100_000},
+                             objective={"name": "slow-sphere", "params": {"dimension": 3, "delay_s": 0.05}}))
     with pytest.raises(TimeoutError):
         client.wait(job["id"], poll_s=0.1, timeout_s=0.3)
     client.cancel(job["id"])
