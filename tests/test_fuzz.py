@@ -17,6 +17,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import httpx
 import pytest
 
 from tests.conftest import sqlite_server
@@ -33,6 +34,9 @@ PHASES = ["examples", "coverage", "fuzzing", "stateful"]
 @pytest.fixture
 def server(tmp_path: Path):
     with sqlite_server(tmp_path, POLSEARCH_API_TOKEN=TOKEN) as live:
+        # the app builds its OpenAPI document at the first request: seconds of CPU on a loaded machine, which
+        # schemathesis's 10 s schema read must not include
+        httpx.get(f"{live.url}/openapi.json", timeout=120).raise_for_status()
         yield live
 
 

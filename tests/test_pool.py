@@ -125,7 +125,7 @@ def test_timeout_kills_and_replaces_the_worker():
         # started (on a loaded machine the first batch may come before it is ready). Parallel
         # means the two tasks' run times overlap (CLOCK_MONOTONIC is system-wide on Linux).
         for _ in range(3):
-            again = local.map(pool_tasks.sleep_and_clock, [0.5, 0.5])
+            again = local.map(pool_tasks.sleep_and_clock, [0.3, 0.3])  # well inside the pool's 0.8 s timeout
             assert all(o.ok for o in again)
             if {o.pid for o in again} == set(local.pids):
                 break
