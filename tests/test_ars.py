@@ -99,7 +99,7 @@ def test_the_optimizer_is_told_shifted_returns_and_the_job_reports_unshifted_one
 PRESETS = {
     "swimmer": ("Swimmer-v5", 1, 1, 0.015, 0.04),
     "hopper": ("Hopper-v5", 8, 4, 0.02, 0.03),
-    "halfcheetah": ("HalfCheetah-v5", 16, 8, 0.03, 0.03),
+    "halfcheetah": ("HalfCheetah-v5", 4, 4, 0.02, 0.03),
     "walker2d": ("Walker2d-v5", 40, 30, 0.03, 0.025),
 }
 
