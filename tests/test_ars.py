@@ -97,7 +97,7 @@ def test_the_optimizer_is_told_shifted_returns_and_the_job_reports_unshifted_one
 # Swimmer alpha 0.01 and nu 0.04, Hopper alpha 0.02 and nu 0.03, HalfCheetah N 16, b 8, alpha 0.03; Walker2d keeps
 # the RL Zoo's hyperparams/ars.yml ("closest to the original paper"), which the grid did not reach.
 PRESETS = {
-    "swimmer": ("Swimmer-v5", 1, 1, 0.015, 0.04),
+    "swimmer": ("Swimmer-v5", 1, 1, 0.02, 0.06),
     "hopper": ("Hopper-v5", 8, 4, 0.02, 0.03),
     "halfcheetah": ("HalfCheetah-v5", 4, 4, 0.02, 0.03),
     "walker2d": ("Walker2d-v5", 40, 30, 0.03, 0.025),
