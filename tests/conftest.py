@@ -173,7 +173,7 @@ def make_database(kind: str, tmp: Path) -> Iterator[str]:
 
 
 def service_env(database_url: str, **extra: str) -> dict[str, str]:
-    """The environment of a service subprocess: no inherited POLSEARCH_* settings, test plugins, fast polling."""
+    """A service subprocess's environment: no inherited POLSEARCH_* settings, test plugins, 1 s heartbeat and poll."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("POLSEARCH_")}
     env.update(POLSEARCH_DATABASE_URL=database_url, POLSEARCH_AUTO_MIGRATE="true", POLSEARCH_PLUGINS=TEST_PLUGINS,
                POLSEARCH_HEARTBEAT_S="1", POLSEARCH_POLL_S="1", PYTHONPATH=str(ROOT))
