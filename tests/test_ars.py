@@ -94,8 +94,8 @@ def test_the_optimizer_is_told_shifted_returns_and_the_job_reports_unshifted_one
 
 
 # N, b, alpha, nu: the configuration bench/ars_grid.py chose per task (docs/algorithms.md, "ARS presets"):
-# Swimmer alpha 0.01 and nu 0.04, Hopper alpha 0.02 and nu 0.03, HalfCheetah N 16, b 8, alpha 0.03; Walker2d keeps
-# the RL Zoo's hyperparams/ars.yml ("closest to the original paper"), which the grid did not reach.
+# Swimmer alpha 0.02 and nu 0.06, Hopper alpha 0.02 and nu 0.03, HalfCheetah N 4 and b 4; Walker2d keeps the RL
+# Zoo's hyperparams/ars.yml ("closest to the original paper"), which the grid did not reach.
 PRESETS = {
     "swimmer": ("Swimmer-v5", 1, 1, 0.02, 0.06),
     "hopper": ("Hopper-v5", 8, 4, 0.02, 0.03),
