@@ -2,7 +2,7 @@
 
 Two kinds (:func:`kind`): ``episodic`` optimizers ask for parameter vectors
 and are told one return each (:class:`polsearch.optimizers.base.Optimizer`);
-``trajectory`` ones (``trpo``, ``vpg``) ask for rollouts of a stochastic policy and
+``trajectory`` ones (``trpo``, ``vpg``, ``ppo``) ask for rollouts of a stochastic policy and
 are told the trajectories, so they are built with a policy.
 
 ``make(name, dim, x0, seed, **params)`` builds one; ``describe()`` lists them
@@ -36,6 +36,7 @@ _REGISTRY: dict[str, str] = {
     "ars": "polsearch.optimizers.ars:ARS",
     "trpo": "polsearch.optimizers.trpo:TRPO",
     "vpg": "polsearch.optimizers.vpg:VPG",
+    "ppo": "polsearch.optimizers.ppo:PPO",
 }
 
 EPISODIC = "episodic"

@@ -94,6 +94,26 @@ class RolloutRequest:
                    [int(s) for s in data["seeds"]], int(data["timesteps"]), data.get("obs_clip"))
 
 
+@dataclass
+class Batch:
+    """One iteration's steps, concatenated over its trajectories, as the update sees them.
+
+    ``observations`` raw (N, obs_dim); ``policy_observations`` as the policy
+    saw them (normalized with the iteration's frozen statistics, clipped);
+    ``actions`` as sampled; ``steps`` each row's time index in its episode;
+    ``advantages`` by GAE (not standardized), ``targets`` the lambda-returns
+    and ``values`` the baseline's predictions they were computed with.
+    """
+
+    observations: np.ndarray
+    policy_observations: np.ndarray
+    actions: np.ndarray
+    steps: np.ndarray
+    advantages: np.ndarray
+    targets: np.ndarray
+    values: np.ndarray
+
+
 def _seed_stream(rng: np.random.Generator) -> Iterator[int]:
     while True:
         yield int(rng.integers(0, 2 ** 31 - 1))
@@ -220,7 +240,7 @@ class PolicyGradient(abc.ABC):
             raise ValueError("x0 must be finite (no NaN or inf)")
         return arr.copy()
 
-    def _make_baseline(self) -> ValueBaseline:
+    def _make_baseline(self) -> ValueBaseline | None:
         if self.baseline_kind == "linear":
             return LinearFeatureBaseline(self.policy.obs_dim)
         return MLPValueFunction(self.policy.obs_dim, self.rng, hidden_sizes=self.value_hidden_sizes,
@@ -303,19 +323,13 @@ class PolicyGradient(abc.ABC):
             raise ValueError("request must be the RolloutRequest returned by the last ask()")
         trajectories = self._check_trajectories(trajectories)
         obs = np.concatenate([tr.observations for tr in trajectories])
-        actions = np.concatenate([tr.actions for tr in trajectories])
-        steps = np.concatenate([np.arange(len(tr.rewards)) for tr in trajectories])
         check_interrupt(self.interrupt)
-        advantages, targets, values = self._advantages(trajectories)
-
-        policy_obs = self._normalize(obs, request)
-        if self.standardize_advantages:
-            advantages = (advantages - advantages.mean()) / (advantages.std() + ADV_EPS)
-        step_stats = self._policy_step(policy_obs, actions, advantages)
-
-        check_interrupt(self.interrupt)
-        self.baseline.fit(obs, steps, targets, self.rng, interrupt=self.interrupt)
-        value_loss = float(np.mean((self.baseline.predict(obs, steps) - targets) ** 2))
+        advantages, targets, values = self._advantages(trajectories, request)
+        batch = Batch(observations=obs, policy_observations=self._normalize(obs, request),
+                      actions=np.concatenate([tr.actions for tr in trajectories]),
+                      steps=np.concatenate([np.arange(len(tr.rewards)) for tr in trajectories]),
+                      advantages=advantages, targets=targets, values=values)
+        step_stats = self._update(batch)
         if self.normalize_observations:
             self.obs_stats.merge(RunningStats.of(obs))
 
@@ -336,7 +350,6 @@ class PolicyGradient(abc.ABC):
             "episodes": len(returns),
             "mean_return": mean_return,
             **step_stats,
-            "value_loss": value_loss,
             "explained_variance": _explained_variance(values, targets),
         }
         self.history.append(stats)
@@ -370,16 +383,40 @@ class PolicyGradient(abc.ABC):
             return obs
         return clip_observations((obs - request.obs_mean) / request.obs_std, request.obs_clip)
 
-    def _advantages(self, trajectories: list[Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _update(self, batch: "Batch") -> dict[str, Any]:
+        """Change the policy (and the baseline) from one batch; the step's statistics (``value_loss`` among them).
+
+        By default: the batch's advantages standardized if asked, the subclass's
+        :meth:`_policy_step`, then the baseline fit to the lambda-returns.
+        """
+        advantages = batch.advantages
+        if self.standardize_advantages:
+            advantages = (advantages - advantages.mean()) / (advantages.std() + ADV_EPS)
+        stats = self._policy_step(batch.policy_observations, batch.actions, advantages)
+        check_interrupt(self.interrupt)
+        self.baseline.fit(batch.observations, batch.steps, batch.targets, self.rng, interrupt=self.interrupt)
+        predictions = self.baseline.predict(batch.observations, batch.steps)
+        return {**stats, "value_loss": float(np.mean((predictions - batch.targets) ** 2))}
+
+    def _values(self, observations: np.ndarray, steps: np.ndarray, request: RolloutRequest) -> np.ndarray:
+        """The baseline's ``V(s_t)`` of raw observations at their time steps (under ``request``'s normalization)."""
+        return self.baseline.predict(observations, steps)
+
+    def _learning_rewards(self, trajectories: list[Any]) -> list[np.ndarray]:
+        """The rewards the advantages are computed from, per trajectory: the rewards as received by default."""
+        return [tr.rewards for tr in trajectories]
+
+    def _advantages(self, trajectories: list[Any],
+                    request: RolloutRequest) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """GAE advantages, lambda-return targets and the baseline's values, concatenated over trajectories."""
         advs, values = [], []
-        for tr in trajectories:
-            T = tr.rewards.shape[0]
-            v = self.baseline.predict(tr.observations, np.arange(T))
+        for tr, rewards in zip(trajectories, self._learning_rewards(trajectories)):
+            T = rewards.shape[0]
+            v = self._values(tr.observations, np.arange(T), request)
             terminated = bool(tr.terminated[-1])
-            final = 0.0 if terminated else float(self.baseline.predict(tr.final_observation[None, :],
-                                                                       np.array([T]))[0])
-            advs.append(gae(tr.rewards, v, final, terminated, self.gamma, self.gae_lambda))
+            final = 0.0 if terminated else float(self._values(tr.final_observation[None, :], np.array([T]),
+                                                              request)[0])
+            advs.append(gae(rewards, v, final, terminated, self.gamma, self.gae_lambda))
             values.append(v)
         adv, val = np.concatenate(advs), np.concatenate(values)
         return adv, adv + val, val
@@ -421,7 +458,7 @@ class PolicyGradient(abc.ABC):
             "episodes": self.episodes,
             "rng": rng_data(self.rng),
             "params": array_data(self.params),
-            "baseline": self.baseline.state_dict(),
+            "baseline": None if self.baseline is None else self.baseline.state_dict(),
             "obs_stats": self.obs_stats.to_dict(),
             "best_x": None if self._best_x is None else array_data(self._best_x),
             "best_value": self._best_value if math.isfinite(self._best_value) else None,
@@ -457,7 +494,11 @@ class PolicyGradient(abc.ABC):
             best_norm = tuple(load_array(a, f"best_norm[{i}]", (obs_dim,)) for i, a in enumerate(best_norm))
         pending = None if fields["pending"] is None else self._load_request(fields["pending"], "pending")
         history = _load_history(fields["history"], "history")
-        self.baseline.load_state_dict(fields["baseline"], "baseline")
+        if self.baseline is None:  # the subclass's value function is in its step state
+            if fields["baseline"] is not None:
+                raise CheckpointError(f"baseline: must be null for {self.name}, got {fields['baseline']!r:.60}")
+        else:
+            self.baseline.load_state_dict(fields["baseline"], "baseline")
         self._load_step_state(fields.get("step", {}))
         self.iteration, self.timesteps, self.episodes = (counters[k] for k in ("iteration", "timesteps", "episodes"))
         self.rng.bit_generator.state = rng_state

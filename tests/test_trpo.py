@@ -156,8 +156,8 @@ def test_trpo_bootstraps_from_the_final_observation_only_at_truncation():
     opt = TRPO(GaussianMLP(2, 1, ()), gamma=0.9, gae_lambda=0.8)
     opt.baseline.coeffs = np.arange(1.0, 9.0) / 10  # a fitted linear baseline
     cut, ended = make_trajectory([1, 2, 3], seed=1), make_trajectory([1, 2, 3], terminated=True, seed=1)
-    adv_cut, targets_cut, values = opt._advantages([cut])
-    adv_end, _, _ = opt._advantages([ended])
+    adv_cut, targets_cut, values = opt._advantages([cut], opt.ask())
+    adv_end, _, _ = opt._advantages([ended], opt.ask())
     final_value = opt.baseline.predict(cut.final_observation[None], np.array([3]))[0]
     np.testing.assert_allclose(adv_cut, gae(cut.rewards, values, final_value, False, 0.9, 0.8))
     np.testing.assert_allclose(adv_end, gae(cut.rewards, values, 0.0, True, 0.9, 0.8))
