@@ -70,7 +70,7 @@ class TrajectoryIteration:
         if validation_error:
             stats["validation_error"] = validation_error
         return IterationOutcome([row], stats, incumbent=row["value"], validation=validation,
-                                metadata=_policy_metadata(source, optimizer, normalization),
+                                metadata=policy_metadata(source, optimizer, normalization),
                                 curve_values=[tr.episode_return for tr in trajectories if tr.complete],
                                 timesteps=optimizer.timesteps)
 
@@ -90,7 +90,7 @@ def _validation_value(outcomes: list[Any]) -> tuple[float | None, str | None]:
     return mean_or_none([o.value[0] for o in outcomes]), None
 
 
-def _policy_metadata(source: Any, optimizer: Any, normalization: tuple[list, list, float | None] | None
+def policy_metadata(source: Any, optimizer: Any, normalization: tuple[list, list, float | None] | None
                      ) -> dict[str, Any]:
     """What using the mean parameters needs: the policy layout, its normalization and noise level."""
     log_std = optimizer.policy.split(optimizer.params)[1]
