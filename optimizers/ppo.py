@@ -45,7 +45,7 @@ from polsearch.common.checks import check_bool, check_choice, check_positive_flo
 from polsearch.optimizers.base import (MAX_INNER_ITERATIONS, array_data, check_interrupt, load_array, load_fields,
                                        load_float)
 from polsearch.policies.linear import RunningStats
-from polsearch.policies.mlp import GaussianPolicy, MLPMean
+from polsearch.policies.mlp import LOG_2PI, GaussianPolicy, MLPMean, RowMean
 
 __all__ = ["PPO", "clipped_surrogate", "adapt_kl_beta"]
 
@@ -65,6 +65,11 @@ def clipped_surrogate(ratio: np.ndarray, advantages: np.ndarray, clip_range: flo
     clipped = np.clip(ratio, 1.0 - clip_range, 1.0 + clip_range) * advantages
     active = (unclipped <= clipped) | ((ratio >= 1.0 - clip_range) & (ratio <= 1.0 + clip_range))
     return float(np.mean(np.minimum(unclipped, clipped))), np.where(active, advantages, 0.0) / n
+
+
+def _log_prob(diff: np.ndarray, log_std: np.ndarray) -> np.ndarray:
+    """``log N(a; mu, diag(exp(log_std))^2)`` per row from ``diff = a - mu``."""
+    return -0.5 * np.sum(diff ** 2 * np.exp(-2.0 * log_std), axis=1) - np.sum(log_std) - 0.5 * log_std.size * LOG_2PI
 
 
 def adapt_kl_beta(beta: float, kl: float, kl_target: float) -> float:
@@ -199,6 +204,7 @@ class PPO(PolicyGradient):
         obs, actions, n = batch.policy_observations, batch.actions, batch.actions.shape[0]
         logp_old = policy.log_prob(old, obs, actions)
         mu_old = policy.mean_action(old, obs)
+        rows = policy.mean_function.on_rows(obs)
         n_policy = self.params.size
         lr = self._step_size(n)
         params, value_params = self.params.copy(), self.value_params.copy()
@@ -208,7 +214,7 @@ class PPO(PolicyGradient):
             for start in range(0, n, self.minibatch_size):
                 check_interrupt(self.interrupt)
                 idx = order[start:start + self.minibatch_size]
-                grad_policy, info = self._policy_gradient(params, obs[idx], actions[idx], logp_old[idx],
+                grad_policy, info = self._policy_gradient(params, rows, idx, actions[idx], logp_old[idx],
                                                           mu_old[idx], batch.advantages[idx])
                 if self.target_kl is not None and info["approx_kl"] > KL_EARLY_STOP_FACTOR * self.target_kl:
                     stopped = True
@@ -242,17 +248,16 @@ class PPO(PolicyGradient):
             self.beta = adapt_kl_beta(self.beta, kl, self.kl_target)
         return stats
 
-    def _policy_gradient(self, params: np.ndarray, obs: np.ndarray, actions: np.ndarray, logp_old: np.ndarray,
-                         mu_old: np.ndarray, advantages: np.ndarray) -> tuple[np.ndarray, dict[str, float]]:
-        """The gradient of the minibatch's policy loss (the negated objective) at ``params``, and its statistics."""
+    def _policy_gradient(self, params: np.ndarray, rows: RowMean, idx: np.ndarray, actions: np.ndarray,
+                         logp_old: np.ndarray, mu_old: np.ndarray,
+                         advantages: np.ndarray) -> tuple[np.ndarray, dict[str, float]]:
+        """The gradient of the policy loss (the negated objective) of minibatch ``idx`` at ``params``, and its statistics."""
         policy = self.policy
         theta, log_std = policy.split(params)
-        mu, cache = policy.mean_function.forward(theta, obs)
+        mu, cache = rows.forward(theta, idx)
         inv_var = np.exp(-2.0 * log_std)
         diff = actions - mu
-        logp = (-0.5 * np.sum(diff ** 2 * inv_var, axis=1) - np.sum(log_std)
-                - 0.5 * policy.act_dim * math.log(2.0 * math.pi))
-        log_ratio = logp - logp_old
+        log_ratio = _log_prob(diff, log_std) - logp_old
         ratio = np.exp(log_ratio)
         if self.normalize_advantage and advantages.shape[0] > 1:
             advantages = (advantages - advantages.mean()) / (advantages.std() + ADV_EPS)
@@ -266,11 +271,11 @@ class PPO(PolicyGradient):
         if self.objective == "kl_penalty":  # minus beta * mean KL(old || new): its gradient in (mean, log-std)
             var_old = np.exp(2.0 * policy.split(self.params)[1])  # self.params is the old policy until the end
             d_mu = mu - mu_old
-            n = obs.shape[0]
+            n = idx.shape[0]
             g_mu = g_mu - self.beta * d_mu * inv_var / n
             g_log_std = g_log_std - self.beta * np.sum(1.0 - (var_old + d_mu ** 2) * inv_var, axis=0) / n
         g_log_std = g_log_std + self.ent_coef  # d entropy / d log_std = 1 per dimension
-        grad = np.concatenate([policy.mean_function.backward(theta, cache, g_mu),
+        grad = np.concatenate([rows.backward(theta, cache, g_mu),
                                g_log_std if self.learn_log_std else np.zeros_like(g_log_std)])
         outside = np.abs(ratio - 1.0) > self.clip_range
         info = {"approx_kl": float(np.mean(ratio - 1.0 - log_ratio)), "clip_fraction": float(np.mean(outside))}

@@ -63,6 +63,29 @@ class MeanFunction(abc.ABC):
     def jvp(self, theta: np.ndarray, cache: Any, v: np.ndarray) -> np.ndarray:
         """``J_n v`` for every observation: the directional derivative of the means, ``(N, act_dim)``."""
 
+    def on_rows(self, obs: np.ndarray) -> "RowMean":
+        """This mean function over the rows of one fixed batch (minibatches of it by row index)."""
+        return RowMean(self, obs)
+
+
+class RowMean:
+    """A :class:`MeanFunction` over the rows of a fixed observation batch: ``forward(theta, rows)``.
+
+    For minibatch methods (PPO) that differentiate many subsets of one batch;
+    a mean function may precompute what does not depend on ``theta``.
+    """
+
+    def __init__(self, mean: MeanFunction, obs: np.ndarray) -> None:
+        self.mean, self.obs = mean, obs
+
+    def forward(self, theta: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, Any]:
+        """Means of the observations ``obs[rows]`` and a cache for :meth:`backward`."""
+        return self.mean.forward(theta, self.obs[rows])
+
+    def backward(self, theta: np.ndarray, cache: Any, grad_mean: np.ndarray) -> np.ndarray:
+        """As :meth:`MeanFunction.backward`, with the cache of :meth:`forward`."""
+        return self.mean.backward(theta, cache, grad_mean)
+
 
 def _orthogonal(rng: np.random.Generator, rows: int, cols: int) -> np.ndarray:
     """A random ``(rows, cols)`` matrix with orthonormal rows or columns (QR of a Gaussian, sign-fixed)."""
@@ -186,7 +209,7 @@ class AffineInParamsMean(MeanFunction):
         self.x0 = np.zeros(self.n_params) if x0 is None else np.asarray(x0, dtype=float).copy()
         if self.x0.shape != (self.n_params,):
             raise ValueError(f"x0 must have shape ({self.n_params},), got {self.x0.shape}")
-        self._cached: tuple[bytes, np.ndarray] | None = None
+        self._cached: tuple[bytes, np.ndarray, np.ndarray] | None = None
 
     def __getstate__(self) -> dict[str, Any]:
         return {**self.__dict__, "_cached": None}
@@ -197,14 +220,23 @@ class AffineInParamsMean(MeanFunction):
 
     def features(self, obs: np.ndarray) -> np.ndarray:
         """Feature matrices ``(N, act_dim, n_params)`` (the Jacobian at each observation)."""
+        return self.offsets_and_features(obs)[1]
+
+    def offsets_and_features(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Offsets ``c(obs)`` ``(N, act_dim)`` and feature matrices ``(N, act_dim, n_params)``."""
         key = obs.shape.__repr__().encode() + np.ascontiguousarray(obs).tobytes()
         if self._cached is not None and self._cached[0] == key:
-            return self._cached[1]
+            return self._cached[1], self._cached[2]
         basis = np.vstack([np.zeros(self.n_params), np.eye(self.n_params)])
         out = np.array([[np.asarray(self.act(b, o), dtype=float) for b in basis] for o in obs])
+        offsets = out[:, 0, :]
         phi = np.transpose(out[:, 1:, :] - out[:, :1, :], (0, 2, 1))
-        self._cached = (key, phi)
-        return phi
+        self._cached = (key, offsets, phi)
+        return offsets, phi
+
+    def on_rows(self, obs: np.ndarray) -> "AffineRows":
+        """Minibatches of ``obs`` with the offsets and features computed once for the whole batch."""
+        return AffineRows(self, obs)
 
     def check_affine(self, obs: np.ndarray, rng: np.random.Generator, scale: float = 1.0,
                      atol: float = 1e-8) -> None:
@@ -228,6 +260,23 @@ class AffineInParamsMean(MeanFunction):
     def jvp(self, theta: np.ndarray, cache: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``Phi_n v``."""
         return self.features(cache) @ v
+
+
+class AffineRows(RowMean):
+    """:class:`RowMean` of an :class:`AffineInParamsMean`: ``c + Phi theta`` from features computed once."""
+
+    def __init__(self, mean: AffineInParamsMean, obs: np.ndarray) -> None:
+        super().__init__(mean, obs)
+        self.offsets, self.phi = mean.offsets_and_features(obs)
+
+    def forward(self, theta: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``c_n + Phi_n theta`` for the rows; their feature matrices are the cache."""
+        phi = self.phi[rows]
+        return self.offsets[rows] + phi @ theta, phi
+
+    def backward(self, theta: np.ndarray, cache: np.ndarray, grad_mean: np.ndarray) -> np.ndarray:
+        """``sum_n Phi_n^T grad_mean[n]``."""
+        return np.einsum("nap,na->p", cache, grad_mean)
 
 
 class GaussianPolicy:

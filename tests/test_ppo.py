@@ -42,7 +42,8 @@ def test_policy_loss_gradient_matches_finite_differences(objective):
     old, new, obs, actions, logp_old, adv = minibatch(policy, rng)
     opt = ppo_at(old, objective=objective, kl_beta=0.7, ent_coef=0.01)
     mu_old = policy.mean_action(old, obs)
-    grad, info = opt._policy_gradient(new, obs, actions, logp_old, mu_old, adv)
+    grad, info = opt._policy_gradient(new, policy.mean_function.on_rows(obs), np.arange(len(obs)), actions, logp_old,
+                                      mu_old, adv)
 
     def loss(p):
         ratio = np.exp(policy.log_prob(p, obs, actions) - logp_old)
@@ -59,6 +60,20 @@ def test_policy_loss_gradient_matches_finite_differences(objective):
     if objective == "clip":  # the test means something only if some samples are clipped and some are not
         assert 0.1 < info["clip_fraction"] < 0.9
     assert info["approx_kl"] == pytest.approx(np.mean(ratio - 1 - np.log(ratio)))
+
+
+def test_hover_controller_minibatches_match_its_mean_function():
+    """The affine controller's rows (features computed once per batch) give its forward and backward passes."""
+    policy = gaussian_hover_policy()
+    rng = np.random.default_rng(3)
+    obs = rng.standard_normal((12, policy.obs_dim))
+    theta = policy.split(policy.initial_params(rng))[0] + 0.05 * rng.standard_normal(policy.n_mean_params)
+    rows, idx = policy.mean_function.on_rows(obs), np.array([7, 2, 9])
+    mu, cache = rows.forward(theta, idx)
+    np.testing.assert_allclose(mu, policy.mean_function.forward(theta, obs[idx])[0], rtol=1e-12, atol=1e-12)
+    g = rng.standard_normal(mu.shape)
+    direct = policy.mean_function.backward(theta, policy.mean_function.forward(theta, obs[idx])[1], g)
+    np.testing.assert_allclose(rows.backward(theta, cache, g), direct, rtol=1e-12, atol=1e-12)
 
 
 def test_clipped_surrogate_holds_the_gradient_only_where_the_clip_binds():
