@@ -43,12 +43,18 @@ import argparse
 import json
 import math
 import multiprocessing
+import os
 import pathlib
 import sys
 import time
 from typing import Any
 
-import numpy as np
+# One BLAS thread per run (set before numpy loads; the spawned runs inherit it): a run's matrices are small, and
+# with --workers runs on as many cores, BLAS's own threads oversubscribe them (PPO's update took 2.5x as long).
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
 
 # Run as ``python bench/ppo.py`` the script's folder is first on sys.path, where
 # bench/optimizers.py would shadow the optimizers package: put the repository root there.
