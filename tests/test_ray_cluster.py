@@ -10,6 +10,7 @@ under ``CI``.
 from __future__ import annotations
 
 import os
+import time
 
 import pytest
 
@@ -65,4 +66,48 @@ def test_jobs_across_two_nodes_finish_with_their_undisturbed_results_when_one_no
             wait_until(lambda: set(job_states(service, ids).values()) == {"succeeded"}, "both jobs done", 120)
         assert sum(left) >= 2, "the node left too late to test anything"
         assert {node for node in pool.node_ids if node is not None} == {head}
+    assert [results(service, job_id) for job_id in ids] == expected
+
+
+@pytest.fixture
+def four_nodes():
+    """A head and three more nodes of two CPUs each, this process connected as the driver."""
+    assert not ray.is_initialized(), "another test left Ray running"
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    nodes = Cluster(initialize_head=True, head_node_args={**NODE, "include_dashboard": False})
+    try:
+        for _ in range(3):
+            nodes.add_node(**NODE)
+        ray.init(address=nodes.address, log_to_driver=False)
+        nodes.wait_for_nodes()
+        yield nodes
+    finally:
+        ray.shutdown()
+        nodes.shutdown()
+
+
+@pytest.mark.parametrize("first_kill_s", [0.0, 0.15])
+def test_nodes_killed_without_grace_at_random_moments_change_no_jobs_result(four_nodes, service, first_kill_s):
+    """Issue 32: two of the four nodes die hard (``allow_graceful=False``) while their actors run tasks, the
+    second at a random moment after the first; the cluster may report the actors dead before the nodes.
+    Every job ends with the rows and best it has alone on the local pool."""
+    import random
+
+    specs = [{**SPEC, "seed": seed, "budget": {"max_iterations": 5}} for seed in (11, 12, 13)]
+    with LocalPool(2) as local:
+        expected = [solo(service, spec, local) for spec in specs]
+    ids = [submit(service, spec) for spec in specs]
+    with RayPool(8, timeout_s=60) as pool:
+        head = ray.get_runtime_context().get_node_id()
+        assert len(set(pool.node_ids)) == 4, "the actors should spread over the four nodes"
+        with RunnerThread(service, pool) as running:
+            wait_until(lambda: {job for job, *_ in running.ends} == set(ids), "an iteration of every job")
+            victims = [node for node in four_nodes.list_all_nodes() if node is not four_nodes.head_node][:2]
+            time.sleep(first_kill_s)
+            four_nodes.remove_node(victims[0], allow_graceful=False)
+            time.sleep(random.Random().uniform(0.05, 0.4))
+            four_nodes.remove_node(victims[1], allow_graceful=False)
+            assert set(job_states(service, ids).values()) == {"running"}, "the kills came too late"
+            wait_until(lambda: set(job_states(service, ids).values()) == {"succeeded"}, "every job done", 180)
+        assert head in set(pool.node_ids)
     assert [results(service, job_id) for job_id in ids] == expected

@@ -68,6 +68,10 @@ def failed_outcome(error: str, wall_s: float = 0.0, pid: int | None = None) -> T
     return TaskOutcome(ok=False, value=None, error=error, wall_s=wall_s, pid=pid)
 
 
+# Whose fault a worker's death was (DispatchingPool._death_cause).
+TASKS_FAULT, NOT_THE_TASK, UNEXPLAINED = "task", "not the task", "unexplained"
+
+
 class Batch:
     """The tasks of one :meth:`WorkerPool.submit`: their outcomes, in the order of the items, once all are in.
 
@@ -85,6 +89,7 @@ class Batch:
         self.pending: deque[int] = deque(i for i, p in enumerate(payloads) if not isinstance(p, TaskOutcome))
         self.running = 0
         self.error: str | None = None  # the pool broke before the batch could complete
+        self.unexplained_deaths: set[int] = set()  # tasks whose worker died once of a cause nobody could name
         self._missing = len(self.pending)
         self._on_done = on_done
         self._done = threading.Event()
@@ -433,8 +438,12 @@ class DispatchingPool(WorkerPool):
     def _on_death(self, slot: Slot, message: str) -> list[Batch]:
         done: list[Batch] = []
         if slot.task is not None:
-            if self._not_the_tasks_fault(slot):  # e.g. its node left the cluster: run it elsewhere
-                batch, index = slot.task
+            batch, index = slot.task
+            cause = self._death_cause(slot, message)
+            retry = cause == NOT_THE_TASK or (cause == UNEXPLAINED and index not in batch.unexplained_deaths)
+            if retry:  # its node left the cluster, or a first death nobody can explain yet: run it elsewhere
+                if cause == UNEXPLAINED:
+                    batch.unexplained_deaths.add(index)
                 batch.pending.appendleft(index)
                 batch.running -= 1
                 slot.task = None
@@ -527,9 +536,15 @@ class DispatchingPool(WorkerPool):
         """Whether a free, ready slot may get a task now (Ray first pings an actor that sat idle)."""
         return True
 
-    def _not_the_tasks_fault(self, slot: Slot) -> bool:
-        """Whether the death of ``slot``'s worker came from outside its task (then the task runs again)."""
-        return False
+    def _death_cause(self, slot: Slot, message: str) -> str:
+        """Whose fault the death of ``slot``'s worker running a task was (``message``: the death's explanation).
+
+        :data:`TASKS_FAULT` (the default: a local worker dies of its task, or of the OOM killer it
+        provoked) fails the task; :data:`NOT_THE_TASK` (its node left the cluster) runs it again
+        elsewhere; :data:`UNEXPLAINED` (nobody can tell yet) runs it again once, and a task whose
+        second worker dies too fails.
+        """
+        return TASKS_FAULT
 
     @abc.abstractmethod
     def _new_slot(self) -> Slot:

@@ -12,8 +12,12 @@ a failed outcome ``"Type: message (at file:line in function)"``; a task over
 replaced; an actor that dies (``ray.kill``, ``os._exit``, a segfault, the OOM
 killer) gives ``"worker process died (...)"`` and is replaced. A task whose
 actor died with its node (the node left the cluster) is not the task's fault:
-it runs again on another actor, so losing a node changes no result. Neither
-``submit`` nor ``map`` raises because of a task.
+it runs again on another actor, so losing a node changes no result. Right
+after a node is killed the cluster may report its actors' deaths before it
+has marked the node dead, so a death whose cause nobody can name yet (not
+``ray.kill``, not a node Ray lists as dead) runs the task once more on
+another actor; a task whose second actor dies too has killed both, and
+fails. Neither ``submit`` nor ``map`` raises because of a task.
 
 Tasks and their results travel as the same pickles as in the local pool and
 run through the same function (``polsearch.service.pools.worker.run_task``), so for the
@@ -82,7 +86,8 @@ import time
 from typing import Any
 
 from polsearch.service.pools import worker as pool_worker
-from polsearch.service.pools.base import DispatchingPool, Slot, SlotEvent, checked_workers
+from polsearch.service.pools.base import (NOT_THE_TASK, TASKS_FAULT, UNEXPLAINED, DispatchingPool, Slot, SlotEvent,
+                                          checked_workers)
 
 __all__ = ["RayPool", "RAY_MISSING"]
 
@@ -95,6 +100,9 @@ _POLL_S = 0.005
 _LOCAL_OBJECT_STORE_BYTES = 256 * 1024 * 1024
 # How much of Ray's explanation of an actor's death goes into the outcome's error.
 _MAX_REASON_CHARS = 300
+# What Ray's explanation of an actor's death says when its node died, and when ray.kill stopped it.
+_NODE_DIED = "its node has died"
+_KILLED = "killed by `ray.kill`"
 
 
 def _import_ray() -> Any:
@@ -291,15 +299,22 @@ class RayPool(DispatchingPool):
                 events.append((slot, "result", answer))
         return events
 
-    def _not_the_tasks_fault(self, slot: _Actor) -> bool:  # type: ignore[override]
-        """Whether the actor's node left the cluster (then its task is run again elsewhere)."""
-        if slot.node_id is None:
-            return False
-        try:
-            nodes = self._ray.nodes()
-        except Exception:  # noqa: BLE001 - the cluster cannot say: count the death against the task
-            return False
-        return any(node.get("NodeID") == slot.node_id and not node.get("Alive", True) for node in nodes)
+    def _death_cause(self, slot: _Actor, message: str) -> str:  # type: ignore[override]
+        """Its node died (Ray says so, or lists the node dead): not the task; ``ray.kill``: the task's
+        (someone meant to stop it); any other death: unexplained, since right after a node is
+        killed the cluster may report its actors' deaths before it has marked the node dead."""
+        if _NODE_DIED in message:
+            return NOT_THE_TASK
+        if _KILLED in message:
+            return TASKS_FAULT
+        if slot.node_id is not None:
+            try:
+                nodes = self._ray.nodes()
+            except Exception:  # noqa: BLE001 - the cluster cannot say
+                return UNEXPLAINED
+            if any(node.get("NodeID") == slot.node_id and not node.get("Alive", True) for node in nodes):
+                return NOT_THE_TASK
+        return UNEXPLAINED
 
     def _wake(self) -> None:
         self._woken.set()
