@@ -6,7 +6,12 @@ busy machine slows them alike), timed in CPU seconds of this process
 (``time.process_time``) so that other processes on a shared machine weigh less.
 The bare loop only calls ``fdm.run()``.
 Printed: steps/s of each and the ratios to the bare loop, for
-``HoverEnv.step`` (the Gymnasium path: arrays and info dicts every step),
+``HoverEnv.step`` (the Gymnasium path: arrays and info dicts every step; the step itself in
+C, ``simulators/_hover_loop.c``'s ``Stepper``; target >= 0.6), the same through
+``gymnasium.make("polsearch/HelicopterHover-v0")`` (Gymnasium's wrappers on top), and
+``HoverEnv.step`` with a policy that costs nothing (the trim sticks: the environment's own cost;
+without feedback the helicopter drifts out of the box early, so its figure with the reset weighs
+the reset more),
 ``HoverEnv.rollout`` (the Python loop, the reference) and ``HoverEnv.fly``
 (the objective's path: the same episode in the C loop of
 ``simulators/_hover_loop.c``; target >= 0.9 including the reset), stepping
@@ -29,9 +34,14 @@ from pathlib import Path
 # first on the import path.
 sys.path[0] = str(Path(__file__).resolve().parents[1])
 
+import gymnasium  # noqa: E402
+import numpy as np  # noqa: E402
+
 from polsearch.policies.hover import LinearHoverController  # noqa: E402
 from polsearch.simulators._jsbsim import new_fdm  # noqa: E402
 from polsearch.simulators.helicopter import HoverEnv  # noqa: E402
+
+ENV_ID = "polsearch/HelicopterHover-v0"  # registered by importing polsearch.simulators
 
 
 def bare_seconds(env: HoverEnv, seed: int) -> float:
@@ -57,6 +67,25 @@ def step_seconds(env: HoverEnv, controller: LinearHoverController, seed: int):
             break
     t2 = time.process_time()
     return steps, t2 - t1, t2 - t0
+
+
+class HoldTrim:
+    """A policy that costs nothing: zero stick offsets (the trim), one array for every step."""
+
+    def __init__(self) -> None:
+        self.action = np.zeros(4)
+
+    def __call__(self, obs) -> np.ndarray:
+        return self.action
+
+
+def made_env_seconds(env_id: str, params: dict, controller: LinearHoverController, seed: int):
+    """(steps, seconds stepping, seconds including reset) of ``gymnasium.make(env_id, **params)``'s step:
+    the environment a user trains on, with Gymnasium's wrappers (order enforcing, the passive checker)."""
+    made = gymnasium.make(env_id, **params)
+    result = step_seconds(made, controller, seed)
+    made.close()
+    return result
 
 
 def fly_seconds(env: HoverEnv, controller: LinearHoverController, seed: int):
@@ -96,6 +125,8 @@ class HoverSpeed:
     dt: float
     bare: float
     step: tuple[float, float]
+    step_alone: tuple[float, float]
+    made: tuple[float, float]
     rollout: tuple[float, float]
     fly: tuple[float, float]
     reset_ms: float
@@ -108,12 +139,15 @@ class HoverSpeed:
 
 def measure(turbulence: str = "light", episodes: int = 6, duration_s: float = 30.0) -> HoverSpeed:
     """Run the three loops interleaved on scenario seeds 0 .. episodes-1."""
-    env = HoverEnv(turbulence=turbulence, duration_s=duration_s)
+    params = {"turbulence": turbulence, "duration_s": duration_s}
+    env = HoverEnv(**params)
     controller = LinearHoverController(LinearHoverController.default_gains())
     for seed in range(episodes):
         env.reset(seed=seed)                        # trims cached before timing
     bare = [0, 0.0]
     step = [0, 0.0, 0.0]
+    alone = [0, 0.0, 0.0]
+    made = [0, 0.0, 0.0]
     tight = [0, 0.0, 0.0]
     fast = [0, 0.0, 0.0]
     reset_s = load_s = 0.0
@@ -121,6 +155,8 @@ def measure(turbulence: str = "light", episodes: int = 6, duration_s: float = 30
         bare[0] += env.max_steps
         bare[1] += bare_seconds(env, seed)
         for totals, result in ((step, step_seconds(env, controller, seed)),
+                               (alone, step_seconds(env, HoldTrim(), seed)),
+                               (made, made_env_seconds(ENV_ID, params, controller, seed)),
                                (tight, rollout_seconds(env, controller, seed)),
                                (fast, fly_seconds(env, controller, seed))):
             for i, x in enumerate(result):
@@ -130,7 +166,8 @@ def measure(turbulence: str = "light", episodes: int = 6, duration_s: float = 30
         reset_s += time.process_time() - t0
         load_s += load_seconds(env.dt)
     return HoverSpeed(turbulence, episodes, duration_s, env.dt, bare[0] / bare[1],
-                      (step[0] / step[1], step[0] / step[2]), (tight[0] / tight[1], tight[0] / tight[2]),
+                      (step[0] / step[1], step[0] / step[2]),
+                      (alone[0] / alone[1], alone[0] / alone[2]), (made[0] / made[1], made[0] / made[2]), (tight[0] / tight[1], tight[0] / tight[2]),
                       (fast[0] / fast[1], fast[0] / fast[2]), 1000 * reset_s / episodes, 1000 * load_s / episodes)
 
 
@@ -140,6 +177,8 @@ def report(speed: HoverSpeed) -> None:
           f"dt={speed.dt:.5f} s")
     print(f"bare fdm.run() loop          : {speed.bare:8.0f} steps/s")
     for label, path in (("HoverEnv.step + controller", speed.step),
+                        ("HoverEnv.step, trim sticks", speed.step_alone),
+                        ("gymnasium.make(...) + controller", speed.made),
                         ("HoverEnv.rollout (Python loop)", speed.rollout),
                         ("HoverEnv.fly (objective, C)", speed.fly)):
         stepping, with_reset = speed.ratio(path)

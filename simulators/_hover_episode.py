@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from polsearch.simulators._hover_loop import Stepper
 from polsearch.simulators._hover_loop import fly as fly_in_c
 from polsearch.simulators._jsbsim import FT, STICK_HIGH, STICK_LOW, STICKS, node
 
@@ -48,6 +49,20 @@ class Limits:
     min_height_m: float
     rpm_low: float
     rpm_high: float
+
+
+def episode_figures(steps: int, saturated: int, sum_e2: float, sum_yaw2: float, totals, reason: str = ""):
+    """An episode's figures: RMS position error (m), RMS yaw error (deg), saturated fraction, crash, cost totals."""
+    n = max(steps, 1)
+    figures = {
+        "rms_position_m": math.sqrt(sum_e2 / n),
+        "rms_yaw_deg": math.degrees(math.sqrt(sum_yaw2 / n)),
+        "saturated_fraction": saturated / n,
+        "crashed": bool(reason),
+        "termination": reason,
+    }
+    figures.update({"total_cost_" + name: t for name, t in zip(REWARD_TERMS, totals)})
+    return figures
 
 
 class Episode:
@@ -193,16 +208,7 @@ class Episode:
 
         def metrics(reason: str = ""):
             """RMS position error (m), RMS yaw error (deg), saturated fraction, crash, totals."""
-            n = max(steps, 1)
-            figures = {
-                "rms_position_m": sqrt(sum_e2 / n),
-                "rms_yaw_deg": math.degrees(sqrt(sum_yaw2 / n)),
-                "saturated_fraction": saturated / n,
-                "crashed": bool(reason),
-                "termination": reason,
-            }
-            figures.update({"total_cost_" + name: t for name, t in zip(REWARD_TERMS, totals)})
-            return figures
+            return episode_figures(steps, saturated, sum_e2, sum_yaw2, totals, reason)
 
         config = (t00, t01, t02, t10, t11, t12, t20, t21, t22, psi_trim, k0, k1, k2, k3, *STICK_LOW,
                   *STICK_HIGH, tn, te, td, wp, wv, wa, wu, wr, cap, dt, FT, max_e2, att_lim, h_min,
@@ -225,5 +231,13 @@ class Episode:
             totals = list(sums)
             return total, steps, REASONS[reason]
 
-        self.tick, self.observe, self.metrics = tick, observe, metrics
+        def stepper(max_steps: int, obs_out: np.ndarray, info_keys: tuple[str, ...]) -> Stepper:
+            """The episode one step at a time in C (``simulators/_hover_loop.c``): ``tick`` as :attr:`tick`,
+            writing the observation into ``obs_out`` (15 float64) and returning the cost terms as a dict."""
+            if steps:
+                raise RuntimeError("a stepper runs the episode from its start")
+            return Stepper(run, tuple(reads), tuple(writes), (*config, 0.0, 0.0, 0.0, actuator_delay),
+                           noise_array, max_steps, obs_out, info_keys)
+
+        self.tick, self.observe, self.metrics, self.stepper = tick, observe, metrics, stepper
         self.last_terms, self.steps, self.fly_linear = last_terms, step_count, fly_linear

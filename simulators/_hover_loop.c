@@ -17,6 +17,13 @@
  * returns (total, steps, reason, saturated, sum_e2, sum_yaw2, (5 cost totals))
  *   total is the sum of minus each step's returned cost (no crash penalty); reason is an
  *   index into _hover_episode.REASONS (0: none).
+ *
+ * Stepper(run, getters, setters, config, noise, max_steps, obs_out, info_keys): the same episode
+ * one step at a time, for HoverEnv.step (any policy). tick(a0, a1, a2, a3) writes the observation
+ * into obs_out (a writable float64 buffer of 15) and returns (capped cost, reason, steps, info),
+ * as _hover_episode.Episode.tick; info maps the 5 info_keys to the step's cost terms. state() ->
+ * (steps, saturated, sum_e2, sum_yaw2, (5 cost totals)). config's controller fields (position,
+ * integral and action limits) are not used. Both paths run step_once below.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -181,6 +188,84 @@ static void act(const Loop *L, const double *g, int integral, const double *o, d
     }
 }
 
+/* What one episode accumulates from step to step (besides the integrals in Loop). */
+typedef struct {
+    double pending[MAX_DELAY][4];   /* the actuator delay's queue, a ring of L.delay actions */
+    long head, steps, saturated;
+    double p[4];                    /* the previous applied offsets */
+    double sum_e2, sum_yaw2, totals[5], terms[5];
+} State;
+
+/* One step of _hover_episode.Episode.tick: apply offsets a (through the delay queue and the stick
+ * range), run, measure into m; *cost is the capped cost, *reason the termination (R_NONE: none). */
+static int step_once(Loop *L, State *S, const double *offsets, Measure *m, double *cost, int *reason)
+{
+    double a[4];
+    memcpy(a, offsets, sizeof a);
+    if (L->delay > 0) {    /* the queue: push this action, apply the one `delay` steps old */
+        double out[4];
+        memcpy(out, S->pending[S->head], sizeof out);
+        memcpy(S->pending[S->head], a, sizeof a);
+        S->head = (S->head + 1) % L->delay;
+        memcpy(a, out, sizeof out);
+    }
+    double c[4];
+    int inside = 1;
+    for (int i = 0; i < 4; i++) {
+        c[i] = L->k[i] + a[i];
+        inside = inside && L->lo[i] <= c[i] && c[i] <= L->hi[i];
+    }
+    if (!inside) {
+        S->saturated += 1;
+        for (int i = 0; i < 4; i++)
+            c[i] = (L->lo[i] <= c[i] && c[i] <= L->hi[i]) ? c[i]
+                   : (c[i] < L->lo[i] ? L->lo[i] : (c[i] > L->hi[i] ? L->hi[i] : L->k[i]));
+    }
+    for (int i = 0; i < 4; i++)
+        if (write_stick(L, i, c[i]))
+            return -1;
+    PyObject *r = PyObject_CallNoArgs(L->run);
+    if (r == NULL)
+        return -1;
+    Py_DECREF(r);
+    S->steps += 1;
+    if (measure(L, S->steps, m))
+        return -1;
+    L->i0 += m->en * L->dt;
+    L->i1 += m->ee * L->dt;
+    L->i2 += m->ed * L->dt;
+    double u0 = c[0] - L->k[0], u1 = c[1] - L->k[1], u2 = c[2] - L->k[2], u3 = c[3] - L->k[3];
+    double *t = S->terms, *p = S->p;
+    t[0] = L->wp * m->e2;
+    t[1] = L->wv * m->v2;
+    t[2] = L->wa * m->n2;
+    t[3] = L->wu * (u0 * u0 + u1 * u1 + u2 * u2 + u3 * u3);
+    t[4] = L->wr * (pow(u0 - p[0], 2.0) + pow(u1 - p[1], 2.0) + pow(u2 - p[2], 2.0) + pow(u3 - p[3], 2.0));
+    p[0] = u0; p[1] = u1; p[2] = u2; p[3] = u3;
+    double total_cost = t[0] + t[1] + t[2] + t[3] + t[4];
+    *reason = R_NONE;
+    *cost = L->cap;
+    if (!(isfinite(total_cost) && isfinite(m->rpm) && isfinite(m->h))) {
+        *reason = R_NONFINITE;
+        return 0;
+    }
+    S->sum_e2 += m->e2;
+    S->sum_yaw2 += m->yaw * m->yaw;
+    for (int i = 0; i < 5; i++)
+        S->totals[i] += t[i];
+    if (m->e2 > L->max_e2)
+        *reason = R_BOX;
+    else if (m->phi > L->att_lim || m->phi < -L->att_lim || m->theta > L->att_lim || m->theta < -L->att_lim)
+        *reason = R_ATTITUDE;
+    else if (m->h < L->h_min)
+        *reason = R_LOW;
+    else if (m->rpm < L->rpm_low || m->rpm > L->rpm_high)
+        *reason = R_RPM;
+    if (*reason == R_NONE)
+        *cost = total_cost < L->cap ? total_cost : L->cap;
+    return 0;
+}
+
 static int load_config(Loop *L, PyObject *config)
 {
     double c[CONFIG];
@@ -231,6 +316,29 @@ static int load_callables(PyObject *seq, PyObject **out, Py_ssize_t n, const cha
     return 0;
 }
 
+/* The sensor noise buffer (None: no noise): float64, C-contiguous, (max_steps + 1) x 12. */
+static int load_noise(PyObject *noise_obj, long max_steps, Py_buffer *noise, const double **out)
+{
+    *out = NULL;
+    if (noise_obj == Py_None)
+        return 0;
+    if (PyObject_GetBuffer(noise_obj, noise, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0)
+        return -1;
+    if (noise->itemsize != sizeof(double) || noise->format == NULL || strcmp(noise->format, "d") != 0
+            || noise->len != (Py_ssize_t)((max_steps + 1) * N_NOISE * sizeof(double))) {
+        PyBuffer_Release(noise);
+        PyErr_SetString(PyExc_ValueError, "noise must be float64 of shape (max_steps + 1, 12)");
+        return -1;
+    }
+    *out = (const double *)noise->buf;
+    return 0;
+}
+
+static PyObject *totals_tuple(const State *S)
+{
+    return Py_BuildValue("(ddddd)", S->totals[0], S->totals[1], S->totals[2], S->totals[3], S->totals[4]);
+}
+
 static PyObject *fly(PyObject *self, PyObject *args)
 {
     PyObject *run, *getters, *setters, *config, *noise_obj, *gains_obj;
@@ -270,101 +378,177 @@ static PyObject *fly(PyObject *self, PyObject *args)
 
     Py_buffer noise = {0};
     int have_noise = noise_obj != Py_None;
-    if (have_noise) {
-        if (PyObject_GetBuffer(noise_obj, &noise, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0)
-            return NULL;
-        if (noise.itemsize != sizeof(double) || noise.format == NULL || strcmp(noise.format, "d") != 0
-                || noise.len != (Py_ssize_t)((max_steps + 1) * N_NOISE * sizeof(double))) {
+    if (load_noise(noise_obj, max_steps, &noise, &L.noise))
+        return NULL;
+    State *S = PyMem_Calloc(1, sizeof(State));
+    if (S == NULL) {
+        if (have_noise)
             PyBuffer_Release(&noise);
-            PyErr_SetString(PyExc_ValueError, "noise must be float64 of shape (max_steps + 1, 12)");
-            return NULL;
-        }
-        L.noise = (const double *)noise.buf;
+        return PyErr_NoMemory();
     }
-
-    double pending[MAX_DELAY][4];
-    long head = 0;
-    memset(pending, 0, sizeof(double) * 4 * (size_t)(L.delay > 0 ? L.delay : 1));
-    double total = 0.0, sum_e2 = 0.0, sum_yaw2 = 0.0, totals[5] = {0};
-    double p0 = 0.0, p1 = 0.0, p2 = 0.0, p3 = 0.0;
-    long saturated = 0, steps = 0;
+    double total = 0.0;
     int reason = R_NONE;
     Measure m;
+    PyObject *result = NULL;
     if (measure(&L, 0, &m))
-        goto fail;
-    for (long n = 1; n <= max_steps; n++) {
-        double a[4];
+        goto done;
+    while (S->steps < max_steps) {
+        double a[4], cost;
         act(&L, g, integral, m.values, a);
-        if (L.delay > 0) {    /* the queue: push this action, apply the one `delay` steps old */
-            double out[4];
-            memcpy(out, pending[head], sizeof out);
-            memcpy(pending[head], a, sizeof a);
-            head = (head + 1) % L.delay;
-            memcpy(a, out, sizeof out);
-        }
-        double c[4];
-        int inside = 1;
-        for (int i = 0; i < 4; i++) {
-            c[i] = L.k[i] + a[i];
-            inside = inside && L.lo[i] <= c[i] && c[i] <= L.hi[i];
-        }
-        if (!inside) {
-            saturated += 1;
-            for (int i = 0; i < 4; i++)
-                c[i] = (L.lo[i] <= c[i] && c[i] <= L.hi[i]) ? c[i]
-                       : (c[i] < L.lo[i] ? L.lo[i] : (c[i] > L.hi[i] ? L.hi[i] : L.k[i]));
-        }
-        for (int i = 0; i < 4; i++)
-            if (write_stick(&L, i, c[i]))
-                goto fail;
-        PyObject *r = PyObject_CallNoArgs(run);
-        if (r == NULL)
-            goto fail;
-        Py_DECREF(r);
-        steps += 1;
-        if (measure(&L, steps, &m))
-            goto fail;
-        L.i0 += m.en * L.dt;
-        L.i1 += m.ee * L.dt;
-        L.i2 += m.ed * L.dt;
-        double u0 = c[0] - L.k[0], u1 = c[1] - L.k[1], u2 = c[2] - L.k[2], u3 = c[3] - L.k[3];
-        double terms[5] = {L.wp * m.e2, L.wv * m.v2, L.wa * m.n2,
-                           L.wu * (u0 * u0 + u1 * u1 + u2 * u2 + u3 * u3),
-                           L.wr * (pow(u0 - p0, 2.0) + pow(u1 - p1, 2.0) + pow(u2 - p2, 2.0) + pow(u3 - p3, 2.0))};
-        p0 = u0; p1 = u1; p2 = u2; p3 = u3;
-        double cost = terms[0] + terms[1] + terms[2] + terms[3] + terms[4];
-        if (!(isfinite(cost) && isfinite(m.rpm) && isfinite(m.h))) {
-            total -= L.cap;
-            reason = R_NONFINITE;
+        if (step_once(&L, S, a, &m, &cost, &reason))
+            goto done;
+        total -= cost;
+        if (reason != R_NONE)
             break;
-        }
-        sum_e2 += m.e2;
-        sum_yaw2 += m.yaw * m.yaw;
-        for (int i = 0; i < 5; i++)
-            totals[i] += terms[i];
-        if (m.e2 > L.max_e2)
-            reason = R_BOX;
-        else if (m.phi > L.att_lim || m.phi < -L.att_lim || m.theta > L.att_lim || m.theta < -L.att_lim)
-            reason = R_ATTITUDE;
-        else if (m.h < L.h_min)
-            reason = R_LOW;
-        else if (m.rpm < L.rpm_low || m.rpm > L.rpm_high)
-            reason = R_RPM;
-        if (reason != R_NONE) {
-            total -= L.cap;
-            break;
-        }
-        total -= (cost < L.cap ? cost : L.cap);
     }
+    result = Py_BuildValue("(dlilddN)", total, S->steps, reason, S->saturated, S->sum_e2, S->sum_yaw2,
+                           totals_tuple(S));
+done:
+    PyMem_Free(S);
     if (have_noise)
         PyBuffer_Release(&noise);
-    return Py_BuildValue("(dlilddN)", total, steps, reason, saturated, sum_e2, sum_yaw2,
-                         Py_BuildValue("(ddddd)", totals[0], totals[1], totals[2], totals[3], totals[4]));
-fail:
-    if (have_noise)
-        PyBuffer_Release(&noise);
-    return NULL;
+    return result;
 }
+
+/* -- Stepper: the episode one step at a time ------------------------------------------------- */
+typedef struct {
+    PyObject_HEAD
+    Loop L;
+    State *S;
+    PyObject *run, *getters, *setters, *noise_obj, *obs_obj, *info_keys;
+    Py_buffer noise, obs;
+    int have_noise, have_obs;
+    long max_steps;
+} Stepper;
+
+static void stepper_dealloc(Stepper *self)
+{
+    if (self->have_noise)
+        PyBuffer_Release(&self->noise);
+    if (self->have_obs)
+        PyBuffer_Release(&self->obs);
+    PyMem_Free(self->S);
+    Py_XDECREF(self->run);
+    Py_XDECREF(self->getters);
+    Py_XDECREF(self->setters);
+    Py_XDECREF(self->noise_obj);
+    Py_XDECREF(self->obs_obj);
+    Py_XDECREF(self->info_keys);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static int stepper_init(Stepper *self, PyObject *args, PyObject *kwds)
+{
+    PyObject *run, *getters, *setters, *config, *noise_obj, *obs_obj, *info_keys;
+    long max_steps;
+    if (self->S != NULL) {
+        PyErr_SetString(PyExc_RuntimeError, "a Stepper is initialized once");
+        return -1;
+    }
+    if (!PyArg_ParseTuple(args, "OOOOOlOO", &run, &getters, &setters, &config, &noise_obj, &max_steps, &obs_obj,
+                          &info_keys))
+        return -1;
+    memset(&self->L, 0, sizeof self->L);
+    if (load_callables(getters, self->L.get, N_STATE, "getters")
+            || load_callables(setters, self->L.set, N_STICKS, "setters") || load_config(&self->L, config))
+        return -1;
+    if (max_steps < 1) {
+        PyErr_SetString(PyExc_ValueError, "max_steps must be >= 1");
+        return -1;
+    }
+    if (!PyTuple_Check(info_keys) || PyTuple_GET_SIZE(info_keys) != 5) {
+        PyErr_SetString(PyExc_ValueError, "info_keys must be a tuple of 5 keys");
+        return -1;
+    }
+    if (PyObject_GetBuffer(obs_obj, &self->obs, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0)
+        return -1;
+    self->have_obs = 1;
+    if (self->obs.itemsize != sizeof(double) || self->obs.format == NULL || strcmp(self->obs.format, "d") != 0
+            || self->obs.len != (Py_ssize_t)(N_OBS * sizeof(double))) {
+        PyErr_SetString(PyExc_ValueError, "obs_out must be a writable float64 buffer of 15");
+        return -1;
+    }
+    if (load_noise(noise_obj, max_steps, &self->noise, &self->L.noise))
+        return -1;
+    self->have_noise = noise_obj != Py_None;
+    self->S = PyMem_Calloc(1, sizeof(State));
+    if (self->S == NULL) {
+        PyErr_NoMemory();
+        return -1;
+    }
+    self->L.run = run;
+    self->max_steps = max_steps;
+    Py_INCREF(run); Py_INCREF(getters); Py_INCREF(setters); Py_INCREF(noise_obj); Py_INCREF(obs_obj);
+    Py_INCREF(info_keys);
+    self->run = run; self->getters = getters; self->setters = setters; self->noise_obj = noise_obj;
+    self->obs_obj = obs_obj; self->info_keys = info_keys;
+    return 0;
+}
+
+static int stepper_ready(Stepper *self)
+{
+    if (self->S == NULL) {
+        PyErr_SetString(PyExc_RuntimeError, "the Stepper was not initialized");
+        return 0;
+    }
+    return 1;
+}
+
+static PyObject *stepper_tick(Stepper *self, PyObject *args)
+{
+    double a[4], cost;
+    int reason;
+    Measure m;
+    if (!stepper_ready(self) || !PyArg_ParseTuple(args, "dddd", &a[0], &a[1], &a[2], &a[3]))
+        return NULL;
+    if (self->S->steps >= self->max_steps) {
+        PyErr_SetString(PyExc_RuntimeError, "the episode has run its max_steps");
+        return NULL;
+    }
+    if (step_once(&self->L, self->S, a, &m, &cost, &reason))
+        return NULL;
+    memcpy(self->obs.buf, m.values, N_OBS * sizeof(double));
+    PyObject *info = PyDict_New();
+    if (info == NULL)
+        return NULL;
+    for (int i = 0; i < 5; i++) {
+        PyObject *x = PyFloat_FromDouble(self->S->terms[i]);
+        if (x == NULL || PyDict_SetItem(info, PyTuple_GET_ITEM(self->info_keys, i), x) < 0) {
+            Py_XDECREF(x);
+            Py_DECREF(info);
+            return NULL;
+        }
+        Py_DECREF(x);
+    }
+    return Py_BuildValue("(dilN)", cost, reason, self->S->steps, info);
+}
+
+static PyObject *stepper_state(Stepper *self, PyObject *unused)
+{
+    if (!stepper_ready(self))
+        return NULL;
+    const State *S = self->S;
+    return Py_BuildValue("(llddN)", S->steps, S->saturated, S->sum_e2, S->sum_yaw2, totals_tuple(S));
+}
+
+static PyMethodDef stepper_methods[] = {
+    {"tick", (PyCFunction)stepper_tick, METH_VARARGS,
+     "One step: the observation into obs_out; (capped cost, reason index, steps, info)."},
+    {"state", (PyCFunction)stepper_state, METH_NOARGS, "(steps, saturated, sum_e2, sum_yaw2, cost totals)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyTypeObject StepperType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "polsearch.simulators._hover_loop.Stepper",
+    .tp_doc = "A hover episode one step at a time, in C (see the module comment).",
+    .tp_basicsize = sizeof(Stepper),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)stepper_init,
+    .tp_dealloc = (destructor)stepper_dealloc,
+    .tp_methods = stepper_methods,
+};
 
 static PyMethodDef methods[] = {
     {"fly", fly, METH_VARARGS, "Fly one hover episode with the linear controller (see the module comment)."},
@@ -378,5 +562,16 @@ static struct PyModuleDef module = {
 
 PyMODINIT_FUNC PyInit__hover_loop(void)
 {
-    return PyModule_Create(&module);
+    if (PyType_Ready(&StepperType) < 0)
+        return NULL;
+    PyObject *m = PyModule_Create(&module);
+    if (m == NULL)
+        return NULL;
+    Py_INCREF(&StepperType);
+    if (PyModule_AddObject(m, "Stepper", (PyObject *)&StepperType) < 0) {
+        Py_DECREF(&StepperType);
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
 }

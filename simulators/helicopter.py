@@ -10,7 +10,7 @@ import numpy as np
 
 from polsearch.common.checks import check_choice, check_number, check_positive_float, check_positive_int
 from polsearch.policies.hover import LinearHoverController
-from polsearch.simulators._hover_episode import REWARD_TERMS, Episode, Limits
+from polsearch.simulators._hover_episode import REASONS, REWARD_TERMS, Episode, Limits, episode_figures
 from polsearch.simulators._jsbsim import FT, new_fdm
 from polsearch.simulators._trim import HoverTrim, hold_in_hover, initialize, set_wind, trim_hover
 
@@ -260,28 +260,33 @@ class HoverEnv(gymnasium.Env):
                                 cost_cap=self.cost_cap, limits=limits,
                                 actuator_delay=self.actuator_delay, noise=noise)
         obs = np.array(self._episode.observe())
+        self._observation = np.empty(obs.shape)  # the stepper writes each step's observation here
+        self._stepper = self._episode.stepper(self.max_steps, self._observation, _INFO_KEYS)
         return obs, {"trim_controls": trim.controls, "wind_dir_deg": float(wind_dir)}
 
     # ------------------------------------------------------------------- step
     def step(self, action):
-        """Apply stick offsets for one ``dt``; returns Gymnasium's 5-tuple."""
+        """Apply stick offsets for one ``dt``; returns Gymnasium's 5-tuple.
+
+        The step runs in C (``simulators/_hover_loop.c``'s ``Stepper``), with the dynamics
+        interface, observation, cost and termination of the Python reference
+        :meth:`rollout` uses (tested equal, step for step).
+        """
         if self.fdm is None:
             raise RuntimeError("call reset() before step()")
         a0, a1, a2, a3 = action.tolist() if isinstance(action, np.ndarray) else action
-        episode = self._episode
-        values, cost, reason = episode.tick(a0, a1, a2, a3)
-        steps = episode.steps()
-        terminated = bool(reason)
+        cost, reason_index, steps, info = self._stepper.tick(a0, a1, a2, a3)
+        obs = self._observation.copy()
+        terminated = reason_index != 0
         truncated = not terminated and steps >= self.max_steps
-        info = dict(zip(_INFO_KEYS, episode.last_terms()))
         reward = -cost
         if terminated:
             reward -= self._crash_penalty(steps)
-            values = [x if math.isfinite(x) else 0.0 for x in values]
+            obs[~np.isfinite(obs)] = 0.0
         if terminated or truncated:
-            info.update(self._episode.metrics(reason))
+            info.update(episode_figures(*self._stepper.state(), REASONS[reason_index]))
             self.fdm = None
-        return np.array(values), reward, terminated, truncated, info
+        return obs, reward, terminated, truncated, info
 
     def rollout(self, act, seed: int | None = None) -> tuple[float, int, dict[str, Any]]:
         """One whole episode from ``reset(seed=seed)`` in a tight loop: ``(return, steps, metrics)``.

@@ -98,3 +98,54 @@ def test_an_exception_inside_the_loop_propagates():
     with pytest.raises(RuntimeError, match="sensor failed"):
         fly_in_c(env.fdm.run, getters, setters, (0.0,) * 41 + (0.0,), None, (0.0,) * 12, False, 10)
     assert math.isfinite(env.fly(LinearHoverController(LinearHoverController.default_gains()), 0)[0])
+
+
+def _python_step(env: HoverEnv, action) -> tuple:
+    """``HoverEnv.step`` computed with the Python reference ``Episode.tick`` instead of the C stepper."""
+    episode = env._episode
+    values, cost, reason = episode.tick(*[float(a) for a in action])
+    steps = episode.steps()
+    terminated, truncated = bool(reason), not reason and steps >= env.max_steps
+    reward = -cost - (env._crash_penalty(steps) if terminated else 0.0)
+    info = {"cost_" + name: t for name, t in zip(("position", "velocity", "attitude", "control", "control_rate"),
+                                                 episode.last_terms())}
+    if terminated or truncated:
+        info.update(episode.metrics(reason))
+    return [x if math.isfinite(x) else 0.0 for x in values], reward, terminated, truncated, info
+
+
+@pytest.mark.parametrize("params,integral,scale", SCENARIOS)
+def test_step_in_c_equals_the_python_tick_step_for_step(params, integral, scale):
+    """HoverEnv.step (the C Stepper) against the Python reference, with noisy, saturating and NaN actions."""
+    controller = LinearHoverController(LinearHoverController.default_gains(integral) * scale, integral=integral)
+    rng = np.random.default_rng(4)
+    fast, reference = HoverEnv(**params), HoverEnv(**params)
+    obs, _ = fast.reset(seed=2)
+    expected_obs, _ = reference.reset(seed=2)
+    np.testing.assert_array_equal(obs, expected_obs)
+    for step in range(fast.max_steps):
+        action = np.asarray(controller.act_values(obs.tolist())) + 0.05 * rng.standard_normal(4)
+        if step == 7:
+            action[1] = math.nan  # holds the trim stick, counted as saturated
+        obs, reward, terminated, truncated, info = fast.step(action)
+        want = _python_step(reference, action)
+        np.testing.assert_allclose(obs, want[0], rtol=1e-9, atol=1e-12)
+        assert _relative(reward, want[1]) <= 1e-9 and (terminated, truncated) == want[2:4]
+        assert info.keys() == want[4].keys()
+        for name, value in want[4].items():
+            if isinstance(value, float):
+                assert _relative(info[name], value) <= 1e-9 or info[name] == value == 0.0, name
+            else:
+                assert info[name] == value, name
+        if terminated or truncated:
+            break
+    assert terminated or step == fast.max_steps - 1
+
+
+def test_a_stepper_refuses_a_step_past_its_episode():
+    env = HoverEnv(duration_s=0.05)
+    env.reset(seed=0)
+    for _ in range(env.max_steps):
+        env._stepper.tick(0.0, 0.0, 0.0, 0.0)
+    with pytest.raises(RuntimeError, match="max_steps"):
+        env._stepper.tick(0.0, 0.0, 0.0, 0.0)

@@ -47,6 +47,12 @@ def test_installs_once_then_not_until_pyproject_or_the_extras_change(project):
     pyproject.write_text(pyproject.read_text().replace('["numpy"]', '["numpy", "scipy"]'))  # a new dependency
     assert ensure(project, "dev") == [f"-m pip install -q --disable-pip-version-check -e {project}[dev]"]
     assert ensure(project, "dev") == []
+    (project / "simulators").mkdir()
+    (project / "simulators" / "loop.c").write_text("int f(void) { return 1; }\n")  # an extension the install builds
+    assert len(ensure(project, "dev")) == 1
+    assert ensure(project, "dev") == []
+    (project / "simulators" / "loop.c").write_text("int f(void) { return 2; }\n")
+    assert len(ensure(project, "dev")) == 1
 
 
 def test_a_failed_install_leaves_no_stamp_and_is_tried_again(project):
