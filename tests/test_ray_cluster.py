@@ -9,6 +9,7 @@ under ``CI``.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 
@@ -34,20 +35,33 @@ SPEC = {"algorithm": {"name": "cmaes", "params": {"popsize": 8, "sigma0": 0.5}},
         "pegasus": {"scenarios": 2, "validation": 1}, "budget": {"max_iterations": 4}}
 
 
-@pytest.fixture
-def cluster():
-    """A head node and one more node, two CPUs each, with this process connected as the driver."""
+@contextlib.contextmanager
+def ray_cluster(nodes: int):
+    """A head node and ``nodes - 1`` more, two CPUs each, with this process connected as the driver."""
     assert not ray.is_initialized(), "another test left Ray running"
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    nodes = Cluster(initialize_head=True, head_node_args={**NODE, "include_dashboard": False})
+    cluster = Cluster(initialize_head=True, head_node_args={**NODE, "include_dashboard": False})
     try:
-        nodes.add_node(**NODE)
-        ray.init(address=nodes.address, log_to_driver=False)
-        nodes.wait_for_nodes()
-        yield nodes
+        for _ in range(nodes - 1):
+            cluster.add_node(**NODE)
+        ray.init(address=cluster.address, log_to_driver=False)
+        cluster.wait_for_nodes()
+        yield cluster
     finally:
         ray.shutdown()
-        nodes.shutdown()
+        cluster.shutdown()
+
+
+@pytest.fixture
+def cluster():
+    with ray_cluster(2) as nodes:
+        yield nodes
+
+
+@pytest.fixture
+def four_nodes():
+    with ray_cluster(4) as nodes:
+        yield nodes
 
 
 def test_jobs_across_two_nodes_finish_with_their_undisturbed_results_when_one_node_leaves(cluster, service):
@@ -67,23 +81,6 @@ def test_jobs_across_two_nodes_finish_with_their_undisturbed_results_when_one_no
         assert sum(left) >= 2, "the node left too late to test anything"
         assert {node for node in pool.node_ids if node is not None} == {head}
     assert [results(service, job_id) for job_id in ids] == expected
-
-
-@pytest.fixture
-def four_nodes():
-    """A head and three more nodes of two CPUs each, this process connected as the driver."""
-    assert not ray.is_initialized(), "another test left Ray running"
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    nodes = Cluster(initialize_head=True, head_node_args={**NODE, "include_dashboard": False})
-    try:
-        for _ in range(3):
-            nodes.add_node(**NODE)
-        ray.init(address=nodes.address, log_to_driver=False)
-        nodes.wait_for_nodes()
-        yield nodes
-    finally:
-        ray.shutdown()
-        nodes.shutdown()
 
 
 @pytest.mark.parametrize("first_kill_s", [0.0, 0.15])

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import pathlib
-import random
-import time
 
 import httpx
 import numpy as np
@@ -14,9 +12,8 @@ import pytest
 from polsearch.service.engine.seeds import training_seeds
 from polsearch.simulators.locomotion import get_env
 from polsearch.simulators.trajectory_sources import mean_policy_from_metadata
-from tests.conftest import make_database, start_server
-from tests.service_helpers import all_pages, curve_without_timing, wait_for
-from tests.test_service_trpo import replay
+from tests.service_helpers import all_pages, wait_for
+from tests.test_service_trpo import kill_and_resume, replay
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -100,33 +97,14 @@ RESUME_JOB = {
 @pytest.mark.parametrize("objective", ["clip", "kl_penalty"])
 def test_kill_minus_nine_mid_job_resumes_to_the_uninterrupted_result(tmp_path, objective):
     """Adam moments, the value net, beta, the observation and return statistics and the RNG come back."""
-    kill_after = random.Random().randint(1, RESUME_ITERATIONS // 2)
     job = {**RESUME_JOB, "algorithm": {"name": "ppo",
                                        "params": {**RESUME_JOB["algorithm"]["params"], "objective": objective}}}
-    with make_database("sqlite", tmp_path) as url:
-        first = start_server(url, tmp_path)
-        try:
-            with httpx.Client(base_url=first.url, timeout=30) as client:
-                job_id = client.post("/v1/jobs", json=job).raise_for_status().json()["id"]
-                wait_for(client, job_id, until=lambda j: j["progress"]["iterations"] >= kill_after)
-                time.sleep(random.Random().uniform(0.0, 0.05))
-        finally:
-            first.kill()
 
-        second = start_server(url, tmp_path)
-        try:
-            with httpx.Client(base_url=second.url, timeout=30) as client:
-                assert client.get(f"/v1/jobs/{job_id}").json()["progress"]["iterations"] < RESUME_ITERATIONS, \
-                    "the kill came too late to test anything"
-                resumed = wait_for(client, job_id)
-                reference = wait_for(client, client.post("/v1/jobs", json=job).raise_for_status().json()["id"])
-                assert resumed["state"] == reference["state"] == "succeeded", (resumed["error"], reference["error"])
-                assert resumed["best"] == reference["best"]
-                curve = curve_without_timing(all_pages(client, f"/v1/jobs/{job_id}/iterations"))
-                assert len(curve) == RESUME_ITERATIONS
-                assert curve == curve_without_timing(all_pages(client, f"/v1/jobs/{reference['id']}/iterations"))
-        finally:
-            second.stop()
+    def check(client, resumed, reference):
+        assert resumed["best"]["metadata"]["obs_mean"] is not None
+        assert resumed["progress"]["timesteps"] == reference["progress"]["timesteps"] == 1500 * RESUME_ITERATIONS
+
+    kill_and_resume(tmp_path, job, RESUME_ITERATIONS, check)
 
 
 @pytest.mark.parametrize("task", ["hopper", "halfcheetah", "walker2d", "swimmer"])

@@ -201,12 +201,14 @@ RESUME_JOB = {
 }
 
 
-@pytest.mark.parametrize("algorithm", ["trpo", "vpg"])
-def test_kill_minus_nine_mid_job_resumes_to_the_uninterrupted_result(tmp_path, algorithm):
-    # At most half-way, and within 0.05 s after that iteration is seen (polled every 0.05 s): an
-    # iteration of this job takes about 0.06 s, so the kill lands with iterations left to resume.
-    kill_after = random.Random().randint(1, RESUME_ITERATIONS // 2)
-    job = {**RESUME_JOB, "algorithm": {**RESUME_JOB["algorithm"], "name": algorithm}}
+def kill_and_resume(tmp_path, job: dict, iterations: int, check) -> None:
+    """Run ``job`` on a server, ``kill -9`` it after a random iteration of the first half, resume it on a
+    second server beside an uninterrupted run of the same spec; ``check(client, resumed, reference)``.
+
+    At most half-way, and within 0.05 s after that iteration is seen (polled every 0.05 s): an
+    iteration of the jobs here takes about 0.06 s, so the kill lands with iterations left to resume.
+    """
+    kill_after = random.Random().randint(1, iterations // 2)
     with make_database("sqlite", tmp_path) as url:
         first = start_server(url, tmp_path)
         try:
@@ -220,27 +222,37 @@ def test_kill_minus_nine_mid_job_resumes_to_the_uninterrupted_result(tmp_path, a
         second = start_server(url, tmp_path)
         try:
             with httpx.Client(base_url=second.url, timeout=30) as client:
-                assert client.get(f"/v1/jobs/{job_id}").json()["progress"]["iterations"] < RESUME_ITERATIONS, \
+                assert client.get(f"/v1/jobs/{job_id}").json()["progress"]["iterations"] < iterations, \
                     "the kill came too late to test anything"
                 resumed = wait_for(client, job_id)
                 reference = wait_for(client, client.post("/v1/jobs", json=job).raise_for_status().json()["id"])
                 assert resumed["state"] == reference["state"] == "succeeded", (resumed["error"], reference["error"])
                 assert resumed["best"] == reference["best"]
-                best = resumed["best"]
-                assert best["metadata"]["obs_mean"] is not None  # served with the normalization it acts with
-                act = mean_policy_from_metadata(best["metadata"], best["params"])
-                seeds = training_seeds(job["seed"], 2, best["iteration"])  # resampled training set
-                assert np.mean([replay(act, get_env("InvertedPendulum-v5"), s, 200) for s in seeds]) == \
-                    pytest.approx(best["value"], rel=1e-9)
-                assert resumed["progress"]["timesteps"] == reference["progress"]["timesteps"] == 1500 * RESUME_ITERATIONS
                 curve = curve_without_timing(all_pages(client, f"/v1/jobs/{job_id}/iterations"))
-                assert len(curve) == RESUME_ITERATIONS
+                assert len(curve) == iterations
                 assert curve == curve_without_timing(all_pages(client, f"/v1/jobs/{reference['id']}/iterations"))
-                strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]  # noqa: E731
-                assert strip(all_pages(client, f"/v1/jobs/{job_id}/evaluations")) == strip(
-                    all_pages(client, f"/v1/jobs/{reference['id']}/evaluations"))
+                check(client, resumed, reference)
         finally:
             second.stop()
+
+
+@pytest.mark.parametrize("algorithm", ["trpo", "vpg"])
+def test_kill_minus_nine_mid_job_resumes_to_the_uninterrupted_result(tmp_path, algorithm):
+    job = {**RESUME_JOB, "algorithm": {**RESUME_JOB["algorithm"], "name": algorithm}}
+
+    def check(client, resumed, reference):
+        best = resumed["best"]
+        assert best["metadata"]["obs_mean"] is not None  # served with the normalization it acts with
+        act = mean_policy_from_metadata(best["metadata"], best["params"])
+        seeds = training_seeds(job["seed"], 2, best["iteration"])  # resampled training set
+        assert np.mean([replay(act, get_env("InvertedPendulum-v5"), s, 200) for s in seeds]) == \
+            pytest.approx(best["value"], rel=1e-9)
+        assert resumed["progress"]["timesteps"] == reference["progress"]["timesteps"] == 1500 * RESUME_ITERATIONS
+        strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]  # noqa: E731
+        assert strip(all_pages(client, f"/v1/jobs/{resumed['id']}/evaluations")) == strip(
+            all_pages(client, f"/v1/jobs/{reference['id']}/evaluations"))
+
+    kill_and_resume(tmp_path, job, RESUME_ITERATIONS, check)
 
 
 def test_evaluate_scores_a_trpo_jobs_best_as_the_job_did(client):
