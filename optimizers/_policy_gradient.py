@@ -1,8 +1,8 @@
-"""What the trajectory optimizers (TRPO, VPG) share: rollout requests, GAE advantages, the value baseline.
+"""What the trajectory optimizers (TRPO, VPG, PPO) share: rollout requests, GAE advantages, the value baseline.
 
 Usage of every subclass::
 
-    opt = TRPO(GaussianMLP(obs_dim, act_dim), seed=0)          # or VPG(...)
+    opt = TRPO(GaussianMLP(obs_dim, act_dim), seed=0)          # or VPG(...), PPO(...)
     while timesteps < budget:
         request = opt.ask()                          # RolloutRequest
         trajectories = []
@@ -128,11 +128,14 @@ def _check_sizes(name: str, value: Any) -> tuple[int, ...]:
 
 
 class PolicyGradient(abc.ABC):
-    """What TRPO and VPG share: rollout requests, GAE advantages, the value baseline, state; not a job itself.
+    """What TRPO, VPG and PPO share: rollout requests, GAE advantages, the value baseline, state; not a job itself.
 
     A subclass sets ``name`` and ``summary`` and implements :meth:`_policy_step`
     (how one batch's advantages change the policy parameters); it lists its own
-    keyword-only hyperparameters and passes the rest on as ``**common``.
+    keyword-only hyperparameters and passes the rest on as ``**common``. One that
+    trains its own value function with the policy (PPO) overrides :meth:`_update`,
+    :meth:`_values` and :meth:`_make_baseline` instead, and may rescale the rewards
+    it learns from (:meth:`_learning_rewards`).
 
     ``policy`` is a :class:`polsearch.policies.mlp.GaussianPolicy` (``GaussianMLP``, or
     an ``AffineInParamsMean`` such as the hover controller's gains); ``x0``

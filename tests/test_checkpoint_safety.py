@@ -213,8 +213,9 @@ DIM = 4
 
 
 def trajectory_optimizer(name: str):
+    baseline = {"vpg": {"baseline": "mlp"}, "ppo": {"minibatch_size": 4}}.get(name, {"baseline": "linear"})
     return optimizers.make(name, 6, None, 0, policy=GaussianMLP(2, 2, ()), batch_timesteps=12,
-                           baseline="mlp" if name == "vpg" else "linear", value_hidden_sizes=(3,))
+                           value_hidden_sizes=(3,), **baseline)
 
 
 class FakeTrajectory:

@@ -135,10 +135,12 @@ def test_delete_racing_a_claim_either_deletes_or_refuses(engine):
     ("trpo", {"value_epochs": 10**6}, "value_epochs"),
     ("trpo", {"value_hidden_sizes": [10**6, 10**6]}, "value_hidden_sizes"),
     ("vpg", {"policy_steps": 10**6}, "policy_steps"),
+    ("ppo", {"epochs": 10**6}, "epochs"),
+    ("ppo", {"value_hidden_sizes": [10**6, 10**6]}, "value_hidden_sizes"),
     ("power", {"memory": 10**9}, "memory"),
 ])
 def test_work_that_scales_with_a_hyperparameter_is_capped_at_submission(client, algorithm, params, field):
-    objective = ({"name": "gymnasium", "params": {"env_id": "Swimmer-v5"}} if algorithm in ("trpo", "vpg")
+    objective = ({"name": "gymnasium", "params": {"env_id": "Swimmer-v5"}} if algorithm in ("trpo", "vpg", "ppo")
                  else {"name": "sphere", "params": {"dimension": 3}})
     response = client.post("/v1/jobs", headers=AUTH, json={"algorithm": {"name": algorithm, "params": params},
                                                            "objective": objective, "budget": {"max_iterations": 2}})

@@ -1,4 +1,4 @@
-"""One iteration of a trajectory job (``trpo``, ``vpg``: algorithms that learn from rollouts)::
+"""One iteration of a trajectory job (``trpo``, ``vpg``, ``ppo``: algorithms that learn from rollouts)::
 
     request = opt.ask() -> pool: the request's rollout chunks in parallel
     -> opt.tell(request, trajectories) -> pool: the mean (deterministic)
