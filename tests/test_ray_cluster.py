@@ -90,7 +90,7 @@ def test_nodes_killed_without_grace_at_random_moments_change_no_jobs_result(four
     Every job ends with the rows and best it has alone on the local pool."""
     import random
 
-    specs = [{**SPEC, "seed": seed, "budget": {"max_iterations": 5}} for seed in (11, 12, 13)]
+    specs = [{**SPEC, "seed": seed, "budget": {"max_iterations": 8}} for seed in (11, 12, 13)]
     with LocalPool(2) as local:
         expected = [solo(service, spec, local) for spec in specs]
     ids = [submit(service, spec) for spec in specs]

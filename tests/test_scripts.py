@@ -73,13 +73,13 @@ def test_scripts_polsearch_starts_within_half_a_second_of_the_venvs_own_command(
         pytest.skip("needs the checkout's .venv made by scripts/test.sh or scripts/polsearch")
     env = {k: v for k, v in os.environ.items() if not k.startswith("POLSEARCH_")}
 
-    def best_of_three(command: list[str]) -> float:
+    def best_of_five(command: list[str]) -> float:
         times = []
-        for _ in range(3):
+        for _ in range(5):
             start = time.perf_counter()
             out = subprocess.run(command, capture_output=True, text=True, env=env, timeout=60)
             times.append(time.perf_counter() - start)
             assert out.returncode == 0, out.stderr
         return min(times)
 
-    assert best_of_three([str(script), "--version"]) - best_of_three([str(direct), "--version"]) < 0.5
+    assert best_of_five([str(script), "--version"]) - best_of_five([str(direct), "--version"]) < 0.5
