@@ -437,10 +437,11 @@ class PolicyGradient(abc.ABC):
             grad[policy.n_mean_params:] = 0.0
         return logp_old, grad
 
-    @abc.abstractmethod
     def _policy_step(self, obs: np.ndarray, actions: np.ndarray, advantages: np.ndarray) -> dict[str, Any]:
         """Change ``self.params`` from one batch (normalized observations, sampled actions, advantages);
-        the step's statistics (``entropy`` among them)."""
+        the step's statistics (``entropy`` among them). What the default :meth:`_update` calls: a
+        subclass implements it, or overrides :meth:`_update` (PPO)."""
+        raise NotImplementedError(f"{type(self).__name__} implements neither _policy_step nor _update")
 
     def _step_state(self) -> dict[str, Any]:
         """The subclass's own state for :meth:`state_dict` (none by default)."""

@@ -194,16 +194,12 @@ class PPO(PolicyGradient):
             return self.learning_rate
         return self.learning_rate * max(0.0, 1.0 - (self.timesteps + batch_steps) / self.anneal_timesteps)
 
-    def _policy_step(self, obs: np.ndarray, actions: np.ndarray, advantages: np.ndarray) -> dict[str, Any]:
-        """Not used: PPO's :meth:`_update` trains the policy and the value function together."""
-        raise NotImplementedError("PPO updates in _update")
-
     def _update(self, batch: Batch) -> dict[str, Any]:
         """``epochs`` passes of minibatch Adam on the joint loss; then the KL penalty's beta is adapted."""
         policy, old = self.policy, self.params
         obs, actions, n = batch.policy_observations, batch.actions, batch.actions.shape[0]
-        logp_old = policy.log_prob(old, obs, actions)
         mu_old = policy.mean_action(old, obs)
+        logp_old = policy.log_prob_at_means(old, mu_old, actions)
         rows = policy.mean_function.on_rows(obs)
         n_policy = self.params.size
         lr = self._step_size(n)

@@ -326,8 +326,12 @@ class GaussianPolicy:
     # -- likelihood ----------------------------------------------------------------
     def log_prob(self, params: np.ndarray, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """``log pi(a_n | s_n)`` for each row, shape ``(N,)``."""
+        return self.log_prob_at_means(params, self.mean_action(params, obs), actions)
+
+    def log_prob_at_means(self, params: np.ndarray, means: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """:meth:`log_prob` from the mean actions ``(N, act_dim)`` already computed at ``params``."""
         log_std = self.split(params)[1]
-        z = (actions - self.mean_action(params, obs)) / np.exp(log_std)
+        z = (actions - means) / np.exp(log_std)
         return -0.5 * np.sum(z ** 2, axis=1) - np.sum(log_std) - 0.5 * self.act_dim * LOG_2PI
 
     def log_prob_grad(self, params: np.ndarray, obs: np.ndarray, actions: np.ndarray,
