@@ -2,6 +2,7 @@
 
     python bench/cluster.py [--delays 0.25 0.02] [--pools ray local] [--jobs 16] [--popsize 8]
                             [--evaluations 48] [--nodes 4] [--cpus-per-node 8] [--json out.json]
+                            [--ray-tasks-per-call 16 1] [--pool-only]
 
 The study: 2 arms (``cmaes``, ``cem``, popsize ``--popsize``) x ``--jobs / 2``
 seeds of the ``slow-sphere`` test objective (``tests/service_objectives.py``),
@@ -24,6 +25,14 @@ database: with ``POLSEARCH_MAX_RUNNING_JOBS=1`` (one job at a time, as
 before concurrent jobs) and with the default (as many jobs at once as the
 pool has workers).
 
+``--ray-tasks-per-call`` runs the Ray rows once per value given
+(``POLSEARCH_RAY_TASKS_PER_CALL``: the most tasks one actor call carries when
+the queue is deep and the tasks short; 1 is one task per call, the baseline).
+``--pool-only`` leaves the service out: one thread per job submits each
+iteration's ``popsize + 1`` sleeping tasks straight to the pool and waits
+for them, with no runner, optimizer or database, so that the pool's share of
+the loss shows apart from the runner's.
+
 Printed per pool, delay and mode: the study's wall time (from its jobs'
 creation to the last one's end, by the service's own timestamps, so that the
 client's polling, every 0.25 s, costs the service little and adds nothing) and
@@ -44,6 +53,8 @@ import datetime as dt
 import json
 import os
 import sys
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -114,25 +125,66 @@ def _instant(stamp: str) -> dt.datetime:
     return dt.datetime.fromisoformat(stamp.replace("Z", "+00:00"))
 
 
-def measure(pool: str, delay_s: float, args: argparse.Namespace, serve_args: tuple[str, ...]) -> list[dict[str, Any]]:
+def measure(pool: str, delay_s: float, args: argparse.Namespace, serve_args: tuple[str, ...],
+            tasks_per_call: int = 1) -> list[dict[str, Any]]:
     """The study on ``pool`` one job at a time and then with concurrent jobs."""
     slots = args.nodes * args.cpus_per_node
     evaluations = args.evaluations or round(_CANDIDATE_SLEEP_S / delay_s)
     spec = study_spec(delay_s, args.jobs, args.popsize, evaluations)
     rows = []
     for mode, env in (("one job at a time", {"POLSEARCH_MAX_RUNNING_JOBS": "1"}), ("concurrent jobs", {})):
-        with served(slots, args=serve_args, cwd=str(ROOT),
-                    env={"POLSEARCH_PLUGINS": PLUGIN, "POLSEARCH_POLL_S": "0.1", "PYTHONPATH": str(ROOT), **env}) as (base, _):
+        env = {"POLSEARCH_PLUGINS": PLUGIN, "POLSEARCH_POLL_S": "0.1", "PYTHONPATH": str(ROOT),
+               "POLSEARCH_RAY_TASKS_PER_CALL": str(tasks_per_call), **env}
+        with served(slots, args=serve_args, cwd=str(ROOT), env=env) as (base, _):
             warm_up(base, slots)
             result = run_study(base, spec)
         busy = (result["evaluations"] + result["iterations"]) * delay_s  # candidates + one incumbent per iteration
         result.update(pool=pool, delay_s=delay_s, mode=mode, slots=slots, slot_seconds=busy,
-                      utilization=busy / (slots * result["wall_s"]))
-        print(f"{pool:5s}  {delay_s * 1000:6.0f} ms  {mode:18s}  wall {result['wall_s']:7.2f} s  "
+                      utilization=busy / (slots * result["wall_s"]), tasks_per_call=tasks_per_call)
+        print(f"{_label(pool, tasks_per_call)}  {delay_s * 1000:6.0f} ms  {mode:18s}  wall {result['wall_s']:7.2f} s  "
               f"slot-s {busy:7.1f}  jobs at once {result['most_running']:3d}  "
               f"utilization {result['utilization']:.2f}", flush=True)
         rows.append(result)
     return rows
+
+
+def measure_pool_only(pool_name: str, delay_s: float, args: argparse.Namespace, tasks_per_call: int,
+                      address: str | None) -> dict[str, Any]:
+    """The study's tasks straight on a pool: ``--jobs`` threads, one iteration's tasks at a time each."""
+    from polsearch.service.pools import make_pool
+    from tests import pool_tasks
+
+    slots = args.nodes * args.cpus_per_node
+    iterations = round((args.evaluations or round(_CANDIDATE_SLEEP_S / delay_s)) / args.popsize)
+    extra = {"ray_address": address, "ray_tasks_per_call": tasks_per_call} if pool_name == "ray" else {}
+    with make_pool(pool_name, slots, **extra) as pool:
+        pool.map(pool_tasks.sleep_then_return, [0.05] * 2 * slots)  # every worker up and warm
+        calls, start = getattr(pool, "calls", 0), time.perf_counter()
+
+        def job(owner: int) -> None:
+            for _ in range(iterations):
+                pool.submit(pool_tasks.sleep_then_return, [delay_s] * (args.popsize + 1), owner=owner).result()
+
+        threads = [threading.Thread(target=job, args=(owner,)) for owner in range(args.jobs)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+        wall_s = time.perf_counter() - start
+        calls = getattr(pool, "calls", 0) - calls
+    tasks = args.jobs * iterations * (args.popsize + 1)
+    busy = tasks * delay_s
+    row = {"pool": pool_name, "delay_s": delay_s, "mode": "pool only", "slots": slots, "wall_s": wall_s,
+           "slot_seconds": busy, "utilization": busy / (slots * wall_s), "tasks_per_call": tasks_per_call,
+           "tasks_per_call_mean": tasks / calls if calls else None}
+    print(f"{_label(pool_name, tasks_per_call)}  {delay_s * 1000:6.0f} ms  {'pool only':18s}  wall {wall_s:7.2f} s  "
+          f"slot-s {busy:7.1f}  tasks per call {row['tasks_per_call_mean'] or 1:5.2f}  "
+          f"utilization {row['utilization']:.2f}", flush=True)
+    return row
+
+
+def _label(pool: str, tasks_per_call: int) -> str:
+    return f"{pool} x{tasks_per_call:<2d}" if pool == "ray" else f"{pool:8s}"
 
 
 def simulated_cluster(nodes: int, cpus: int) -> Any:
@@ -157,6 +209,9 @@ def main() -> None:
     parser.add_argument("--nodes", type=int, default=4)
     parser.add_argument("--cpus-per-node", type=int, default=8)
     parser.add_argument("--json", default=None, help="also write the rows here")
+    parser.add_argument("--ray-tasks-per-call", type=int, nargs="+", default=[16],
+                        help="one set of Ray rows per value (1: one task per actor call)")
+    parser.add_argument("--pool-only", action="store_true", help="drive the pools directly, without the service")
     args = parser.parse_args()
     print(f"study: {args.jobs} jobs (2 arms x {args.jobs // 2} seeds), popsize {args.popsize}, "
           f"{args.evaluations or '12 s / delay'} evaluations each; {args.nodes * args.cpus_per_node} slots", flush=True)
@@ -167,12 +222,17 @@ def main() -> None:
             try:
                 serve_args = ("--backend", "ray", "--ray-address", cluster.address)
                 for delay_s in args.delays:
-                    rows += measure(pool, delay_s, args, serve_args)
+                    for tasks_per_call in args.ray_tasks_per_call:
+                        if args.pool_only:
+                            rows.append(measure_pool_only(pool, delay_s, args, tasks_per_call, cluster.address))
+                        else:
+                            rows += measure(pool, delay_s, args, serve_args, tasks_per_call)
             finally:
                 cluster.shutdown()
         else:
             for delay_s in args.delays:
-                rows += measure(pool, delay_s, args, ())
+                rows += [measure_pool_only(pool, delay_s, args, 1, None)] if args.pool_only \
+                    else measure(pool, delay_s, args, ())
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2))
 

@@ -1,89 +1,48 @@
-"""The moderate-turbulence hover preset (``examples/hover-moderate.json``), scored on held-out scenarios.
+"""The moderate-turbulence hover preset through the service, per job seed, scored on held-out scenarios.
 
-    python bench/hover_moderate.py [--spec examples/hover-moderate.json] [--held-out 16] [--workers 2]
-                                   [--set budget.max_evaluations=300] [--set objective.params.integral=true]
-                                   [--validate-every 0] [--held-out-seed N]
+    python bench/hover_moderate.py [--spec examples/hover-moderate.json] [--seeds 0 1 2 3 4]
+                                   [--held-out 32] [--held-out-seed 9000] [--workers 2]
+                                   [--set pegasus.aggregate.kind="cvar"] [--set objective.params.heading="into_wind"]
+                                   [--json out.json]
 
-The job file is validated and built by the service's own ``JobSpec`` and
-``polsearch.service.spec.build`` (the optimizer, its ``x0`` and search scale are what
-``POST /v1/jobs`` would run); ``--set`` edits a dotted path of the file first (values
-parsed as JSON). The job runs here on a process pool with the service's seeds
-(``polsearch.service.engine.seeds.Scenarios``: the fixed or resampled training set of each
-iteration). At the end the incumbent (the search distribution's mean) and the job's best
-(the best training row, what ``GET /v1/jobs/{id}`` reports as ``best_params``) are flown on
-``--held-out`` scenarios the job never trained on: ``validation_seeds`` of the job's seed
-(or of ``--held-out-seed``), drawn from a range disjoint from every training seed.
+Each job seed runs the job file (``--set`` edits a dotted path first, values
+parsed as JSON; ``seed`` is replaced by each of ``--seeds``) as a user would:
+a ``polsearch serve --workers N`` on a fresh SQLite database gets every job
+at once over ``POST /v1/jobs`` (its runner drives them side by side over its
+pool). When a job has succeeded, its best parameters (``best_params``, the
+best training row under the job's aggregate) are scored by ``POST
+/v1/evaluate {"job": id}`` on ``--held-out`` scenarios that no job trained on:
+``validation_seeds(--held-out-seed)``, drawn from the range kept for held-out
+seeds (disjoint from every training seed), the same set for every job seed.
 
-Printed: the learning curve (training returns; held-out RMS every ``--validate-every``
-iterations, 0: only at the end), then for the default gains, the incumbent and the best:
-mean RMS position error over the held-out scenarios, the worst scenario's RMS, the largest
-position error of any held-out flight, the crashes, next to the target (issue 11):
-<= 0.35 m RMS with no crash, within 2,000 evaluations.
+Printed per job seed: the aggregate the job trained with, the evaluations it
+ran, and on the held-out scenarios the mean, median and worst RMS position
+error (m), the crashes (flights that left the safety box) and the largest
+saturated fraction; then the verdict against the target of issue 33: every
+job seed at <= 0.35 m mean RMS with 0 crashes, within 2,000 evaluations.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
-import multiprocessing
 import pathlib
+import statistics
 import sys
-import time
-
-import numpy as np
-
-sys.path[0] = str(pathlib.Path(__file__).resolve().parents[1])
-
-from bench.hover import evaluate_on  # noqa: E402  (the worker function both hover benches use)
-from polsearch.policies.hover import LinearHoverController  # noqa: E402
-from polsearch.service.config import Settings  # noqa: E402
-from polsearch.service.engine.seeds import Scenarios, validation_seeds  # noqa: E402
-from polsearch.service.spec import JobSpec, build  # noqa: E402
-from polsearch.service.spec.registry import ObjectiveRegistry  # noqa: E402
+from typing import Any
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+# bench/ holds a service.py: drop this folder from the import path so that ``import service`` finds the package.
+sys.path[:] = [p for p in sys.path if pathlib.Path(p or ".").resolve() != pathlib.Path(__file__).resolve().parent]
+sys.path.insert(0, str(ROOT))
+
+from bench.live_server import served  # noqa: E402
+from polsearch.service.cli.client import Client  # noqa: E402
+from polsearch.service.engine.seeds import validation_seeds  # noqa: E402
+
 TARGET_M = 0.35
 MAX_EVALUATIONS = 2000
-
-
-def max_error_on(args):
-    """Largest position error (m) of each flight of ``theta`` on ``seeds`` (Python rollout; exact without sensor noise)."""
-    objective, theta, seeds = args
-    controller = LinearHoverController(np.asarray(theta), integral=objective.integral)
-    out = []
-    for seed in seeds:
-        worst = [0.0]
-
-        def act(o, worst=worst):
-            worst[0] = max(worst[0], math.sqrt(o[0] * o[0] + o[1] * o[1] + o[2] * o[2]))
-            return controller.act_values(o)
-
-        objective.env().rollout(act, seed)
-        out.append(worst[0])
-    return out
-
-
-def held_out(pool, objective, theta, seeds, *, max_error: bool = False) -> dict:
-    """Mean return, mean and worst RMS position error (m), crashes, saturation (and the largest error) on ``seeds``."""
-    chunks = [seeds[i::4] for i in range(4)]
-    outcomes = pool.map(evaluate_on, [(objective, theta, c) for c in chunks])
-    values = [v for vals, _ in outcomes for v in vals]
-    metrics = [m for _, ms in outcomes for m in ms]
-    rms = [m["rms_position_m"] for m in metrics]
-    figures = {
-        "return": float(np.mean(values)),
-        "rms_position_m": float(np.mean(rms)),
-        "median_rms_m": float(np.median(rms)),
-        "worst_rms_m": float(np.max(rms)),
-        "crashes": int(sum(m["crashed"] for m in metrics)),
-        "saturated_fraction": float(np.mean([m["saturated_fraction"] for m in metrics])),
-        "per_scenario_rms": rms,
-    }
-    if max_error:
-        figures["max_error_m"] = float(max(e for es in pool.map(max_error_on, [(objective, theta, c) for c in chunks])
-                                           for e in es))
-    return figures
+HELD_OUT_SEED = 9000  # no job seed of the presets or of this bench's defaults
 
 
 def set_path(doc: dict, assignment: str) -> None:
@@ -100,77 +59,62 @@ def set_path(doc: dict, assignment: str) -> None:
     node[leaf] = parsed
 
 
-def line(label: str, f: dict, n: int) -> str:
-    extra = f"  max error {f['max_error_m']:6.2f} m" if "max_error_m" in f else ""
-    return (f"{label:9s} rms position {f['rms_position_m']:.3f} m (median {f['median_rms_m']:.3f}, worst "
-            f"{f['worst_rms_m']:.3f}){extra}  crashes {f['crashes']} of {n}  saturated "
-            f"{100 * f['saturated_fraction']:.2f}%  return {f['return']:.1f}")
+def seed_figures(job: dict[str, Any], scored: dict[str, Any]) -> dict[str, Any]:
+    """One job seed's row: what it trained with and how its best flew on the held-out scenarios."""
+    rms = [s["metrics"]["rms_position_m"] for s in scored["scenarios"]]
+    return {"seed": job["spec"]["seed"], "job": job["id"], "evaluations": job["progress"]["evaluations"],
+            "aggregate": job["spec"]["pegasus"]["aggregate"], "mean_rms_m": statistics.fmean(rms),
+            "median_rms_m": statistics.median(rms), "worst_rms_m": max(rms),
+            "crashes": sum(bool(s["metrics"]["crashed"]) for s in scored["scenarios"]),
+            "saturated_max": max(s["metrics"]["saturated_fraction"] for s in scored["scenarios"]),
+            "figures": scored["figures"], "held_out": len(rms), "best_params": job["best_params"]}
+
+
+def print_row(row: dict[str, Any]) -> None:
+    aggregate = row["aggregate"]
+    name = aggregate["kind"] + (f"@{aggregate['alpha']:g}" if aggregate["kind"] == "cvar" else "")
+    if aggregate["crash_penalty"]:
+        name += f"+crash {aggregate['crash_penalty']:g}"
+    print(f"seed {row['seed']:5d}  {name:18s} {row['evaluations']:5d} evals  rms mean {row['mean_rms_m']:.3f} m  "
+          f"median {row['median_rms_m']:.3f}  worst {row['worst_rms_m']:.3f}  crashes {row['crashes']} of "
+          f"{row['held_out']}  saturated at most {100 * row['saturated_max']:.1f}%", flush=True)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--spec", default=str(ROOT / "examples" / "hover-moderate.json"))
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--set", action="append", default=[], help="dotted.path=value edit of the job file")
-    parser.add_argument("--held-out", type=int, default=16, help="held-out scenarios scored at the end")
-    parser.add_argument("--held-out-seed", type=int, default=None,
-                        help="seed of the held-out set (default: the job's own seed)")
+    parser.add_argument("--held-out", type=int, default=32, help="held-out scenarios each best is scored on")
+    parser.add_argument("--held-out-seed", type=int, default=HELD_OUT_SEED)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--validate-every", type=int, default=0, help="iterations between held-out scores (0: end)")
+    parser.add_argument("--json", default=None, help="also write the rows here")
     args = parser.parse_args()
 
     doc = json.loads(pathlib.Path(args.spec).read_text())
     for assignment in args.set:
         set_path(doc, assignment)
-    spec = JobSpec.model_validate(doc)
-    job = build(spec, ObjectiveRegistry(entry_points=False), Settings())
-    objective, opt = job.objective, job.optimizer
-    scenarios = Scenarios(spec.seed, spec.pegasus)
-    heldout = validation_seeds(spec.seed if args.held_out_seed is None else args.held_out_seed, args.held_out)
-    assert not set(heldout) & set(scenarios.fixed)
-    budget = spec.budget.max_evaluations or MAX_EVALUATIONS
-    print(f"== {spec.name}: objective {json.dumps(spec.objective.params)}")
-    print(f"   {spec.algorithm.name} {json.dumps(spec.algorithm.params)}, pegasus {spec.pegasus.model_dump()}, "
-          f"{budget} evaluations, seed {spec.seed}; held-out: {args.held_out} scenarios")
-
-    start = time.perf_counter()
-    with multiprocessing.get_context("fork").Pool(args.workers) as pool:
-        default = held_out(pool, objective, objective.x0, heldout)
-        print(line("default", default, args.held_out), flush=True)
-        print(f"{'iter':>4} {'evals':>6} {'best train':>11} {'mean train':>11} {'rms pos m':>9} {'crashes':>7} "
-              f"{'time s':>7}")
-        evaluations, iteration = 0, 0
-        best_value, best_x = -math.inf, np.array(objective.x0)
-        while evaluations < budget and not opt.done:
-            X = opt.ask()
-            train = scenarios.training(iteration)
-            outcomes = pool.map(evaluate_on, [(objective, x, train) for x in X])
-            returns = np.array([np.mean(vals) for vals, _ in outcomes])
-            opt.tell(X, returns)
-            if returns.max() > best_value:
-                best_value, best_x = float(returns.max()), np.array(X[int(np.argmax(returns))])
-            evaluations += len(X)
-            iteration += 1
-            text = f"{iteration:4d} {evaluations:6d} {returns.max():11.2f} {returns.mean():11.2f}"
-            if args.validate_every and iteration % args.validate_every == 0:
-                f = held_out(pool, objective, opt.mean, heldout)
-                text += f" {f['rms_position_m']:9.3f} {f['crashes']:7d}"
-            else:
-                text += " " * 18
-            print(text + f" {time.perf_counter() - start:7.0f}", flush=True)
-        incumbent = held_out(pool, objective, opt.mean, heldout, max_error=True)
-        best = held_out(pool, objective, best_x, heldout, max_error=True)
-
-    print(f"\nheld-out ({args.held_out} scenarios never trained on), after {evaluations} evaluations, "
-          f"{time.perf_counter() - start:.0f} s:")
-    for label, f in (("default", default), ("incumbent", incumbent), ("best", best)):
-        print(line(label, f, args.held_out))
-    print("incumbent per scenario rms:", " ".join(f"{r:.2f}" for r in incumbent["per_scenario_rms"]))
-    for label, f in (("best (the job's best_params)", best), ("incumbent (the search mean)", incumbent)):
-        met = f["rms_position_m"] <= TARGET_M and f["crashes"] == 0 and evaluations <= MAX_EVALUATIONS
-        print(f"target rms <= {TARGET_M} m, no crash, <= {MAX_EVALUATIONS} evaluations, {label}: "
-              f"{'met' if met else 'NOT met'}")
-    print("incumbent gains:", np.array2string(opt.mean, precision=4, separator=", ", max_line_width=200))
-    print("best gains:     ", np.array2string(best_x, precision=4, separator=", ", max_line_width=200))
+    held_out = validation_seeds(args.held_out_seed, args.held_out)
+    print(f"== {doc.get('name')}: {json.dumps(doc['objective']['params'])}, {json.dumps(doc['algorithm'])}, "
+          f"pegasus {json.dumps(doc['pegasus'])}, budget {json.dumps(doc['budget'])}; job seeds {args.seeds}, "
+          f"{args.held_out} held-out scenarios (validation_seeds({args.held_out_seed}))", flush=True)
+    rows = []
+    with served(args.workers, cwd=str(ROOT)) as (base, _), Client(base, timeout=600) as client:
+        ids = [client.submit({**doc, "seed": seed})["id"] for seed in args.seeds]
+        for job_id in ids:
+            job = client.wait(job_id, poll_s=2.0, timeout_s=6 * 3600)
+            if job["state"] != "succeeded":
+                raise RuntimeError(f"job {job_id} ended {job['state']}: {job['error']}")
+            scored = client.request("POST", "/v1/evaluate", json={"job": job_id, "scenarios": held_out})
+            rows.append(seed_figures(job, scored))
+            print_row(rows[-1])
+    met = all(r["mean_rms_m"] <= TARGET_M and r["crashes"] == 0 and r["evaluations"] <= MAX_EVALUATIONS
+              for r in rows)
+    print(f"mean of the seeds' mean rms {statistics.fmean(r['mean_rms_m'] for r in rows):.3f} m, "
+          f"crashes {sum(r['crashes'] for r in rows)} of {sum(r['held_out'] for r in rows)}; target (every seed "
+          f"<= {TARGET_M} m and 0 crashes, <= {MAX_EVALUATIONS} evaluations): {'met' if met else 'NOT met'}")
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps(rows, indent=2))
 
 
 if __name__ == "__main__":

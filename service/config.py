@@ -67,6 +67,9 @@ class Settings(BaseSettings):
     ray_runtime_env: dict[str, Any] | None = Field(
         None, description="Ray runtime environment of the workers with --backend ray, as JSON, e.g. "
                           '{"py_modules": ["/path/to/my_plugin"]} (docs/ray.md)')
+    ray_tasks_per_call: int = Field(
+        16, ge=1, le=1000, description="most tasks one Ray actor call carries when more are queued than there are "
+                                        "actors and the tasks are short (1: one task per call; docs/ray.md)")
     access_log: bool = Field(
         False, description="log one line per HTTP request (off by default, as in gunicorn: dashboards poll "
                            "and ask/tell clients make hundreds of requests a second; costs ~6% of ask/tell speed)")

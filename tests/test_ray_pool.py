@@ -98,6 +98,8 @@ def _hover_tasks() -> list[EvaluationTask]:
 
 
 def test_same_values_as_local_pool(pool):
+    """The hover tasks on actors of their own, without the module's 5 s limit: a fresh actor's first hover
+    task imports JSBSim and the service's task modules, which on a loaded machine took longer (CI)."""
     benchmark = BenchmarkFunction("rastrigin", dimension=6, noise=0.5)
     rng = np.random.default_rng(3)
     bench_args = [(benchmark, rng.normal(size=6), [seed, seed + 1]) for seed in range(8)]
@@ -106,11 +108,13 @@ def test_same_values_as_local_pool(pool):
         expected_bench = local.starmap(evaluate, bench_args)
         expected_hover = local.map(evaluate_task, hover)
     got_bench = pool.starmap(evaluate, bench_args)
-    got_hover = pool.map(evaluate_task, hover)
+    with RayPool(2, cpus_per_worker=0.5, timeout_s=300) as patient:  # both on the module's spare CPU
+        got_hover = patient.map(evaluate_task, hover)
+        patient_pids = set(patient.pids)
     for expected, got in ((expected_bench, got_bench), (expected_hover, got_hover)):
         assert all(o.ok for o in expected + got), [o.error for o in expected + got if not o.ok]
         assert [o.value for o in got] == [o.value for o in expected]  # ScenarioResult lists, exact floats
-    assert {o.pid for o in got_hover} <= set(pool.pids)
+    assert {o.pid for o in got_bench} <= set(pool.pids) and {o.pid for o in got_hover} <= patient_pids
     steps = [r.steps for o in got_hover for r in o.value]
     assert steps == [240] * 6 and len({r.value for o in got_hover for r in o.value}) == 6
 
@@ -152,7 +156,7 @@ def _run_job(service, spec: dict, pool, on_iteration=None) -> dict:
 
 
 def test_hover_job_on_ray_equals_the_local_pool_result(pool, service):
-    """On actors of their own, without the module's 3 s limit: a loaded machine's hover episode can take longer."""
+    """On actors of their own, without the module's 5 s limit: a loaded machine's hover episode can take longer."""
     with LocalPool(2) as local:
         expected = _run_job(service, HOVER_JOB, local)
     with RayPool(2, cpus_per_worker=0.5, timeout_s=300) as patient:  # both on the module's spare CPU
@@ -189,6 +193,54 @@ def test_order_and_work_stealing(pool):
     assert len({o.pid for o in outcomes[1:]}) == 1 and outcomes[1].pid != outcomes[0].pid
     long_end = outcomes[0].value[1]
     assert max(o.value[1] for o in outcomes[1:]) < long_end, "work stealing failed: a short task waited"
+
+
+def _short_calls(count: int) -> list[tuple]:
+    return [(pool_tasks.square, x) for x in range(count)]
+
+
+def test_a_deep_queue_of_short_tasks_shares_calls_and_each_task_keeps_its_outcome(pool):
+    pool.starmap(pool_tasks.call, _short_calls(8))  # this kind of task is timed now: short
+    items = _short_calls(40)
+    items[7], items[23] = (pool_tasks.raise_value_error, "bad theta"), (pool_tasks.return_unpicklable, 0)
+    before = pool.calls
+    got = pool.starmap(pool_tasks.call, items)
+    assert pool.calls - before <= len(items) / 4  # about queued / actors per call while the queue is deep
+    with LocalPool(1) as local:
+        expected = local.starmap(pool_tasks.call, items)
+    assert [(o.ok, o.value, o.error) for o in got] == [(o.ok, o.value, o.error) for o in expected]
+    assert not got[7].ok and not got[23].ok and sum(o.ok for o in got) == 38
+    assert pool.map(pool_tasks.sleep_then_return, [0.1])[0].ok  # a new kind starts one task per call
+
+
+def test_a_task_that_kills_its_actor_in_a_shared_call_fails_alone(pool):
+    pool.starmap(pool_tasks.call, _short_calls(8))
+    items = _short_calls(12)
+    items[1] = (pool_tasks.exit_process, 3)
+    before = pool.calls
+    outcomes = pool.starmap(pool_tasks.call, items)
+    assert not outcomes[1].ok and outcomes[1].error.startswith("worker process died (Ray "), outcomes[1]
+    assert [o.value for i, o in enumerate(outcomes) if i != 1] == [x * x for x in range(12) if x != 1]
+    # shared calls first (fewer than 12), then the failed call's tasks one per call (3 deaths: the shared
+    # call, the task alone, and its one retry of an unexplained death)
+    assert pool.calls - before < len(items) + 3
+    assert all(o.ok for o in pool.map(pool_tasks.square, range(4)))
+
+
+def test_a_hung_task_in_a_shared_call_times_out_alone(pool):
+    """On actors of their own with a 1 s limit: a call of n tasks may take n s, then its tasks run alone."""
+    with RayPool(2, cpus_per_worker=0.5, timeout_s=1.0) as quick:  # both on the module's spare CPU
+        quick.starmap(pool_tasks.call, _short_calls(8))
+        items = _short_calls(12)
+        items[2], items[9] = (pool_tasks.sleep_then_return, 30.0), (pool_tasks.sleep_then_return, 1.5)
+        before = quick.calls
+        outcomes = quick.starmap(pool_tasks.call, items)
+        assert quick.calls - before < len(items)
+    for index in (2, 9):  # hung, and over the limit inside a call that came back in time: the same outcome
+        assert not outcomes[index].ok and outcomes[index].error == "timed out after 1 s", outcomes[index]
+        assert outcomes[index].wall_s >= 1.0
+    assert [o.value for i, o in enumerate(outcomes) if i not in (2, 9)] == \
+        [x * x for x in range(12) if x not in (2, 9)]
 
 
 def test_exception_and_unpicklable_as_in_the_local_pools(pool):
@@ -327,11 +379,14 @@ def test_make_pool_backends():
         make_pool("local", 1, ray_address="auto")
     with pytest.raises(ValueError, match="ray_runtime_env needs backend 'ray'"):
         make_pool("local", 1, ray_runtime_env={"env_vars": {}})
+    with pytest.raises(ValueError, match="ray_tasks_per_call needs backend 'ray'"):
+        make_pool("local", 1, ray_tasks_per_call=4)
 
 
 def test_the_runtime_env_setting_reaches_the_ray_workers_only(pool):
     settings = Settings(ray_runtime_env={"env_vars": {"POLSEARCH_TEST_MARK": "shipped"}}, eval_timeout_s=TIMEOUT_S)
-    with service_pool(settings, "ray", 1) as shipped:
+    with service_pool(settings.model_copy(update={"ray_tasks_per_call": 3}), "ray", 1) as shipped:
+        assert shipped.tasks_per_call == 3
         (outcome,) = shipped.map(pool_tasks.environment_variable, ["POLSEARCH_TEST_MARK"])
     assert outcome.ok and outcome.value == "shipped"
     (plain,) = pool.map(pool_tasks.environment_variable, ["POLSEARCH_TEST_MARK"])
@@ -343,6 +398,7 @@ def test_the_runtime_env_setting_reaches_the_ray_workers_only(pool):
 @pytest.mark.parametrize("kwargs, field", [({"workers": 0}, "workers"), ({"timeout_s": -1.0}, "timeout_s"),
                                            ({"address": ""}, "address"), ({"runtime_env": ["x"]}, "runtime_env"),
                                            ({"start_timeout_s": 0}, "start_timeout_s"),
+                                           ({"tasks_per_call": 0}, "tasks_per_call"),
                                            ({"cpus_per_worker": 0}, "cpus_per_worker"),
                                            ({"cpus_per_worker": 1.5}, "cpus_per_worker")])
 def test_bad_arguments_name_the_field(kwargs, field):

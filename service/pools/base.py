@@ -12,13 +12,15 @@ caller's business (the iteration strategies').
 
 - :class:`WorkerPool`: the interface;
 - :class:`SerialPool`: the same calls run at once in the calling process (tests, debugging);
-- :class:`DispatchingPool`: one dispatcher thread that hands one task at a time to each slot, shared by
+- :class:`DispatchingPool`: one dispatcher thread that hands calls of tasks to its slots (one task per call,
+  or several of one batch where each call costs a round trip), shared by
   :class:`~service.pools.local.LocalPool` (processes) and :class:`~service.pools.ray.RayPool` (Ray actors).
 """
 
 from __future__ import annotations
 
 import abc
+import collections
 import functools
 import heapq
 import itertools
@@ -39,6 +41,10 @@ log = logging.getLogger("polsearch.pool")
 # Fresh workers that fail to start this many times in a row mean they cannot start at all.
 _MAX_START_FAILURES = 3
 _BATCH_NUMBERS = itertools.count()
+# Longest a call of several tasks should run, at the tasks' mean wall time (DispatchingPool._call_size).
+_CALL_TARGET_S = 0.2
+# How many kinds of task (owner, function) the pool keeps the mean wall time of, the most recent ones.
+_TIMED_KINDS = 4096
 
 
 @dataclass(frozen=True)
@@ -82,14 +88,16 @@ class Batch:
     """
 
     def __init__(self, payloads: list[bytes | TaskOutcome], owner: Hashable,
-                 on_done: Callable[[Batch], None] | None) -> None:
+                 on_done: Callable[[Batch], None] | None, kind: str = "") -> None:
         self.owner, self.number = owner, next(_BATCH_NUMBERS)
+        self.kind = (owner, kind)  # what its tasks are (owner, function): tasks of a kind take similar times
         self.payloads = payloads  # pickled (fn, item), or the outcome of a task that could not be pickled
         self.outcomes: list[TaskOutcome | None] = [p if isinstance(p, TaskOutcome) else None for p in payloads]
         self.pending: deque[int] = deque(i for i, p in enumerate(payloads) if not isinstance(p, TaskOutcome))
         self.running = 0
         self.error: str | None = None  # the pool broke before the batch could complete
         self.unexplained_deaths: set[int] = set()  # tasks whose worker died once of a cause nobody could name
+        self.solo: set[int] = set()  # tasks whose call of several failed as a whole: each runs alone now
         self._missing = len(self.pending)
         self._on_done = on_done
         self._done = threading.Event()
@@ -234,11 +242,12 @@ class SerialPool(WorkerPool):
 
 
 class Slot:
-    """One worker of a :class:`DispatchingPool`: starting or ready, and the task it runs.
+    """One worker of a :class:`DispatchingPool`: starting or ready, and the call it runs.
 
-    Subclasses add the worker's handles. ``task`` is ``(batch, index)``
-    while a task is out; ``since`` is when the worker started or the task
-    (or a check) was sent; ``fresh`` until the worker first reports ready;
+    Subclasses add the worker's handles. ``call`` is ``(batch, indices)``
+    while a call is out: the tasks of one batch that the worker runs one
+    after another; ``since`` is when the worker started or the call (or a
+    check) was sent; ``fresh`` until the worker first reports ready;
     ``retired`` once the pool has killed it (its late events are ignored).
     """
 
@@ -248,26 +257,37 @@ class Slot:
         self.retired = False
         self.idle = False  # went without work after its last task
         self.pid: int | None = None
-        self.task: tuple[Batch, int] | None = None
+        self.call: tuple[Batch, list[int]] | None = None
         self.since = time.perf_counter()
 
 
-# What a slot reports to the dispatcher: ("ready", pid), ("result", pickled answer), ("died", message),
+# What a slot reports to the dispatcher: ("ready", pid), ("result", [pickled answer per task of the call]), ("died", message),
 # ("start_error", message) (the worker cannot start at all: every restart would fail the same way).
 SlotEvent = tuple[Slot, str, Any]
 
 
 class DispatchingPool(WorkerPool):
-    """A pool whose dispatcher thread hands one task at a time to each of its slots; shared by the local and Ray pools.
+    """A pool whose dispatcher thread hands calls of tasks to its slots; shared by the local and Ray pools.
 
     The dispatcher alternates handing queued tasks to free slots and waiting
-    for the slots' answers, deaths and deadlines. The next task for a free
+    for the slots' answers, deaths and deadlines. The next call for a free
     slot comes from the batch whose owner has the fewest tasks running (the
     oldest batch among equals), so a job with a large population cannot
     starve one with a small one. A task over ``timeout_s`` has its worker
     killed and replaced; a worker that dies is replaced; ``_MAX_START_FAILURES``
     failed starts in a row (or one worker that reports it cannot start)
     break the pool: its batches then raise RuntimeError with the reason.
+
+    A call is one task, or several tasks of one batch where a call costs a
+    round trip (``_max_tasks_per_call`` > 1: Ray): only when the batches
+    hold more tasks than there are slots and the tasks are short (see
+    :meth:`_call_size`); the worker runs them one after another, as it would
+    run them in separate calls, so values do not depend on company. Each
+    task keeps its own outcome: an exception fails that task alone, and a
+    task that ran longer than ``timeout_s`` is timed out alone. A call of
+    ``n`` tasks may take ``n x timeout_s``; one over that (some task hung) or
+    whose worker died has its worker replaced and every one of its tasks
+    queued again to run alone, where each meets its own timeout and death.
 
     Subclasses call :meth:`_start_slots` at the end of their constructor
     and implement the slot operations (``_new_slot``, ``_send``, ``_wait``,
@@ -276,6 +296,7 @@ class DispatchingPool(WorkerPool):
 
     _noun = "worker processes"  # what the workers are called in errors
     _fresh_slots_wait_for_capacity = False  # a slot that cannot start while others run waits (Ray: a lost CPU)
+    _max_tasks_per_call = 1  # more where each call costs a round trip (Ray)
 
     def __init__(self, *, timeout_s: float | None, start_timeout_s: float) -> None:
         self._timeout_s = positive_seconds("timeout_s", timeout_s, allow_none=True)
@@ -288,6 +309,9 @@ class DispatchingPool(WorkerPool):
         self._retired: list[Slot] = []
         self._batches: dict[int, Batch] = {}  # by number: the active ones, oldest first
         self._thread: threading.Thread | None = None
+        # Running mean of the tasks' wall times by Batch.kind, the most recent kinds (sizes the calls).
+        self._calls = 0
+        self._task_s: collections.OrderedDict[tuple[Hashable, str], float] = collections.OrderedDict()
 
     @property
     def size(self) -> int:
@@ -295,7 +319,12 @@ class DispatchingPool(WorkerPool):
 
     @property
     def busy(self) -> int:
-        return sum(slot.task is not None for slot in self._slots)
+        return sum(slot.call is not None for slot in self._slots)
+
+    @property
+    def calls(self) -> int:
+        """Calls sent to the workers so far, each of one task or several (tasks per call: see the class docstring)."""
+        return self._calls
 
     @property
     def pids(self) -> list[int | None]:
@@ -305,7 +334,7 @@ class DispatchingPool(WorkerPool):
     # -- the callers' side ------------------------------------------------------------------
     def submit(self, fn: Callable[[Any], Any], items: Iterable[Any], *, owner: Hashable = None,
                on_done: Callable[[Batch], None] | None = None) -> Batch:
-        batch = Batch(_pickled(fn, items), owner, on_done)
+        batch = Batch(_pickled(fn, items), owner, on_done, task_kind(fn))
         nothing_to_run = not batch.pending  # decided now: the dispatcher empties ``pending`` as it hands tasks out
         with self._lock:
             if self._closed:
@@ -324,7 +353,7 @@ class DispatchingPool(WorkerPool):
             if self._batches.pop(batch.number, None) is None:
                 return
             for slot in list(self._slots):
-                if slot.task is not None and slot.task[0] is batch:
+                if slot.call is not None and slot.call[0] is batch:
                     self._replace(slot)
             batch.close_out("batch cancelled")
             self._wake()
@@ -336,7 +365,7 @@ class DispatchingPool(WorkerPool):
                 return
             self._closed = True
             for slot in self._slots:
-                if slot.task is not None or not slot.ready:
+                if slot.call is not None or not slot.ready:
                     self._kill(slot)  # idle ones end in _shut_down, gracefully where they can
             self._wake()
         if self._thread is not None and self._thread is not threading.current_thread():
@@ -390,7 +419,7 @@ class DispatchingPool(WorkerPool):
 
     def _dispatch(self) -> None:
         """Hand queued tasks to the free slots, the owner with the fewest running tasks first."""
-        free = [slot for slot in self._slots if slot.ready and slot.task is None]
+        free = [slot for slot in self._slots if slot.ready and slot.call is None]
         waiting = [batch for batch in self._batches.values() if batch.pending]
         if not waiting:
             for slot in free:
@@ -408,16 +437,38 @@ class DispatchingPool(WorkerPool):
             if not self._can_take_task(slot):
                 continue
             _, number, batch = heapq.heappop(heap)
-            index = batch.pending.popleft()
-            if not self._send(slot, batch.payloads[index]):  # died while idle: not the task's fault
-                batch.pending.appendleft(index)
+            indices = _take(batch, self._call_size(batch))
+            if not self._send(slot, [batch.payloads[index] for index in indices]):  # died while idle
+                batch.pending.extendleft(reversed(indices))  # not the tasks' fault
                 self._replace(slot)
             else:
-                slot.task, slot.since, slot.idle = (batch, index), time.perf_counter(), False
-                batch.running += 1
-                running[batch.owner] += 1
+                slot.call, slot.since, slot.idle = (batch, indices), time.perf_counter(), False
+                self._calls += 1
+                batch.running += len(indices)
+                running[batch.owner] += len(indices)
             if batch.pending:
                 heapq.heappush(heap, (running[batch.owner], number, batch))
+
+    def _call_size(self, batch: Batch) -> int:
+        """How many tasks of ``batch`` the next call carries.
+
+        One, unless calls may carry several (``_max_tasks_per_call``) and
+        tasks of the batch's kind (its owner's, of its function) are known
+        to be short: then the batch's fair share of the slots sets it (a
+        batch of ``n`` tasks beside ``b - 1`` other active batches on ``s``
+        slots goes out in about ``s / b`` calls, so one job alone still
+        spreads over every slot and sixteen jobs on 32 slots send two calls
+        each), and at most what runs in ``_CALL_TARGET_S`` at that kind's
+        mean wall time, so that no call leaves a long tail. A kind never
+        timed runs one task per call until its first outcomes are in, so a
+        short task rarely waits behind a long one in a call.
+        """
+        task_s = self._task_s.get(batch.kind)
+        if self._max_tasks_per_call == 1 or task_s is None:
+            return 1
+        share = math.ceil(len(batch.outcomes) * len(self._batches) / len(self._slots))
+        short = int(_CALL_TARGET_S / max(task_s, 1e-6))
+        return max(1, min(self._max_tasks_per_call, share, short))
 
     def _handle(self, events: list[SlotEvent]) -> list[Batch]:
         done: list[Batch] = []
@@ -428,27 +479,41 @@ class DispatchingPool(WorkerPool):
                 slot.ready, slot.fresh, slot.pid, slot.since = True, False, detail, time.perf_counter()
                 self._start_failures = 0
             elif kind == "result":
-                self._settle(slot, self._decode(slot, detail), done)
+                batch = slot.call[0]  # type: ignore[index]
+                self._settle(slot, [self._judged(batch, self._decode(slot, answer)) for answer in detail], done)
             elif kind == "start_error":
                 done += self._break(f"{self._noun} failed to start: {detail}")
             elif kind == "died":
                 done += self._on_death(slot, detail)
         return done
 
+    def _judged(self, batch: Batch, outcome: TaskOutcome) -> TaskOutcome:
+        """``outcome``, or a timeout if the task ran longer than ``timeout_s`` (as if its worker had been killed).
+
+        Its wall time joins the mean of its batch's kind.
+        """
+        mean = self._task_s.pop(batch.kind, None)
+        self._task_s[batch.kind] = outcome.wall_s if mean is None else 0.8 * mean + 0.2 * outcome.wall_s
+        if len(self._task_s) > _TIMED_KINDS:
+            self._task_s.popitem(last=False)
+        if self._timeout_s is not None and outcome.wall_s > self._timeout_s:
+            return failed_outcome(f"timed out after {self._timeout_s:g} s", outcome.wall_s, outcome.pid)
+        return outcome
+
     def _on_death(self, slot: Slot, message: str) -> list[Batch]:
         done: list[Batch] = []
-        if slot.task is not None:
-            batch, index = slot.task
-            cause = self._death_cause(slot, message)
-            retry = cause == NOT_THE_TASK or (cause == UNEXPLAINED and index not in batch.unexplained_deaths)
-            if retry:  # its node left the cluster, or a first death nobody can explain yet: run it elsewhere
+        if slot.call is not None:
+            batch, indices = slot.call
+            cause = self._death_cause(slot, message) if len(indices) == 1 else None
+            if cause is None:  # a call of several: which task killed the worker, each run alone will tell
+                self._requeue(slot, alone=True)
+            elif cause == NOT_THE_TASK or (cause == UNEXPLAINED and indices[0] not in batch.unexplained_deaths):
+                # its node left the cluster, or a first death nobody can explain yet: run it elsewhere
                 if cause == UNEXPLAINED:
-                    batch.unexplained_deaths.add(index)
-                batch.pending.appendleft(index)
-                batch.running -= 1
-                slot.task = None
+                    batch.unexplained_deaths.add(indices[0])
+                self._requeue(slot, alone=False)
             else:
-                self._settle(slot, failed_outcome(message, time.perf_counter() - slot.since, slot.pid), done)
+                self._settle(slot, [failed_outcome(message, time.perf_counter() - slot.since, slot.pid)], done)
         elif slot.fresh:
             done += self._count_start_failure(message)
         if self._broken is None:
@@ -456,16 +521,18 @@ class DispatchingPool(WorkerPool):
         return done
 
     def _sweep_deadlines(self) -> list[Batch]:
-        """Time out the tasks over ``timeout_s`` and the workers that do not start."""
+        """Time out the calls over their limit and the workers that do not start."""
         done: list[Batch] = []
         now = time.perf_counter()
         for slot in list(self._slots):
             limit = self._limit(slot)
             if limit is None or now - slot.since < limit or self._broken is not None:
                 continue
-            if slot.task is not None:
-                self._settle(slot, failed_outcome(f"timed out after {self._timeout_s:g} s", now - slot.since,
-                                                  slot.pid), done)
+            if slot.call is not None and len(slot.call[1]) > 1:
+                self._requeue(slot, alone=True)  # some task of it hung: each run alone meets its own timeout
+            elif slot.call is not None:
+                self._settle(slot, [failed_outcome(f"timed out after {self._timeout_s:g} s", now - slot.since,
+                                                   slot.pid)], done)
             elif slot.fresh and self._fresh_slots_wait_for_capacity and any(not s.fresh for s in self._slots):
                 slot.since = now  # most likely waiting for a CPU the cluster lost: it starts when one frees
                 continue
@@ -476,12 +543,25 @@ class DispatchingPool(WorkerPool):
             self._replace(slot)
         return done
 
-    def _settle(self, slot: Slot, outcome: TaskOutcome, done: list[Batch]) -> None:
-        batch, index = slot.task  # type: ignore[misc]
-        slot.task, slot.since = None, time.perf_counter()
-        batch.running -= 1
-        if batch.settle(index, outcome) and self._batches.pop(batch.number, None) is not None:
+    def _settle(self, slot: Slot, outcomes: list[TaskOutcome], done: list[Batch]) -> None:
+        """Record the outcomes of the tasks of ``slot``'s call, in the call's order; the slot is free again."""
+        batch, indices = slot.call  # type: ignore[misc]
+        slot.call, slot.since = None, time.perf_counter()
+        batch.running -= len(indices)
+        complete = False
+        for index, outcome in zip(indices, outcomes):
+            complete = batch.settle(index, outcome)
+        if complete and self._batches.pop(batch.number, None) is not None:
             done.append(batch)
+
+    def _requeue(self, slot: Slot, *, alone: bool) -> None:
+        """Queue the tasks of ``slot``'s call again, at the front (``alone``: each in a call of its own)."""
+        batch, indices = slot.call  # type: ignore[misc]
+        slot.call = None
+        batch.running -= len(indices)
+        if alone:
+            batch.solo.update(indices)
+        batch.pending.extendleft(reversed(indices))
 
     def _decode(self, slot: Slot, answer: bytes) -> TaskOutcome:
         try:
@@ -522,8 +602,8 @@ class DispatchingPool(WorkerPool):
         self._retired.clear()
 
     def _limit(self, slot: Slot) -> float | None:
-        if slot.task is not None:
-            return self._timeout_s
+        if slot.call is not None:
+            return None if self._timeout_s is None else self._timeout_s * len(slot.call[1])
         return None if slot.ready else self._start_timeout_s
 
     def _next_deadline(self) -> float | None:
@@ -551,8 +631,11 @@ class DispatchingPool(WorkerPool):
         """Start a worker (not yet ready) and return its slot."""
 
     @abc.abstractmethod
-    def _send(self, slot: Slot, payload: bytes) -> bool:
-        """Hand one pickled task to the slot's worker; False if the worker is gone."""
+    def _send(self, slot: Slot, payloads: list[bytes]) -> bool:
+        """Hand a call of pickled tasks (at most ``_max_tasks_per_call``) to the slot's worker; False if it is gone.
+
+        Its ``"result"`` event carries one pickled answer per task, in order.
+        """
 
     @abc.abstractmethod
     def _wait(self, slots: list[Slot], timeout: float | None) -> Any:
@@ -580,6 +663,23 @@ class DispatchingPool(WorkerPool):
     @abc.abstractmethod
     def _shut_down(self) -> None:
         """End every worker and release what the pool holds; ``close`` calls it once."""
+
+
+def task_kind(fn: Callable[[Any], Any]) -> str:
+    """The name of what ``fn`` runs: its module and qualified name, a partial's function and callable arguments."""
+    if isinstance(fn, functools.partial):
+        return ":".join([task_kind(fn.func)] + [task_kind(arg) for arg in fn.args if callable(arg)])
+    return f"{getattr(fn, '__module__', '')}.{getattr(fn, '__qualname__', type(fn).__qualname__)}"
+
+
+def _take(batch: Batch, size: int) -> list[int]:
+    """Up to ``size`` queued tasks of ``batch`` for one call; a task that must run alone goes alone."""
+    indices = [batch.pending.popleft()]
+    if indices[0] in batch.solo:
+        return indices
+    while len(indices) < size and batch.pending and batch.pending[0] not in batch.solo:
+        indices.append(batch.pending.popleft())
+    return indices
 
 
 def _complete(batches: list[Batch]) -> None:

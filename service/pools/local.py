@@ -53,7 +53,7 @@ class _Worker(Slot):
             except (EOFError, OSError):
                 return self, "died", self.death_message()
             if self.ready:
-                return self, "result", message
+                return self, "result", [message]
             kind, detail = pickle.loads(message)
             return (self, "ready", detail) if kind == "ready" else (self, "start_error", detail)
         if "sentinel" in readable:
@@ -141,7 +141,8 @@ class LocalPool(DispatchingPool):
         self._selector.register(worker.process.sentinel, selectors.EVENT_READ, (worker, "sentinel"))
         return worker
 
-    def _send(self, slot: _Worker, payload: bytes) -> bool:  # type: ignore[override]
+    def _send(self, slot: _Worker, payloads: list[bytes]) -> bool:  # type: ignore[override]
+        (payload,) = payloads  # one task per call: a pipe's round trip is cheap
         try:
             slot.conn.send_bytes(payload)
         except OSError:
@@ -200,7 +201,7 @@ class LocalPool(DispatchingPool):
         """Ask idle workers to exit, give them a moment, then kill what is left."""
         asked = []
         for worker in self._all:
-            if worker.ready and worker.task is None and not worker.retired and not worker.released:
+            if worker.ready and worker.call is None and not worker.retired and not worker.released:
                 try:
                     worker.conn.send_bytes(pool_worker.STOP)
                     asked.append(worker)

@@ -19,6 +19,15 @@ has marked the node dead, so a death whose cause nobody can name yet (not
 another actor; a task whose second actor dies too has killed both, and
 fails. Neither ``submit`` nor ``map`` raises because of a task.
 
+Each actor call costs a round trip through Ray, so when more tasks are
+queued than there are actors and the tasks are short (a few milliseconds to
+tens of milliseconds), one call carries several tasks of one batch, which
+the actor runs one after another (see
+:class:`~polsearch.service.pools.base.DispatchingPool`): each task still has
+its own outcome and its own timeout, and a call that hangs or whose actor
+dies runs its tasks again one per call, so no outcome depends on which
+tasks shared a call.
+
 Tasks and their results travel as the same pickles as in the local pool and
 run through the same function (``polsearch.service.pools.worker.run_task``), so for the
 same tasks both pools return the same values, bit for bit, as long as the
@@ -96,6 +105,8 @@ RAY_MISSING = "the ray backend needs `pip install polsearch[ray]` (Ray is not in
 # Longest single wait on the actors: a new batch is dispatched at most this late to an actor that is free
 # while others run (ray.wait cannot be woken; 5 ms of waiting costs about 0.1 ms of CPU).
 _POLL_S = 0.005
+# An actor idle for longer than this is pinged before its next call (one idle for less gets it at once).
+_IDLE_CHECK_S = 1.0
 # Object store of a local instance started by the pool: results are small, keep it modest.
 _LOCAL_OBJECT_STORE_BYTES = 256 * 1024 * 1024
 # How much of Ray's explanation of an actor's death goes into the outcome's error.
@@ -123,9 +134,12 @@ class _Executor:
 
         return os.getpid(), ray.get_runtime_context().get_node_id()
 
-    def run(self, payload: bytes) -> bytes:
-        """One pickled ``(fn, item)`` -> pickled ``(ok, value, error, wall_s)``, as in a local worker."""
-        return pool_worker.run_task(payload)
+    def run(self, payloads: list[bytes]) -> list[bytes]:
+        """Pickled ``(fn, item)`` tasks, one after another -> their pickled ``(ok, value, error, wall_s)``.
+
+        Each task runs as in a local worker, and as it would in a call of its own.
+        """
+        return [pool_worker.run_task(payload) for payload in payloads]
 
 
 class _Actor(Slot):
@@ -146,9 +160,10 @@ class RayPool(DispatchingPool):
     """``workers`` Ray actors, each a long-lived process running one task at a time.
 
     Same interface and outcomes as :class:`~service.pools.LocalPool` (see the
-    module docstring for the cluster set-up). An actor that sat idle is
-    pinged before its next task, so one that died meanwhile is replaced
-    without costing a task. A replacement that cannot be placed (the cluster
+    module docstring for the cluster set-up). An actor that sat idle for
+    more than ``_IDLE_CHECK_S`` is pinged before its next task, so one that
+    died meanwhile is replaced without costing a task (one that died in a
+    shorter pause is an unexplained death: its task runs again elsewhere). A replacement that cannot be placed (the cluster
     lost the node's CPUs) waits for a free CPU while the other actors go on;
     only when no actor at all has started for ``start_timeout_s`` (three
     times over) does the pool break (its batches raise RuntimeError).
@@ -178,6 +193,10 @@ class RayPool(DispatchingPool):
         start_timeout_s: how long the actors may take to start (including
             building a runtime environment); the constructor raises
             RuntimeError if they take longer.
+        tasks_per_call: most tasks one actor call carries when more tasks
+            are queued than there are actors and the tasks are short (each
+            call costs a round trip through Ray, about a millisecond of the
+            driver's CPU, a 20 ms task's twentieth); 1 sends one task per call.
     """
 
     _noun = "Ray workers"
@@ -185,8 +204,11 @@ class RayPool(DispatchingPool):
 
     def __init__(self, workers: int | None = None, *, timeout_s: float | None = None,
                  address: str | None = None, cpus_per_worker: float = 1.0,
-                 runtime_env: dict | None = None, start_timeout_s: float = 120.0) -> None:
+                 runtime_env: dict | None = None, start_timeout_s: float = 120.0, tasks_per_call: int = 16) -> None:
         checked_workers(workers)
+        if isinstance(tasks_per_call, bool) or not isinstance(tasks_per_call, int) or tasks_per_call < 1:
+            raise ValueError(f"tasks_per_call must be a positive integer, got {tasks_per_call!r}")
+        self._max_tasks_per_call = tasks_per_call
         super().__init__(timeout_s=timeout_s, start_timeout_s=start_timeout_s)
         if isinstance(cpus_per_worker, bool) or not isinstance(cpus_per_worker, (int, float)) \
                 or not math.isfinite(cpus_per_worker) or cpus_per_worker <= 0 \
@@ -210,6 +232,11 @@ class RayPool(DispatchingPool):
         except BaseException:
             self.close()
             raise
+
+    @property
+    def tasks_per_call(self) -> int:
+        """The most tasks one actor call carries."""
+        return self._max_tasks_per_call
 
     @property
     def node_ids(self) -> list[str | None]:
@@ -255,14 +282,14 @@ class RayPool(DispatchingPool):
         return _Actor(self._actor_class.remote())
 
     def _can_take_task(self, slot: _Actor) -> bool:  # type: ignore[override]
-        if not slot.idle:
+        if not slot.idle or time.perf_counter() - slot.since < _IDLE_CHECK_S:
             return True
         slot.idle = False
         slot.check()
         return False
 
-    def _send(self, slot: _Actor, payload: bytes) -> bool:  # type: ignore[override]
-        slot.ref = slot.handle.run.remote(payload)
+    def _send(self, slot: _Actor, payloads: list[bytes]) -> bool:  # type: ignore[override]
+        slot.ref = slot.handle.run.remote(payloads)
         return True
 
     def _wait(self, slots: list[_Actor], timeout: float | None) -> Any:  # type: ignore[override]
@@ -292,7 +319,7 @@ class RayPool(DispatchingPool):
             except ray.exceptions.RayError as exc:
                 events.append((slot, "died", _death_message(exc)))
                 continue
-            if slot.task is None:  # a ping
+            if slot.call is None:  # a ping
                 slot.node_id = answer[1]
                 events.append((slot, "ready", answer[0]))
             else:
