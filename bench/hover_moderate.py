@@ -105,7 +105,7 @@ def main() -> None:
             job = client.wait(job_id, poll_s=2.0, timeout_s=6 * 3600)
             if job["state"] != "succeeded":
                 raise RuntimeError(f"job {job_id} ended {job['state']}: {job['error']}")
-            scored = client.request("POST", "/v1/evaluate", json={"job": job_id, "scenarios": held_out})
+            scored = client.evaluate_job(job_id, held_out)
             rows.append(seed_figures(job, scored))
             print_row(rows[-1])
     met = all(r["mean_rms_m"] <= TARGET_M and r["crashes"] == 0 and r["evaluations"] <= MAX_EVALUATIONS

@@ -16,9 +16,12 @@ from polsearch.service.api.dependencies import RegistryDep, SettingsDep, WriteAc
 from polsearch.service.engine.tasks import EvaluationTask, evaluate_task
 from polsearch.service.spec.registry import ObjectiveRegistry
 from polsearch.service.pools import SerialPool
-from polsearch.service.api.schemas import EvaluateRequest, EvaluateResponse, ScenarioPublic, errors
+from polsearch.service.api.schemas import (AggregatePublic, EvaluateRequest, EvaluateResponse, RiskFigures,
+                                           ScenarioPublic, errors)
 from polsearch.service.spec import SEED_MAX, JobSpec, SpecError, build_objective, build_optimizer
+from polsearch.service.spec.build import scenario_aggregate
 from polsearch.common.jsonable import finite_or_none, jsonable
+from polsearch.simulators.aggregate import MEAN, ScenarioAggregate, risk_figures
 from polsearch.simulators.objective import mean_value
 from polsearch.simulators.rollout import evaluate
 from polsearch.simulators.trajectory_sources import policy_from_metadata, score_bound_policy, trajectory_source
@@ -43,14 +46,17 @@ def evaluate_params(body: EvaluateRequest, request: Request, settings: SettingsD
         if not 0 <= seed <= SEED_MAX:
             raise SpecError(("scenarios", i), f"must be a seed in [0, {SEED_MAX}], got {seed}")
     pool = request.app.state.evaluate_pool or SerialPool()
+    aggregate = MEAN if body.aggregate is None else ScenarioAggregate(**body.aggregate.model_dump())
     if body.job is not None:
         with request.app.state.sessions() as session:
             job = store.get_job(session, job_id=body.job)
             spec, params, metadata = job.spec, job.best_params, job.best_metadata
         if params is None:
             raise store.Conflict(f"job {body.job} has no best parameters yet")
-        fn, args = _best_of_job(body.job, JobSpec.model_validate(spec), params, metadata or {}, registry,
-                                tuple(body.scenarios))
+        job_spec = JobSpec.model_validate(spec)
+        if body.aggregate is None:
+            aggregate = scenario_aggregate(job_spec)
+        fn, args = _best_of_job(body.job, job_spec, params, metadata or {}, registry, tuple(body.scenarios))
         outcome = pool.starmap(fn, [args])[0]
         failed_field = "job"
     else:
@@ -68,8 +74,10 @@ def evaluate_params(body: EvaluateRequest, request: Request, settings: SettingsD
         ScenarioPublic(seed=seed, return_=finite_or_none(r.value), steps=int(r.steps), metrics=jsonable(r.metrics))
         for seed, r in zip(body.scenarios, results)
     ]
-    value = mean_value(results)
-    return EvaluateResponse(value=value if math.isfinite(value) else None, scenarios=scenarios)
+    value, scored = mean_value(results), aggregate(results)
+    return EvaluateResponse(value=value if math.isfinite(value) else None, scenarios=scenarios,
+                            aggregate=AggregatePublic(**aggregate.to_dict(), value=finite_or_none(scored)),
+                            figures=RiskFigures(**risk_figures(results)))
 
 
 def _best_of_job(job_id: int, spec: JobSpec, params: list[float], metadata: dict[str, Any],

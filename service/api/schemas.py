@@ -12,6 +12,7 @@ from polsearch.service.engine.progress import progress_dict
 from polsearch.service.storage.models import EvaluationModel, IterationModel, JobModel, RunnerModel, StudyModel
 from polsearch.service.storage.studies import study_state
 from polsearch.service.spec import ObjectiveSpec
+from polsearch.service.spec.schema import AggregateSpec
 
 T = TypeVar("T")
 
@@ -185,6 +186,8 @@ class EvaluateRequest(BaseModel):
     params: list[float] = Field(None, min_length=1, description="the parameters to score")  # type: ignore[assignment]
     job: int = Field(None, ge=1, le=10**18, description="score this job's best parameters")  # type: ignore[assignment]
     scenarios: list[int] = Field(default_factory=lambda: [0], min_length=1)
+    aggregate: AggregateSpec = Field(None, description="also score the returns with this aggregate (default: the "  # type: ignore[assignment]
+                                                       "job's, or the mean for params)")
 
     @model_validator(mode="after")
     def _one_form(self) -> EvaluateRequest:
@@ -206,11 +209,33 @@ class ScenarioPublic(BaseModel):
     metrics: dict[str, Any]
 
 
+class AggregatePublic(BaseModel):
+    """An aggregate of the returns (the request's, the job's, or the mean) and its value (null if not finite)."""
+
+    kind: str
+    alpha: float
+    crash_penalty: float
+    value: float | None
+
+
+class RiskFigures(BaseModel):
+    """The returns' mean, median, worst and CVaR at 0.25 (null if any return was not finite), and the crashes."""
+
+    mean: float | None
+    median: float | None
+    worst: float | None
+    cvar_25: float | None
+    crashes: int
+
+
 class EvaluateResponse(BaseModel):
-    """The mean return over the scenarios (null if any was not finite) and each scenario's outcome."""
+    """The mean return over the scenarios (null if any was not finite), each scenario's outcome, the
+    aggregate the job (or the request) scores with, and the risk figures."""
 
     value: float | None
     scenarios: list[ScenarioPublic]
+    aggregate: AggregatePublic
+    figures: RiskFigures
 
 
 class Health(BaseModel):

@@ -214,6 +214,19 @@ class Client:
                 "scenarios": [int(s) for s in scenarios]}
         return self._request("POST", "/v1/evaluate", json=body)
 
+    def evaluate_job(self, job_id: JobId, scenarios: Sequence[int], *,
+                     aggregate: dict[str, Any] | None = None) -> dict[str, Any]:
+        """``POST /v1/evaluate {"job": id}``: score the job's best as the job scores its candidates.
+
+        ``aggregate`` (``{"kind": "cvar", "alpha": 0.25, ...}``) scores the returns
+        with it instead of the job's own; the answer has ``value`` (the mean),
+        ``aggregate`` (with its value), ``figures`` and ``scenarios``.
+        """
+        body: dict[str, Any] = {"job": job_id, "scenarios": [int(s) for s in scenarios]}
+        if aggregate is not None:
+            body["aggregate"] = aggregate
+        return self._request("POST", "/v1/evaluate", json=body)
+
     def wait(self, job_id: JobId, *, poll_s: float = 1.0,
              callback: Callable[[dict[str, Any]], None] | None = None,
              timeout_s: float | None = None) -> dict[str, Any]:

@@ -16,9 +16,10 @@ import numpy as np
 
 from polsearch.service.engine.job import Iteration, RunningJob, Tasks
 from polsearch.service.engine.progress import IterationOutcome
-from polsearch.service.engine.rows import evaluation_row, mean_or_none
+from polsearch.service.engine.rows import aggregate_or_none, evaluation_row
 from polsearch.service.engine.tasks import EvaluationTask, evaluate_task
-from polsearch.simulators.objective import mean_value
+from polsearch.service.spec.build import scenario_aggregate
+from polsearch.simulators.aggregate import ScenarioAggregate
 
 
 class EpisodicIteration:
@@ -28,7 +29,7 @@ class EpisodicIteration:
         self.settings = settings
 
     def __call__(self, index: int, job: RunningJob) -> Iteration:
-        optimizer, objective = job.optimizer, job.objective
+        optimizer, objective, aggregate = job.optimizer, job.objective, scenario_aggregate(job.spec)
         train, held_out = job.scenarios.training(index), job.scenarios.validation
         incumbent = optimizer.mean.copy()
         X = optimizer.ask()
@@ -40,15 +41,16 @@ class EpisodicIteration:
         for i, (x, outcome) in enumerate(zip(X, outcomes[1:])):
             row = evaluation_row(i, x, outcome.value if outcome.ok else None, seeds=train,
                                  wall_s=outcome.wall_s or 0.0,
-                                 error=None if outcome.ok else outcome.error or "evaluation failed")
+                                 error=None if outcome.ok else outcome.error or "evaluation failed",
+                                 aggregate=aggregate)
             rows.append(row)
             if row["status"] == "ok":
                 results = list(outcome.value)
                 train_results.extend(results)
-                told.append(mean_value(results, training=True))
+                told.append(aggregate(results, training=True))
             else:
                 told.append(math.nan)
-        incumbent_value, validation_value, incumbent_error = _incumbent_values(outcomes[0], len(train))
+        incumbent_value, validation_value, incumbent_error = _incumbent_values(outcomes[0], len(train), aggregate)
 
         metadata = objective.metadata()  # what the candidates of this iteration were evaluated with
         optimizer.tell(X, np.array(told, dtype=float))
@@ -75,12 +77,13 @@ def iteration_tasks(objective: Any, X: np.ndarray, incumbent: np.ndarray, train:
     return tasks
 
 
-def _incumbent_values(outcome: Any, n_train: int) -> tuple[float | None, float | None, str | None]:
+def _incumbent_values(outcome: Any, n_train: int,
+                      aggregate: ScenarioAggregate) -> tuple[float | None, float | None, str | None]:
     """(training value, validation value, error) of the incumbent's evaluation on training + validation seeds."""
     if not outcome.ok:
         return None, None, outcome.error
     try:
         results = list(outcome.value)
-        return mean_or_none(results[:n_train]), mean_or_none(results[n_train:]), None
+        return aggregate_or_none(results[:n_train], aggregate), aggregate_or_none(results[n_train:], aggregate), None
     except Exception as exc:
         return None, None, f"{type(exc).__name__}: {exc}"

@@ -12,7 +12,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from polsearch.common.jsonable import finite_or_none
-from polsearch.simulators.objective import ScenarioResult, mean_value
+from polsearch.simulators.aggregate import MEAN, ScenarioAggregate
+from polsearch.simulators.objective import ScenarioResult
 
 
 def scenario_summary(results: Sequence[ScenarioResult]) -> dict:
@@ -35,12 +36,14 @@ def scenario_summary(results: Sequence[ScenarioResult]) -> dict:
 
 
 def evaluation_row(index: int, params: Sequence[float], results: Sequence[ScenarioResult] | None, *,
-                   seeds: Sequence[int | None], wall_s: float, error: str | None = None) -> dict[str, Any]:
+                   seeds: Sequence[int | None], wall_s: float, error: str | None = None,
+                   aggregate: ScenarioAggregate = MEAN) -> dict[str, Any]:
     """The evaluation row of one parameter vector from its per-scenario results, or failed with ``error``.
 
-    The row is ``ok`` with the mean return as ``value`` when every scenario's
-    return is finite; a result the objective made unusable, or a non-finite
-    return (named by its scenario seed), fails the row.
+    The row is ``ok`` with the ``aggregate`` of its returns (the job's; the
+    mean by default) as ``value`` when every scenario's return is finite; a
+    result the objective made unusable, or a non-finite return (named by its
+    scenario seed), fails the row.
     """
     row: dict[str, Any] = {"index": index, "params": [float(v) for v in params], "value": None, "returns": [],
                            "seeds": [None if s is None else int(s) for s in seeds],
@@ -51,7 +54,7 @@ def evaluation_row(index: int, params: Sequence[float], results: Sequence[Scenar
     try:
         results = list(results or ())
         summary = scenario_summary(results)
-        value = mean_value(results)
+        value = aggregate(results)
     except Exception as exc:  # the objective returned something unusable
         row["error"] = f"unusable result: {type(exc).__name__}: {exc}"
         return row
@@ -78,6 +81,6 @@ def curve_statistics(values: Sequence[float]) -> dict[str, float | None]:
     return {"best": float(finite.max()), "mean": float(finite.mean()), "std": float(finite.std())}
 
 
-def mean_or_none(results: Sequence[ScenarioResult]) -> float | None:
-    """The mean return of ``results``, None when there are none or one is not finite."""
-    return finite_or_none(mean_value(results)) if results else None
+def aggregate_or_none(results: Sequence[ScenarioResult], aggregate: ScenarioAggregate = MEAN) -> float | None:
+    """The ``aggregate`` (mean by default) of ``results``' returns, None when there are none or one is not finite."""
+    return finite_or_none(aggregate(results)) if results else None

@@ -23,7 +23,7 @@ from typing import Any
 from polsearch.optimizers.base import UpdateInterrupted
 from polsearch.service.engine.job import Iteration, RunningJob, Tasks
 from polsearch.service.engine.progress import IterationOutcome, JobEnd
-from polsearch.service.engine.rows import evaluation_row, mean_or_none
+from polsearch.service.engine.rows import aggregate_or_none, evaluation_row
 from polsearch.simulators.trajectory_sources import collect_chunk, score_mean_policy, trajectory_source
 
 
@@ -87,7 +87,7 @@ def _validation_value(outcomes: list[Any]) -> tuple[float | None, str | None]:
     error = next((o.error for o in outcomes if not o.ok), None)
     if error:
         return None, error
-    return mean_or_none([o.value[0] for o in outcomes]), None
+    return aggregate_or_none([o.value[0] for o in outcomes]), None
 
 
 def policy_metadata(source: Any, optimizer: Any, normalization: tuple[list, list, float | None] | None

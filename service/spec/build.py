@@ -19,7 +19,8 @@ from polsearch.optimizers.base import Optimizer
 from polsearch.optimizers.scaled import scaled
 from polsearch.service.config import Settings
 from polsearch.service.spec.registry import ObjectiveRegistry, ParameterError
-from polsearch.service.spec.schema import JobSpec, ObjectiveSpec, SpecError
+from polsearch.service.spec.schema import AggregateSpec, JobSpec, ObjectiveSpec, SpecError
+from polsearch.simulators.aggregate import ScenarioAggregate
 from polsearch.simulators.objective import Objective
 from polsearch.simulators.trajectory_sources import trajectory_source
 
@@ -112,6 +113,10 @@ def build(spec: JobSpec, registry: ObjectiveRegistry, settings: Settings) -> Bui
                         f"must be at most {settings.max_population // 2} (half the population cap "
                         f"{settings.max_population}: each direction may take two candidates)")
 
+    if spec.pegasus.aggregate != AggregateSpec() and (
+            optimizers.kind(spec.algorithm.name) == optimizers.TRAJECTORY or spec.objective.name == "external"):
+        raise SpecError(("pegasus", "aggregate"), "applies to episodic jobs (a value per candidate over its "
+                                                  "scenarios); trajectory and ask/tell jobs score the mean")
     objective = build_objective(spec.objective, registry)
     if optimizers.kind(spec.algorithm.name) == optimizers.TRAJECTORY:  # told rollouts: no population
         optimizer = build_optimizer(spec, objective)
@@ -132,6 +137,11 @@ def build(spec: JobSpec, registry: ObjectiveRegistry, settings: Settings) -> Bui
         raise SpecError(("algorithm", "params"), f"population x dimension = {popsize} x {dimension} exceeds the cap "
                                                  f"{settings.max_population_x_dimension}")
     return BuiltJob(objective, optimizer, dimension, popsize)
+
+
+def scenario_aggregate(spec: JobSpec) -> ScenarioAggregate:
+    """The aggregate of ``spec``'s PEGASUS scenarios (the mean unless the spec asks otherwise)."""
+    return ScenarioAggregate(**spec.pegasus.aggregate.model_dump())
 
 
 def build_optimizer(spec: JobSpec, objective: Objective) -> Optimizer:

@@ -6,7 +6,7 @@ What only building can check (parameters, dimensions, caps) is
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -42,8 +42,19 @@ class ObjectiveSpec(Strict):
     params: dict[str, Any] = Field(default_factory=dict)
 
 
+class AggregateSpec(Strict):
+    """How a candidate's returns over its scenarios become its value (``simulators.aggregate``)."""
+
+    kind: Literal["mean", "worst", "cvar"] = Field(
+        "mean", description="mean: the average return; worst: the lowest; cvar: the mean of the lowest alpha fraction")
+    alpha: float = Field(0.25, gt=0, le=1, description="cvar's fraction of scenarios (at least one is averaged)")
+    crash_penalty: float = Field(0.0, ge=0, le=1e12,
+                                 description="taken off the return of every scenario that crashed (an objective's "
+                                             "metrics['crashed']), before the aggregate")
+
+
 class PegasusSpec(Strict):
-    """PEGASUS scenarios: training seeds per candidate, held-out validation seeds, resampling."""
+    """PEGASUS scenarios: training seeds per candidate, held-out validation seeds, resampling, the aggregate."""
 
     scenarios: int = Field(8, ge=1, le=_ABSURD, description="training scenario seeds every candidate is evaluated on")
     validation: int = Field(0, ge=0, le=_ABSURD, description="held-out scenario seeds that score the incumbent")
@@ -51,6 +62,10 @@ class PegasusSpec(Strict):
     validation_seed: int | None = Field(None, ge=0, le=2**32 - 1,
                                         description="seed the held-out set is drawn from (default: the job's seed; "
                                                     "a study gives all its jobs one)")
+    aggregate: AggregateSpec = Field(
+        default_factory=AggregateSpec,
+        description="how a candidate's returns over the scenarios become its value (told, stored, compared for "
+                    "the best; the incumbent's training and held-out values too); episodic jobs only")
 
 
 class BudgetSpec(Strict):
