@@ -261,8 +261,8 @@ class Slot:
         self.since = time.perf_counter()
 
 
-# What a slot reports to the dispatcher: ("ready", pid), ("result", [pickled answer per task of the call]), ("died", message),
-# ("start_error", message) (the worker cannot start at all: every restart would fail the same way).
+# What a slot reports to the dispatcher: ("ready", pid), ("result", [pickled answer per task of the call]),
+# ("died", message), ("start_error", message) (the worker cannot start at all: every restart would fail the same way).
 SlotEvent = tuple[Slot, str, Any]
 
 
@@ -309,8 +309,8 @@ class DispatchingPool(WorkerPool):
         self._retired: list[Slot] = []
         self._batches: dict[int, Batch] = {}  # by number: the active ones, oldest first
         self._thread: threading.Thread | None = None
-        # Running mean of the tasks' wall times by Batch.kind, the most recent kinds (sizes the calls).
         self._calls = 0
+        # Running mean of the tasks' wall times by Batch.kind, the most recent kinds (sizes the calls).
         self._task_s: collections.OrderedDict[tuple[Hashable, str], float] = collections.OrderedDict()
 
     @property
