@@ -67,7 +67,7 @@ def seed_figures(job: dict[str, Any], scored: dict[str, Any]) -> dict[str, Any]:
             "median_rms_m": statistics.median(rms), "worst_rms_m": max(rms),
             "crashes": sum(bool(s["metrics"]["crashed"]) for s in scored["scenarios"]),
             "saturated_max": max(s["metrics"]["saturated_fraction"] for s in scored["scenarios"]),
-            "figures": scored["figures"], "held_out": len(rms), "best_params": job["best_params"]}
+            "figures": scored["figures"], "held_out": len(rms), "best_params": job["best"]["params"]}
 
 
 def print_row(row: dict[str, Any]) -> None:
@@ -108,6 +108,8 @@ def main() -> None:
             scored = client.evaluate_job(job_id, held_out)
             rows.append(seed_figures(job, scored))
             print_row(rows[-1])
+            if args.json:  # row by row: a long run stopped half-way keeps what it measured
+                pathlib.Path(args.json).write_text(json.dumps(rows, indent=2))
     met = all(r["mean_rms_m"] <= TARGET_M and r["crashes"] == 0 and r["evaluations"] <= MAX_EVALUATIONS
               for r in rows)
     print(f"mean of the seeds' mean rms {statistics.fmean(r['mean_rms_m'] for r in rows):.3f} m, "
