@@ -106,17 +106,21 @@ def test_params_are_scored_with_the_mean_unless_an_aggregate_is_given(client):
     assert worst["aggregate"]["value"] == min(s["return"] for s in worst["scenarios"]) == worst["figures"]["worst"]
 
 
-@pytest.mark.parametrize("pegasus, algorithm, loc", [
-    ({"aggregate": {"kind": "cvar", "alpha": 0}}, None, ["body", "pegasus", "aggregate", "alpha"]),
-    ({"aggregate": {"kind": "median"}}, None, ["body", "pegasus", "aggregate", "kind"]),
-    ({"aggregate": {"crash_penalty": -1}}, None, ["body", "pegasus", "aggregate", "crash_penalty"]),
-    ({"aggregate": {"kind": "worst"}}, {"name": "trpo", "params": {}}, ["body", "pegasus", "aggregate"]),
+TRPO_PENDULUM = {"algorithm": {"name": "trpo", "params": {}},
+                 "objective": {"name": "gymnasium", "params": {"env_id": "Pendulum-v1"}},
+                 "budget": {"max_timesteps": 1000}}
+EXTERNAL = {"objective": {"name": "external", "params": {"dimension": 2}}}
+
+
+@pytest.mark.parametrize("pegasus, changes, loc", [
+    ({"aggregate": {"kind": "cvar", "alpha": 0}}, {}, ["body", "pegasus", "aggregate", "alpha"]),
+    ({"aggregate": {"kind": "median"}}, {}, ["body", "pegasus", "aggregate", "kind"]),
+    ({"aggregate": {"crash_penalty": -1}}, {}, ["body", "pegasus", "aggregate", "crash_penalty"]),
+    ({"aggregate": {"kind": "worst"}}, TRPO_PENDULUM, ["body", "pegasus", "aggregate"]),
+    ({"aggregate": {"kind": "worst"}}, EXTERNAL, ["body", "pegasus", "aggregate"]),
 ])
-def test_a_bad_or_misplaced_aggregate_is_a_422_naming_it(client, pegasus, algorithm, loc):
-    spec = {**NOISY, "pegasus": pegasus}
-    if algorithm:
-        spec.update(algorithm=algorithm, objective={"name": "gymnasium", "params": {"env_id": "Pendulum-v1"}},
-                    budget={"max_timesteps": 1000})
+def test_a_bad_or_misplaced_aggregate_is_a_422_naming_it(client, pegasus, changes, loc):
+    spec = {**NOISY, **changes, "pegasus": pegasus}
     response = client.post("/v1/jobs", json=spec)
     assert response.status_code == 422, response.text
     assert response.json()["detail"][0]["loc"][:len(loc)] == loc, response.text
