@@ -250,6 +250,39 @@ class PolicyGradient(abc.ABC):
                                 epochs=self.value_epochs, learning_rate=self.value_learning_rate,
                                 batch_size=self.value_batch_size)
 
+    def warm_start(self, *, log_std: Any = None, obs_mean: Any = None, obs_std: Any = None,
+                   obs_count: int | None = None) -> None:
+        """Take another run's exploration noise and observation normalization (before the first :meth:`ask`).
+
+        ``log_std``: one per action (None keeps ``init_log_std``); ``obs_mean``,
+        ``obs_std``, ``obs_count``: the normalization the starting parameters
+        were trained under, required exactly when this run normalizes its
+        observations. ``ValueError`` naming the part that does not fit.
+        """
+        if self.iteration or self._pending is not None:
+            raise ValueError("warm_start comes before the first ask")
+        mean_params, current = self.policy.split(self.params)
+        if log_std is not None:
+            noise = np.asarray(log_std, dtype=float)
+            if noise.shape != current.shape or not np.all(np.isfinite(noise)):
+                raise ValueError(f"log_std must be {current.size} finite numbers (one per action), got {noise.shape}")
+            self.params = np.concatenate([mean_params, noise])
+        given = obs_mean is not None and obs_std is not None and obs_count is not None
+        if self.normalize_observations and not given:
+            raise ValueError("the starting policy was trained on raw observations, and this run normalizes them "
+                             "(normalize_observations): its parameters would not mean the same")
+        if given and not self.normalize_observations:
+            raise ValueError("the starting policy was trained on normalized observations: set normalize_observations")
+        if given:
+            mean, std = np.asarray(obs_mean, dtype=float), np.asarray(obs_std, dtype=float)
+            shape = (self.policy.obs_dim,)
+            if mean.shape != shape or std.shape != shape or not np.all(np.isfinite(mean)) or \
+                    not np.all(np.isfinite(std)) or np.any(std <= 0) or int(obs_count) < 2:
+                raise ValueError(f"the normalization must be {shape[0]} finite means and {shape[0]} positive stds "
+                                 f"over at least 2 observations")
+            self.obs_stats = RunningStats.from_dict({"count": int(obs_count), "mean": mean.tolist(),
+                                                     "m2": (std * std * int(obs_count)).tolist()})
+
     # -- what the service reads ---------------------------------------------------
     @property
     def dim(self) -> int:

@@ -74,10 +74,8 @@ MEAN = ScenarioAggregate()
 def risk_figures(results: Sequence[ScenarioResult]) -> dict[str, float | int | None]:
     """The mean, median and worst return, CVaR at 0.25 and the crash count of ``results``."""
     values = [float(r.value) for r in results]
-    finite = [v for v in values if math.isfinite(v)]
-    if len(finite) != len(values) or not values:
-        return {"mean": None, "median": None, "worst": None, "cvar_25": None,
-                "crashes": sum(bool(r.metrics.get("crashed")) for r in results)}
+    crashes = sum(bool(r.metrics.get("crashed")) for r in results)
+    if not values or not all(math.isfinite(v) for v in values):
+        return {"mean": None, "median": None, "worst": None, "cvar_25": None, "crashes": crashes}
     return {"mean": float(np.mean(values)), "median": float(np.median(values)), "worst": float(min(values)),
-            "cvar_25": ScenarioAggregate("cvar", 0.25).of_values(values),
-            "crashes": sum(bool(r.metrics.get("crashed")) for r in results)}
+            "cvar_25": ScenarioAggregate("cvar", 0.25).of_values(values), "crashes": crashes}

@@ -13,7 +13,10 @@ from polsearch.service.api.dependencies import (MAX_REQUEST_INTEGER, JobIdDep, O
 from polsearch.service.storage.models import JOB_STATES
 from polsearch.service.api.schemas import (Best, EvaluationPublic, IterationPublic, JobPublic, Page, best_public, errors,
                                  evaluation_public, iteration_public, job_public)
-from polsearch.service.spec import JobSpec, build
+from polsearch.service.engine import continuation
+from polsearch.service.spec import JobSpec, SpecError, build
+from polsearch.service.spec.schema import ContinueRequest
+from polsearch.service.spec.warm_start import SourceBest, warm_started
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
 
@@ -25,7 +28,13 @@ State = Literal[JOB_STATES]  # type: ignore[valid-type]
 
 @router.post("", status_code=201, response_model=JobPublic, dependencies=WriteAccess, responses=errors(400, 413, 429))
 def submit_job(spec: JobSpec, session: SessionDep, settings: SettingsDep, registry: RegistryDep) -> JobPublic:
-    """Validate the spec by building its objective and optimizer, then queue the job."""
+    """Validate the spec by building its objective and optimizer, then queue the job.
+
+    With ``init.from_job`` the job starts from that job's best: its parameters are written into
+    the spec as ``x0`` (with a trajectory policy's noise and normalization under ``init.policy``).
+    """
+    if spec.init is not None:
+        spec = warm_started(spec, _source_best(session, spec.init.from_job))
     build(spec, registry, settings)
     job = store.create_job(session, name=spec.display_name, spec=spec.model_dump(mode="json"))
     return job_public(job)
@@ -78,6 +87,35 @@ def get_best(job_id: JobIdDep, session: SessionDep) -> Best:
 def cancel_job(job_id: JobIdDep, session: SessionDep) -> JobPublic:
     """Cancel a queued job now, or a running one after its current iteration (409 if finished)."""
     return job_public(store.cancel_job(session, job_id=job_id))
+
+
+@router.post("/{job_id}/continue", response_model=JobPublic, dependencies=WriteAccess,
+             responses=errors(400, 404, 409))
+def continue_job(job_id: JobIdDep, request: ContinueRequest, session: SessionDep, settings: SettingsDep,
+                 registry: RegistryDep) -> JobPublic:
+    """Give a job that succeeded by its budget a larger one: it goes on from its last checkpoint.
+
+    Its curve and rows continue, and its result equals that of the same job submitted with the
+    larger budget from the start. 409 for a job that is not finished, failed, was cancelled or
+    stopped by its optimizer; 422 naming the limit the job has already reached.
+    """
+    job = store.get_job(session, job_id=job_id)
+    spec = continuation.continued_spec(job, request.budget)
+    built = build(spec, registry, settings)
+    last = store.get_iteration(session, job_id=job_id, index=job.iterations - 1) if job.iterations else None
+    continuation.check_room(job, spec, built.optimizer, settings.max_evaluations,
+                            None if last is None else last.incumbent)
+    return job_public(store.continue_job(session, job_id=job_id, spec=spec.model_dump(mode="json")))
+
+
+def _source_best(session: SessionDep, job_id: int) -> SourceBest:
+    """The best of job ``job_id`` for a warm start; 422 at ``init.from_job`` when there is no such job."""
+    try:
+        source = store.get_job(session, job_id=job_id)
+    except store.NotFound:
+        raise SpecError(("init", "from_job"), f"job {job_id} not found") from None
+    return SourceBest(job_id=source.id, params=source.best_params, iteration=source.best_iteration,
+                      metadata=source.best_metadata, timesteps=source.timesteps)
 
 
 @router.delete("/{job_id}", status_code=204, dependencies=WriteAccess, responses=errors(404, 409))

@@ -195,6 +195,10 @@ class Client:
         """``POST /v1/jobs/{id}/cancel``: ask the runner to stop the job (within one iteration)."""
         return self._request("POST", f"/v1/jobs/{job_id}/cancel")
 
+    def continue_job(self, job_id: JobId, budget: dict[str, Any]) -> dict[str, Any]:
+        """``POST /v1/jobs/{id}/continue``: a job that succeeded by its budget goes on with ``budget``'s limits."""
+        return self._request("POST", f"/v1/jobs/{job_id}/continue", json={"budget": budget})
+
     def delete(self, job_id: JobId) -> Any:
         """``DELETE /v1/jobs/{id}``: remove the job and everything stored for it."""
         return self._request("DELETE", f"/v1/jobs/{job_id}")

@@ -72,6 +72,11 @@ def positive_float(text: str) -> float:
     return value
 
 
+# The budget limits `polsearch continue` can raise, with their argument types.
+BUDGET_OPTIONS = {"max_evaluations": positive_int, "max_iterations": positive_int, "max_timesteps": positive_int,
+                  "max_seconds": positive_float}
+
+
 def _validation_message(exc: Exception) -> str:
     """One line from a ValueError, with pydantic's errors as ``field.path: reason``.
 
@@ -231,14 +236,32 @@ def cmd_submit(args: argparse.Namespace) -> int:
             print(job_id)
             return 0
         info(f"submitted job {job_id}; waiting for it (Ctrl-C stops waiting, not the job)")
-        try:
-            with ProgressBar(spec.get("budget")) as bar:
-                job = client.wait(job_id, poll_s=args.poll_s, callback=bar.update_job)
-                bar.update_job(job)
-        except KeyboardInterrupt:
-            info(f"stopped waiting; job {job_id} keeps running (`polsearch cancel {job_id}` stops it)")
-            return 130
+        return _follow(client, job_id, spec.get("budget"), args.poll_s)
+
+
+def _follow(client: Client, job_id: Any, budget: dict[str, Any] | None, poll_s: float) -> int:
+    """Follow a job to its end with a progress bar, then print its best (130 when interrupted)."""
+    try:
+        with ProgressBar(budget) as bar:
+            job = client.wait(job_id, poll_s=poll_s, callback=bar.update_job)
+            bar.update_job(job)
+    except KeyboardInterrupt:
+        info(f"stopped waiting; job {job_id} keeps running (`polsearch cancel {job_id}` stops it)")
+        return 130
     return finish(job)
+
+
+def cmd_continue(args: argparse.Namespace) -> int:
+    """Give a job that succeeded by its budget a larger one; with --wait, follow it to the end."""
+    budget = {key: getattr(args, key) for key in BUDGET_OPTIONS if getattr(args, key) is not None}
+    if not budget:
+        raise CLIError(f"give at least one of {', '.join('--' + k.replace('_', '-') for k in BUDGET_OPTIONS)}")
+    with Client(args.url) as client:
+        job = client.continue_job(args.id, budget)
+        if not args.wait:
+            info(f"job {args.id} continues ({job.get('state')}) with budget {job.get('budget')}")
+            return 0
+        return _follow(client, args.id, job.get("budget"), args.poll_s)
 
 
 def cmd_jobs(args: argparse.Namespace) -> int:
@@ -480,6 +503,15 @@ def build_parser() -> argparse.ArgumentParser:
                                   ("best", cmd_best, "print the best parameters of a job as JSON"),
                                   ("cancel", cmd_cancel, "cancel a job")):
         add(name, func, help_text).add_argument("id", metavar="ID", help="job id")
+
+    p = add("continue", cmd_continue, "give a job that succeeded by its budget a larger one; it goes on from "
+                                      "its last checkpoint")
+    p.add_argument("id", metavar="ID", help="job id")
+    for key, kind in BUDGET_OPTIONS.items():
+        p.add_argument("--" + key.replace("_", "-"), type=kind, default=None, help=f"the new {key}")
+    p.add_argument("--wait", action="store_true", help="follow the job to its end and print its best parameters")
+    p.add_argument("--poll-s", type=positive_float, default=1.0,
+                   help="seconds between progress polls with --wait (default %(default)s)")
 
     p = add("ask", cmd_ask, "lease trials of an external job (objective 'external') and print them as JSON")
     p.add_argument("id", metavar="ID", help="job id")

@@ -129,6 +129,13 @@ class JobProgress:
         ``upcoming_timesteps``: the steps the next iteration would take (a
         trajectory batch); ``max_timesteps`` is reached when they do not fit.
         """
+        reached = self.limits_reached(budget, eval_cap, upcoming_timesteps=upcoming_timesteps)
+        if not reached:
+            reached.update({f"optimizer:{k}": v for k, v in optimizer.stop_reasons().items()})
+        return jsonable(reached) or None
+
+    def limits_reached(self, budget: Any, eval_cap: int, *, upcoming_timesteps: int = 0) -> dict[str, Any]:
+        """The budget's limits (and the stored-rows cap) reached before the next iteration, with their values."""
         reached = {}
         if budget.max_evaluations is not None and self.evaluations >= budget.max_evaluations:
             reached["max_evaluations"] = budget.max_evaluations
@@ -143,9 +150,7 @@ class JobProgress:
             reached["target"] = budget.target
         if self.evaluations >= eval_cap:
             reached["stored_evaluations_cap"] = eval_cap
-        if not reached:
-            reached.update({f"optimizer:{k}": v for k, v in optimizer.stop_reasons().items()})
-        return jsonable(reached) or None
+        return reached
 
     def out_of_time(self, budget: Any, running_s: float = 0.0) -> bool:
         """Whether ``max_seconds`` is reached, counting ``running_s`` of an iteration in progress."""

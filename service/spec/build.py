@@ -88,7 +88,21 @@ def build_objective(spec: ObjectiveSpec, registry: ObjectiveRegistry) -> Objecti
 
 
 def build(spec: JobSpec, registry: ObjectiveRegistry, settings: Settings) -> BuiltJob:
-    """Build objective and optimizer of ``spec`` and check the operator's caps; :class:`SpecError` if not."""
+    """Build objective and optimizer of ``spec`` and check the operator's caps; :class:`SpecError` if not.
+
+    A spec started from another job (``init``, resolved by :func:`~.warm_start.warm_started`) whose
+    parameters do not fit is refused at ``init.from_job``, naming both sizes.
+    """
+    try:
+        return _build(spec, registry, settings)
+    except SpecError as exc:
+        if spec.init is None or exc.loc != ("x0",) or spec.x0 is None:
+            raise
+        raise SpecError(("init", "from_job"), f"job {spec.init.from_job}'s best has {len(spec.x0)} parameters, "
+                                              f"and this job's x0 {exc.message}") from None
+
+
+def _build(spec: JobSpec, registry: ObjectiveRegistry, settings: Settings) -> BuiltJob:
     found = _non_finite_path(spec.algorithm.params, ("algorithm", "params"))
     if found:
         raise SpecError(found, "must be a finite number (no NaN or inf)")
@@ -217,8 +231,15 @@ def build_trajectory_optimizer(spec: JobSpec, objective: Any) -> Any:
         raise SpecError(("x0",), f"must have {policy.n_mean_params} entries (the policy's mean parameters), "
                                  f"got {len(spec.x0)}")
     try:
-        return optimizers.make(name, policy.n_mean_params, x0, spec.seed, policy=policy, **params)
+        optimizer = optimizers.make(name, policy.n_mean_params, x0, spec.seed, policy=policy, **params)
     except (ValueError, TypeError) as exc:
         message = str(exc)
         loc = ("x0",) if message.startswith("x0") else _param_loc(("algorithm", "params"), params, message)
         raise SpecError(loc, message) from None
+    if spec.init is not None:  # started from another job's best: its noise and normalization too
+        warm = spec.init.policy.model_dump() if spec.init.policy is not None else {}
+        try:
+            optimizer.warm_start(**warm)
+        except ValueError as exc:
+            raise SpecError(("init", "from_job"), f"job {spec.init.from_job}: {exc}") from None
+    return optimizer

@@ -68,12 +68,11 @@ class PegasusSpec(Strict):
                     "the best; the incumbent's training and held-out values too); episodic jobs only")
 
 
-class BudgetSpec(Strict):
-    """When a job stops: the first limit reached (at least one is required)."""
+BUDGET_LIMITS = ("max_evaluations", "max_iterations", "max_timesteps", "max_seconds", "target")
 
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, json_schema_extra={"anyOf": [
-        {"required": [key], "properties": {key: {"type": "number"}}}
-        for key in ("max_evaluations", "max_iterations", "max_timesteps", "max_seconds", "target")]})
+
+class _BudgetLimits(Strict):
+    """The limits a job stops at (each optional here)."""
 
     max_evaluations: int | None = Field(None, ge=1, le=_ABSURD, description="candidate evaluations")
     max_iterations: int | None = Field(None, ge=1, le=_ABSURD, description="optimizer iterations")
@@ -81,12 +80,59 @@ class BudgetSpec(Strict):
     max_seconds: float | None = Field(None, gt=0, le=_ABSURD, description="running time in seconds")
     target: float | None = Field(None, description="stop once an iteration's incumbent value (its mean, scored on the training scenarios) reaches it")
 
+
+class BudgetSpec(_BudgetLimits):
+    """When a job stops: the first limit reached (at least one is required)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, json_schema_extra={"anyOf": [
+        {"required": [key], "properties": {key: {"type": "number"}}} for key in BUDGET_LIMITS]})
+
     @model_validator(mode="after")
     def _at_least_one(self) -> BudgetSpec:
         if all(v is None for v in self.model_dump().values()):
-            raise ValueError("at least one of max_evaluations, max_iterations, max_timesteps, max_seconds, "
-                             "target is required")
+            raise ValueError(f"at least one of {', '.join(BUDGET_LIMITS)} is required")
         return self
+
+
+class BudgetChange(_BudgetLimits):
+    """The limits to change when a job goes on (``POST /v1/jobs/{id}/continue``); null removes one."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, json_schema_extra={"anyOf": [
+        {"required": [key]} for key in BUDGET_LIMITS]})
+
+    @model_validator(mode="after")
+    def _at_least_one(self) -> BudgetChange:
+        if not self.model_fields_set:
+            raise ValueError(f"name at least one of {', '.join(BUDGET_LIMITS)}")
+        return self
+
+
+class ContinueRequest(Strict):
+    """``POST /v1/jobs/{id}/continue``: a finished job goes on from its last checkpoint with a larger budget."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, json_schema_extra={"examples": [
+        {"budget": {"max_evaluations": 2000}}]})
+
+    budget: BudgetChange
+
+
+class WarmPolicySpec(Strict):
+    """What a trajectory job takes from its source's best beside the mean parameters (filled in from the source)."""
+
+    log_std: list[float] | None = Field(None, min_length=1, description="the source policy's log standard deviations")
+    obs_mean: list[float] | None = Field(None, min_length=1, description="its observation normalization: mean")
+    obs_std: list[float] | None = Field(None, min_length=1, description="its observation normalization: std")
+    obs_count: int | None = Field(None, ge=2, le=10**18, description="observations behind that normalization")
+
+
+class InitSpec(Strict):
+    """Where a job starts: another job's best (its parameters become ``x0``; a trajectory policy its noise and normalization)."""
+
+    from_job: int = Field(ge=1, le=2**63 - 1, description="the job whose best this job starts from")
+    best_iteration: int | None = Field(None, ge=0, description="the source's iteration whose best was taken "
+                                                                "(filled in at submission)")
+    policy: WarmPolicySpec | None = Field(None, description="filled in at submission from the source's best, for "
+                                                            "trajectory jobs")
 
 
 class JobSpec(Strict):
@@ -103,6 +149,8 @@ class JobSpec(Strict):
     budget: BudgetSpec
     seed: int = Field(0, ge=0, le=SEED_MAX)
     x0: list[float] | None = Field(None, min_length=1, description="starting point (default: the objective's)")
+    init: InitSpec | None = Field(None, description="start from another job's best instead of x0 (the service "
+                                                    "records the parameters it took as x0)")
 
     @property
     def display_name(self) -> str:

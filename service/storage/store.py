@@ -95,6 +95,22 @@ def cancel_job(session: Session, *, job_id: int) -> JobModel:
     return session.get(JobModel, job_id, populate_existing=True)
 
 
+def continue_job(session: Session, *, job_id: int, spec: dict[str, Any]) -> JobModel:
+    """Queue a succeeded job again with ``spec`` (its larger budget); it resumes from its last checkpoint.
+
+    One conditional UPDATE decides, so two continues of one job cannot both queue it: the second is a 409.
+    """
+    changed = session.execute(
+        update(JobModel).where(JobModel.id == job_id, JobModel.state == "succeeded", JobModel.external.is_(False))
+        .values(spec=spec, state="queued", finished_at=None, stop_reason=None, error=None, cancel_requested=False)
+        .execution_options(synchronize_session=False))
+    if changed.rowcount != 1:
+        session.rollback()
+        raise Conflict(f"job {job_id} is {get_job(session, job_id=job_id).state}, no longer succeeded")
+    commit_queued(session)
+    return session.get(JobModel, job_id, populate_existing=True)
+
+
 def delete_job(session: Session, *, job_id: int) -> None:
     """Delete a job that is not running, with its iterations, evaluations, checkpoints and trials.
 
