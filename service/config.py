@@ -76,6 +76,10 @@ class Settings(BaseSettings):
     max_request_bytes: int = Field(4 * 1024 * 1024, ge=1024, description="largest accepted request body (413 above)")
     max_active_jobs: int = Field(
         1000, ge=1, description="queued plus running jobs at most; a submission beyond it gets 429")
+    max_sweep_jobs: int = Field(
+        2000, ge=1, description="jobs one sweep may create at most (configurations x seeds)")
+    max_sweep_budget: int = Field(
+        10**10, ge=1, description="configurations x seeds x max_budget of one sweep at most (its worst case)")
     trial_lease_s: float = Field(
         300.0, gt=0, le=MAX_TRIAL_LEASE_S,
         description="how long an asked trial of an external job stays leased before it is handed out again (at most "

@@ -14,10 +14,12 @@ from polsearch.service.config import Settings
 from polsearch.service.spec.registry import ObjectiveRegistry
 from polsearch.service.spec import JobSpec, build
 from polsearch.service.spec.study import StudySpec, check_study
+from polsearch.service.spec.sweep import SweepSpec, check_sweep
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 STUDIES = sorted(EXAMPLES.glob("study-*.json"))
-FILES = sorted(set(EXAMPLES.glob("*.json")) - set(STUDIES))
+SWEEPS = sorted(EXAMPLES.glob("sweep-*.json"))
+FILES = sorted(set(EXAMPLES.glob("*.json")) - set(STUDIES) - set(SWEEPS))
 HOVER_ALGORITHMS = tuple(optimizers.names())  # every registered algorithm has a hover example
 
 
@@ -63,3 +65,10 @@ def test_the_hover_study_compares_the_hover_presets():
         assert arm["algorithm"] == preset["algorithm"]
     assert study["budget"] == {"max_evaluations": 1000}
     assert study["objective"]["params"]["turbulence"] == "light"
+
+
+@pytest.mark.parametrize("path", SWEEPS, ids=lambda p: p.name)
+def test_sweep_example_validates_and_its_first_configuration_builds(path: Path) -> None:
+    sweep = SweepSpec.model_validate(json.loads(path.read_text()))
+    check_sweep(sweep, ObjectiveRegistry(entry_points=False), Settings())
+    assert sweep.name == path.stem and len(sweep.schedule.budgets) >= 3

@@ -26,7 +26,7 @@ from sqlalchemy.exc import OperationalError
 from polsearch.common.jsonable import jsonable
 
 from polsearch.service.api import (algorithms, asktell, dashboard, evaluate, health, jobs, metrics, objectives, replay,
-                         studies, workers)
+                         studies, sweeps, workers)
 from polsearch.service.api.metrics import RequestMetrics, app_registry
 from polsearch.service.api.openapi import service_openapi
 from polsearch.service.config import Settings
@@ -108,6 +108,7 @@ def create_app(*, settings: Settings, engine: Engine, registry: ObjectiveRegistr
     app.include_router(objectives.router)
     app.include_router(jobs.router, dependencies=[Depends(limit_active_jobs)])  # 429 on POST /v1/jobs at the cap
     app.include_router(studies.router)
+    app.include_router(sweeps.router)
     app.include_router(asktell.router)
     app.include_router(evaluate.router)
     app.include_router(replay.router)

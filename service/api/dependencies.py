@@ -80,11 +80,17 @@ async def study_id_of(study_id: str) -> int:
     return _path_id(study_id, "study")
 
 
+async def sweep_id_of(sweep_id: str) -> int:
+    """The sweep id in the path (404 for anything that is not one)."""
+    return _path_id(sweep_id, "sweep")
+
+
 SessionDep = Annotated[Session, Depends(get_session)]
 SessionsDep = Annotated[sessionmaker[Session], Depends(get_sessions)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 RegistryDep = Annotated[ObjectiveRegistry, Depends(get_registry)]
 JobIdDep = Annotated[int, Depends(job_id_of)]
 StudyIdDep = Annotated[int, Depends(study_id_of)]
+SweepIdDep = Annotated[int, Depends(sweep_id_of)]
 WriteAccess = [Depends(_write_access)]
 Offset = Annotated[int, Query(ge=0, le=MAX_REQUEST_INTEGER, description="rows to skip")]

@@ -9,10 +9,12 @@ from typing import Annotated, Any, Generic, Literal, TypeVar
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 from polsearch.service.engine.progress import progress_dict
-from polsearch.service.storage.models import EvaluationModel, IterationModel, JobModel, RunnerModel, StudyModel
+from polsearch.service.storage.models import (EvaluationModel, IterationModel, JobModel, RunnerModel, StudyModel,
+                                              SweepModel)
 from polsearch.service.storage.studies import study_state
 from polsearch.service.spec import ObjectiveSpec
 from polsearch.service.spec.schema import AggregateSpec
+from polsearch.service.spec.sweep import SweepSpec
 
 T = TypeVar("T")
 
@@ -388,3 +390,79 @@ class StudyResults(BaseModel):
     arms: list[ArmResult]
     pairs: list[PairResult]
     curves: dict[str, dict[str, CurveBand]]
+
+
+class SweepProgress(BaseModel):
+    """How far a sweep is: configurations planned and started, entries judged per rung, jobs by state."""
+
+    configurations: int
+    started: int
+    judged: list[int]
+    jobs: int
+    states: dict[str, int]
+
+
+class SweepPublic(BaseModel):
+    """A sweep as the API shows it: its spec, state, progress and what its rungs compare."""
+
+    id: int
+    name: str
+    state: str
+    spec: dict[str, Any]
+    measured_on: Literal["validation", "incumbent"]
+    budgets: list[int]
+    created_at: dt.datetime
+    finished_at: dt.datetime | None
+    progress: SweepProgress
+
+
+class LeaderboardRow(BaseModel):
+    """One configuration at the highest rung it reached."""
+
+    config: int
+    values: dict[str, Any]
+    rung: int
+    budget: int
+    seed_values: list[float] | None
+    mean: float | None
+    interval: list[float] | None
+
+
+class RungEntry(BaseModel):
+    """A configuration that entered a rung: judged yet, and its mean over seeds there (None: failed or not yet)."""
+
+    config: int
+    judged: bool
+    mean: float | None
+
+
+class RungDecisions(BaseModel):
+    """One rung: its budget, its entries in order, how many are judged, whom it promoted."""
+
+    budget: int
+    judged: int
+    promoted: list[int]
+    entries: list[RungEntry]
+
+
+class SweepResults(BaseModel):
+    """A sweep's leaderboard (best first) and every rung's decisions."""
+
+    sweep_id: int
+    state: str
+    measured_on: Literal["validation", "incumbent"]
+    leaderboard: list[LeaderboardRow]
+    rungs: list[RungDecisions]
+
+
+def sweep_public(sweep: SweepModel, jobs: list[JobModel]) -> SweepPublic:
+    """The public view of a sweep row and its jobs."""
+    spec = SweepSpec.model_validate(sweep.spec)
+    decisions = sweep.decisions
+    planned = len(decisions["configs"]) if spec.searcher.name in ("grid", "random") else spec.searcher.configurations
+    return SweepPublic(id=sweep.id, name=sweep.name, state=sweep.state, spec=sweep.spec, measured_on=spec.measured_on,
+                       budgets=spec.schedule.budgets, created_at=as_utc(sweep.created_at),
+                       finished_at=as_utc(sweep.finished_at),
+                       progress=SweepProgress(configurations=planned, started=decisions["started"],
+                                              judged=decisions["judged"], jobs=len(jobs),
+                                              states=dict(Counter(job.state for job in jobs))))

@@ -262,6 +262,31 @@ class Client:
         """Poll the study until all its jobs have ended; return the final study (as :meth:`wait` for a job)."""
         return _poll_until_ended(lambda: self.study(study_id), f"study {study_id}", poll_s, callback, timeout_s)
 
+    # -- sweeps --------------------------------------------------------------------------------
+
+    def sweep(self, spec: dict[str, Any]) -> dict[str, Any]:
+        """``POST /v1/sweeps``: start a sweep; the service creates and continues its jobs as it decides."""
+        return self._request("POST", "/v1/sweeps", json=spec)
+
+    def sweep_status(self, sweep_id: JobId) -> dict[str, Any]:
+        """``GET /v1/sweeps/{id}``: state and progress per rung."""
+        return self._request("GET", f"/v1/sweeps/{sweep_id}")
+
+    def sweep_results(self, sweep_id: JobId) -> dict[str, Any]:
+        """``GET /v1/sweeps/{id}/results``: the leaderboard and every rung's decisions."""
+        return self._request("GET", f"/v1/sweeps/{sweep_id}/results")
+
+    def sweep_best_spec(self, sweep_id: JobId) -> dict[str, Any]:
+        """``GET /v1/sweeps/{id}/best-spec``: the leading configuration as a job spec at the full budget."""
+        return self._request("GET", f"/v1/sweeps/{sweep_id}/best-spec")
+
+    def wait_sweep(self, sweep_id: JobId, *, poll_s: float = 1.0,
+                   callback: Callable[[dict[str, Any]], None] | None = None,
+                   timeout_s: float | None = None) -> dict[str, Any]:
+        """Poll the sweep until it has ended; return the final sweep (as :meth:`wait` for a job)."""
+        return _poll_until_ended(lambda: self.sweep_status(sweep_id), f"sweep {sweep_id}", poll_s, callback,
+                                 timeout_s)
+
     # -- external objectives (ask/tell) -------------------------------------------------------
 
     def ask(self, job_id: JobId, n: int = 1, *, lease_s: float | None = None) -> dict[str, Any]:

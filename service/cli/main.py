@@ -390,6 +390,51 @@ def cmd_study(args: argparse.Namespace) -> int:
     return 0 if study["state"] == "succeeded" else 1
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """Start a sweep file; with --wait, follow it to the end and print its leaderboard."""
+    spec = load_spec(args.sweep)
+    with Client(args.url) as client:
+        sweep = client.sweep(spec)
+        sweep_id = sweep["id"]
+        if not args.wait:
+            info(f"started sweep {sweep_id}; follow it with `polsearch sweep-results {sweep_id}`")
+            print(sweep_id)
+            return 0
+        info(f"started sweep {sweep_id}; waiting for it (Ctrl-C stops waiting)")
+        try:
+            sweep = client.wait_sweep(sweep_id, poll_s=args.poll_s, callback=lambda s: info(
+                f"  {s['state']}: {s['progress']['started']}/{s['progress']['configurations']} configurations "
+                f"started, judged per rung {s['progress']['judged']}"))
+        except KeyboardInterrupt:
+            info(f"\nstopped waiting; sweep {sweep_id} keeps running")
+            return 130
+        print(leaderboard_table(client.sweep_results(sweep_id)))
+    return 0 if sweep["state"] == "succeeded" else 1
+
+
+def cmd_sweep_results(args: argparse.Namespace) -> int:
+    """Print a sweep's leaderboard (so far), or with --json the whole results document."""
+    with Client(args.url) as client:
+        results = client.sweep_results(args.id)
+    if args.json:
+        print_json(results)
+    else:
+        print(leaderboard_table(results))
+    return 0
+
+
+def leaderboard_table(results: dict[str, Any], rows: int = 10) -> str:
+    """The first ``rows`` of a sweep's leaderboard as text: rank, configuration, rung budget, mean, interval."""
+    lines = [f"sweep {results['sweep_id']} ({results['state']}), compared on {results['measured_on']}",
+             f"{'rank':>4}  {'config':>6}  {'budget':>10}  {'mean':>12}  {'95% interval':>25}  settings"]
+    for rank, row in enumerate(results["leaderboard"][:rows], 1):
+        mean = "failed" if row["mean"] is None else f"{row['mean']:.6g}"
+        interval = "" if row["interval"] is None else f"[{row['interval'][0]:.6g}, {row['interval'][1]:.6g}]"
+        settings = ", ".join(f"{k.rsplit('.', 1)[-1]}={v}" for k, v in row["values"].items())
+        lines.append(f"{rank:>4}  {row['config']:>6}  {row['budget']:>10}  {mean:>12}  {interval:>25}  {settings}")
+    return "\n".join(lines)
+
+
 def cmd_study_results(args: argparse.Namespace) -> int:
     """Print a study's results table (so far), or with --json the whole results document."""
     with Client(args.url) as client:
@@ -534,6 +579,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("study-results", cmd_study_results, "print a study's results table")
     p.add_argument("id", metavar="ID", help="study id")
+    p.add_argument("--json", action="store_true", help="print the whole results document as JSON")
+
+    p = add("sweep", cmd_sweep, "start a sweep file (a base job's settings tuned by successive halving)")
+    p.add_argument("sweep", metavar="SWEEP.json", help="sweep spec file")
+    p.add_argument("--wait", action="store_true", help="follow the sweep and print its leaderboard")
+    p.add_argument("--poll-s", type=positive_float, default=2.0,
+                   help="seconds between progress polls with --wait (default %(default)s)")
+
+    p = add("sweep-results", cmd_sweep_results, "print a sweep's leaderboard")
+    p.add_argument("id", metavar="ID", help="sweep id")
     p.add_argument("--json", action="store_true", help="print the whole results document as JSON")
 
     p = add("plot", cmd_plot, "save a job's learning curve (or, with --replay, its hover flight), or with "

@@ -65,6 +65,7 @@ from polsearch.service.engine.job import RunningJob, Tasks
 from polsearch.service.engine.metrics import ITERATION_SECONDS, MeteredPool
 from polsearch.service.engine.progress import IterationOutcome, JobEnd, JobProgress
 from polsearch.service.engine.seeds import Scenarios
+from polsearch.service.engine.sweep_driver import SweepDriver
 from polsearch.service.engine.trajectory import TrajectoryIteration
 from polsearch.service.pools.base import Batch, TaskOutcome
 from polsearch.service.spec import JobSpec, SpecError, build_objective, build_optimizer
@@ -211,6 +212,7 @@ class JobRunner:
         self.settings, self.pool, self.registry = settings, MeteredPool(pool), registry
         self.engine, self.sessions = engine, session_factory(engine)
         self.runner_id = new_runner_id()
+        self.sweeps = SweepDriver(self.sessions)
         self.on_iteration = on_iteration
         self.backend = backend
         self.max_running_jobs = max_running_jobs or settings.max_running_jobs or pool.size
@@ -287,6 +289,8 @@ class JobRunner:
                 if not self.stop.is_set() and (keep_claiming or not claimed_any):
                     room = self.max_running_jobs - len(self.active_jobs()) if keep_claiming else 1
                     try:
+                        if keep_claiming:  # the sweeps' new jobs and promotions, claimed in this same pass
+                            self.sweeps.step()
                         claimed_any |= self._claim(room) > 0
                     except Exception:  # the database went away for a moment; never die of it
                         log.exception("runner loop error", extra=_context(None, self.runner_id))

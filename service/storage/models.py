@@ -1,4 +1,4 @@
-"""SQLAlchemy 2 ORM models: jobs, their iterations, evaluations and optimizer checkpoints; runners; studies.
+"""SQLAlchemy 2 ORM models: jobs, their iterations, evaluations and optimizer checkpoints; runners; studies; sweeps.
 
 Schema choices:
 
@@ -88,6 +88,10 @@ class JobModel(Base):
     study_id: Mapped[int | None] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE", name="fk_jobs_study_id"),
                                                  nullable=True, index=True)
     study_arm: Mapped[str | None] = mapped_column(String(ARM_LENGTH), nullable=True)
+    # The sweep the job belongs to (one job per configuration and seed), and its configuration's index.
+    sweep_id: Mapped[int | None] = mapped_column(ForeignKey("sweeps.id", ondelete="CASCADE", name="fk_jobs_sweep_id"),
+                                                 nullable=True, index=True)
+    sweep_config: Mapped[int | None] = mapped_column(Integer, nullable=True)
 
 
 class StudyModel(Base):
@@ -102,6 +106,25 @@ class StudyModel(Base):
     name: Mapped[str] = mapped_column(String(NAME_LENGTH))
     spec: Mapped[dict[str, Any]] = mapped_column(JSON)
     created_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
+
+
+class SweepModel(Base):
+    """A sweep: configurations of one base job over seeds, run by successive halving as one job per (config, seed).
+
+    ``decisions`` is the coordinator's state (``service.engine.sweeps.SweepState``); ``version`` is
+    raised by every write of it, so two processes never carry out one decision twice.
+    """
+
+    __tablename__ = "sweeps"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    name: Mapped[str] = mapped_column(String(NAME_LENGTH))
+    state: Mapped[str] = mapped_column(String(STATE_LENGTH), index=True)  # running, succeeded, cancelled
+    spec: Mapped[dict[str, Any]] = mapped_column(JSON)
+    decisions: Mapped[dict[str, Any]] = mapped_column(JSON)
+    version: Mapped[int] = mapped_column(Integer, default=0)
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
+    finished_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True)
 
 
 class IterationModel(Base):

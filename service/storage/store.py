@@ -34,12 +34,14 @@ def commit_queued(session: Session) -> None:
     wakeups.wake_here()
 
 
-def new_job(*, name: str, spec: dict[str, Any], study_id: int | None = None, study_arm: str | None = None) -> JobModel:
+def new_job(*, name: str, spec: dict[str, Any], study_id: int | None = None, study_arm: str | None = None,
+            sweep_id: int | None = None, sweep_config: int | None = None) -> JobModel:
     """A job row to insert: queued, or running for the ``external`` objective (ask/tell drives it)."""
     external = spec.get("objective", {}).get("name") == EXTERNAL_OBJECTIVE
     return JobModel(name=name, state="running" if external else "queued", spec=spec, iterations=0, evaluations=0,
                     failed_evaluations=0, timesteps=0, elapsed_s=0.0, cancel_requested=False, created_at=utcnow(),
-                    external=external, study_id=study_id, study_arm=study_arm)
+                    external=external, study_id=study_id, study_arm=study_arm, sweep_id=sweep_id,
+                    sweep_config=sweep_config)
 
 
 def create_job(session: Session, *, name: str, spec: dict[str, Any]) -> JobModel:
@@ -82,29 +84,44 @@ def cancel_job(session: Session, *, job_id: int) -> JobModel:
     One conditional UPDATE decides: a job that ends meanwhile (its runner
     writes ``succeeded``) is a 409, never turned into ``cancelled``.
     """
-    ends_now = or_(JobModel.state == "queued", JobModel.external.is_(True))  # an external job has no runner
-    changed = session.execute(
-        update(JobModel).where(JobModel.id == job_id, JobModel.state.notin_(FINISHED_STATES))
-        .values(cancel_requested=True, state=case((ends_now, "cancelled"), else_=JobModel.state),
-                finished_at=case((ends_now, utcnow()), else_=JobModel.finished_at))
-        .execution_options(synchronize_session=False))
-    if changed.rowcount != 1:
+    changed = cancel_unfinished(session, where=JobModel.id == job_id)
+    if changed != 1:
         session.rollback()
         raise Conflict(f"job {job_id} is already {get_job(session, job_id=job_id).state}")
     session.commit()
     return session.get(JobModel, job_id, populate_existing=True)
 
 
-def continue_job(session: Session, *, job_id: int, spec: dict[str, Any]) -> JobModel:
-    """Queue a succeeded job again with ``spec`` (its larger budget); it resumes from its last checkpoint.
+def cancel_unfinished(session: Session, *, where: ColumnElement[bool]) -> int:
+    """Cancel the jobs matching ``where`` that have not ended (no commit): queued and external ones at once,
+    running ones by their runner after its iteration; how many were not ended."""
+    ends_now = or_(JobModel.state == "queued", JobModel.external.is_(True))  # an external job has no runner
+    changed = session.execute(
+        update(JobModel).where(where, JobModel.state.notin_(FINISHED_STATES))
+        .values(cancel_requested=True, state=case((ends_now, "cancelled"), else_=JobModel.state),
+                finished_at=case((ends_now, utcnow()), else_=JobModel.finished_at))
+        .execution_options(synchronize_session=False))
+    return changed.rowcount
 
-    One conditional UPDATE decides, so two continues of one job cannot both queue it: the second is a 409.
+
+def requeue_succeeded(session: Session, *, job_id: int, spec: dict[str, Any]) -> bool:
+    """Queue a succeeded job again with ``spec`` (no commit); False when it is not (or no longer) succeeded.
+
+    One conditional UPDATE decides, so two continues of one job cannot both queue it.
     """
     changed = session.execute(
         update(JobModel).where(JobModel.id == job_id, JobModel.state == "succeeded", JobModel.external.is_(False))
         .values(spec=spec, state="queued", finished_at=None, stop_reason=None, error=None, cancel_requested=False)
         .execution_options(synchronize_session=False))
-    if changed.rowcount != 1:
+    return changed.rowcount == 1
+
+
+def continue_job(session: Session, *, job_id: int, spec: dict[str, Any]) -> JobModel:
+    """Queue a succeeded job again with ``spec`` (its larger budget); it resumes from its last checkpoint.
+
+    A second continue of the same job, once it is queued, is a 409.
+    """
+    if not requeue_succeeded(session, job_id=job_id, spec=spec):
         session.rollback()
         raise Conflict(f"job {job_id} is {get_job(session, job_id=job_id).state}, no longer succeeded")
     commit_queued(session)
