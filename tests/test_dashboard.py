@@ -567,3 +567,34 @@ def test_study_page_draws_bands_tables_and_the_profile(page, client):
     assert link.get_attribute("href") == f"/studies/{study['id']}"
     open_page(page, "/studies")
     assert page.locator(f'tr[data-study-id="{study["id"]}"]').get_attribute("data-state") == "succeeded"
+
+
+def test_sweep_page_draws_the_rungs_the_parallel_coordinates_and_the_leaderboard(page, client):
+    spec = json.loads((ROOT / "examples" / "sweep-sphere.json").read_text())
+    sweep = client.post("/v1/sweeps", json=spec).raise_for_status().json()
+    deadline = time.monotonic() + 120
+    while client.get(f"/v1/sweeps/{sweep['id']}").json()["state"] == "running":
+        assert time.monotonic() < deadline
+        time.sleep(0.2)
+    results = client.get(f"/v1/sweeps/{sweep['id']}/results").json()
+    open_page(page, f"/sweeps/{sweep['id']}")
+    page.wait_for_function("() => document.querySelector('#state .badge').dataset.state === 'succeeded'")
+    assert page.locator("#leaderboard tbody tr").count() == len(results["leaderboard"]) == 12
+    leader = results["leaderboard"][0]
+    first = page.locator("#leaderboard tbody tr").first
+    assert first.get_attribute("data-config") == str(leader["config"])
+    assert float(first.locator("td").nth(3).inner_text()) == pytest.approx(leader["mean"], rel=1e-3)
+    judged = {e["config"]: 0 for r in results["rungs"] for e in r["entries"]}
+    for rung in results["rungs"]:
+        for entry in rung["entries"]:
+            judged[entry["config"]] += entry["judged"]
+    drawn = page.eval_on_selector("#rungs", "(c) => c.data.map((t) => [t.meta.series, t.y.length, t.visible])")
+    assert sorted(n for _, n, _ in drawn) == sorted(judged.values())
+    assert sum(visible is True for _, _, visible in drawn) == 10  # the leaders; the rest switched off
+    dimensions = page.eval_on_selector("#parallel", "(c) => c.data[0].dimensions.map((d) => d.label)")
+    assert dimensions == ["log10 sigma0", "popsize", "rung", "value"]
+    assert page.locator("#best-spec").get_attribute("href") == f"/v1/sweeps/{sweep['id']}/best-spec"
+    assert page.locator("#cancel").is_hidden()
+    page.screenshot(path=ARTIFACTS / "sweep.png", full_page=True)
+    open_page(page, "/sweeps")
+    assert page.locator(f'tr[data-sweep-id="{sweep["id"]}"]').get_attribute("data-state") == "succeeded"

@@ -9,6 +9,8 @@ by plotly.js as the ``plotly`` Python package ships it, served at ``/static/vend
 - ``/compare?ids=1,2``    learning curves of several jobs on one plot
 - ``/studies``            studies table
 - ``/studies/{id}``       one study: curves per arm with bands, arms and pairs tables, performance profile
+- ``/sweeps``             sweeps table
+- ``/sweeps/{id}``        one sweep: values against budget, parallel coordinates of settings, leaderboard
 
 Each page carries a Content-Security-Policy (:data:`CONTENT_SECURITY_POLICY`): scripts, data and images from
 this server only, no inline or evaluated script.
@@ -30,7 +32,7 @@ from fastapi.responses import FileResponse, Response
 from pydantic import BaseModel
 
 from polsearch.service.storage import dashboard as dashboard_queries, store
-from polsearch.service.api.dependencies import JobIdDep, SessionDep, StudyIdDep
+from polsearch.service.api.dependencies import JobIdDep, SessionDep, StudyIdDep, SweepIdDep
 from polsearch.service.api.schemas import errors
 
 STATIC_DIR = Path(__file__).resolve().parent / "static"
@@ -129,6 +131,18 @@ def studies_page() -> FileResponse:
 def study_page(study_id: StudyIdDep) -> FileResponse:
     """One study: curves with bands, the arms and pairwise tables, the performance profile, its jobs."""
     return _page("study.html")
+
+
+@router.get("/sweeps", include_in_schema=False)
+def sweeps_page() -> FileResponse:
+    """The sweeps table."""
+    return _page("sweeps.html")
+
+
+@router.get("/sweeps/{sweep_id}", include_in_schema=False)
+def sweep_page(sweep_id: SweepIdDep) -> FileResponse:
+    """One sweep: values against budget per configuration, parallel coordinates, the leaderboard."""
+    return _page("sweep.html")
 
 
 def plotly_bundle() -> Path:

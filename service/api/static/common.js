@@ -84,6 +84,7 @@ const PS = (() => {
     el.innerHTML = `<a class="brand" href="/">polsearch</a>
       <nav><a href="/" class="${active === "jobs" ? "active" : ""}">Jobs</a>
            <a href="/studies" class="${active === "studies" ? "active" : ""}">Studies</a>
+           <a href="/sweeps" class="${active === "sweeps" ? "active" : ""}">Sweeps</a>
            <a href="/compare" class="${active === "compare" ? "active" : ""}">Compare</a>
            <a href="/docs">API</a></nav>
       <label class="token">API token <input id="api-token" type="password" autocomplete="off" placeholder="for cancel"></label>`;
