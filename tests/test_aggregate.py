@@ -10,6 +10,7 @@ import pytest
 
 from polsearch.simulators.aggregate import MEAN, ScenarioAggregate, risk_figures
 from polsearch.simulators.objective import ScenarioResult
+from polsearch.service.engine.seeds import validation_seeds
 from tests.service_helpers import all_pages, wait_for
 
 
@@ -124,3 +125,31 @@ def test_a_bad_or_misplaced_aggregate_is_a_422_naming_it(client, pegasus, change
     response = client.post("/v1/jobs", json=spec)
     assert response.status_code == 422, response.text
     assert response.json()["detail"][0]["loc"][:len(loc)] == loc, response.text
+
+
+@pytest.mark.parametrize("algorithm", ["cmaes", "ppo"])
+def test_a_job_that_selects_by_validation_keeps_the_incumbent_with_the_best_held_out_value(client, algorithm):
+    if algorithm == "ppo":
+        spec = {"algorithm": {"name": "ppo", "params": {"batch_timesteps": 200, "hidden_sizes": [8], "epochs": 2,
+                                                         "minibatch_size": 50, "value_hidden_sizes": [8]}},
+                "objective": {"name": "gymnasium", "params": {"env_id": "InvertedPendulum-v5", "episode_steps": 60}},
+                "budget": {"max_timesteps": 1000}, "seed": 2}
+    else:
+        spec = {**NOISY, "budget": {"max_iterations": 6}}
+    spec["pegasus"] = {"scenarios": 2, "validation": 3, "select": "validation"}
+    job = wait_for(client, client.post("/v1/jobs", json=spec).raise_for_status().json()["id"])
+    assert job["state"] == "succeeded", job["error"]
+    curve = all_pages(client, f"/v1/jobs/{job['id']}/iterations")
+    held_out = [it["validation"] for it in curve]
+    best = client.get(f"/v1/jobs/{job['id']}/best").raise_for_status().json()
+    assert best["value"] == max(held_out) and best["iteration"] == held_out.index(max(held_out))
+    rows = all_pages(client, f"/v1/jobs/{job['id']}/evaluations")
+    assert best["value"] != max(row["value"] for row in rows)  # not the best training row
+    seeds = validation_seeds(spec["seed"], 3)  # the job's held-out scenarios: its best scores its value there
+    scored = client.post("/v1/evaluate", json={"job": job["id"], "scenarios": seeds}).raise_for_status().json()
+    assert scored["value"] == pytest.approx(best["value"])
+
+
+def test_selecting_by_validation_needs_held_out_scenarios(client):
+    answer = client.post("/v1/jobs", json={**NOISY, "pegasus": {"scenarios": 2, "select": "validation"}})
+    assert answer.status_code == 422 and answer.json()["detail"][0]["loc"] == ["body", "pegasus", "select"]

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from polsearch.service.engine.job import Iteration, RunningJob, Tasks
-from polsearch.service.engine.progress import IterationOutcome
+from polsearch.service.engine.progress import IterationOutcome, held_out_bid
 from polsearch.service.engine.rows import aggregate_or_none, evaluation_row
 from polsearch.service.engine.tasks import EvaluationTask, evaluate_task
 from polsearch.service.spec.build import scenario_aggregate
@@ -61,7 +61,8 @@ class EpisodicIteration:
         if incumbent_error:
             stats["incumbent_error"] = incumbent_error
         return IterationOutcome(rows, stats, incumbent=incumbent_value, validation=validation_value,
-                                metadata=metadata)
+                                metadata=metadata,
+                                best_from=held_out_bid(job.spec, incumbent.tolist(), validation_value))
 
 
 def iteration_tasks(objective: Any, X: np.ndarray, incumbent: np.ndarray, train: list[int],
@@ -87,3 +88,4 @@ def _incumbent_values(outcome: Any, n_train: int,
         return aggregate_or_none(results[:n_train], aggregate), aggregate_or_none(results[n_train:], aggregate), None
     except Exception as exc:
         return None, None, f"{type(exc).__name__}: {exc}"
+

@@ -37,6 +37,8 @@ class IterationOutcome:
     metadata: what rebuilds a row's controller, stored with the job's best when a row becomes it.
     curve_values: what the curve's best/mean/std summarize (None: the rows' values).
     timesteps: the job's timesteps after this iteration (None: add the ok rows' steps).
+    best_from: the rows the job's best is picked from (None: ``rows``); the incumbent with its held-out
+        value when the job selects by validation (``pegasus.select``).
     """
 
     rows: list[dict[str, Any]]
@@ -46,6 +48,7 @@ class IterationOutcome:
     metadata: dict[str, Any] = field(default_factory=dict)
     curve_values: Sequence[float] | None = None
     timesteps: int | None = None
+    best_from: list[dict[str, Any]] | None = None
 
 
 @dataclass(frozen=True)
@@ -101,7 +104,8 @@ class JobProgress:
             "failed_evaluations": self.failed + len(rows) - len(ok), "timesteps": timesteps,
             "elapsed_s": self.elapsed_s + wall_s,
         }
-        top = max(ok, key=lambda r: r["value"], default=None)  # max keeps the first of equal values
+        bids = ok if outcome.best_from is None else outcome.best_from
+        top = max(bids, key=lambda r: r["value"], default=None)  # max keeps the first of equal values
         if top is not None and (self.best_value is None or top["value"] > self.best_value):
             updates.update(best_params=list(top["params"]), best_value=float(top["value"]), best_iteration=index,
                            best_metadata=jsonable(outcome.metadata))
@@ -171,3 +175,10 @@ class JobProgress:
         """Iterations, evaluations, timesteps and the fraction of the budget used (as the API shows them)."""
         return progress_dict(iterations=self.next_index, evaluations=self.evaluations, timesteps=self.timesteps,
                              elapsed_s=self.elapsed_s, failed=self.failed, budget=budget.model_dump())
+
+def held_out_bid(spec: Any, incumbent: list[float], validation: float | None) -> list[dict[str, Any]] | None:
+    """What a job that selects its best by validation offers for it: the incumbent at its held-out value
+    (nothing when that value is missing); None for a job that selects by training rows."""
+    if spec.pegasus.select != "validation":
+        return None
+    return [] if validation is None else [{"params": list(incumbent), "value": float(validation)}]

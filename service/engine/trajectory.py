@@ -22,7 +22,7 @@ from typing import Any
 
 from polsearch.optimizers.base import UpdateInterrupted
 from polsearch.service.engine.job import Iteration, RunningJob, Tasks
-from polsearch.service.engine.progress import IterationOutcome, JobEnd
+from polsearch.service.engine.progress import IterationOutcome, JobEnd, held_out_bid
 from polsearch.service.engine.rows import aggregate_or_none, evaluation_row
 from polsearch.simulators.trajectory_sources import collect_chunk, score_mean_policy, trajectory_source
 
@@ -72,7 +72,8 @@ class TrajectoryIteration:
         return IterationOutcome([row], stats, incumbent=row["value"], validation=validation,
                                 metadata=policy_metadata(source, optimizer, normalization),
                                 curve_values=[tr.episode_return for tr in trajectories if tr.complete],
-                                timesteps=optimizer.timesteps)
+                                timesteps=optimizer.timesteps,
+                                best_from=held_out_bid(job.spec, list(row["params"]), validation))
 
 
 def _scored_row(mean: Any, outcomes: list[Any], seeds: list[int]) -> dict[str, Any]:

@@ -127,6 +127,11 @@ def _build(spec: JobSpec, registry: ObjectiveRegistry, settings: Settings) -> Bu
                         f"must be at most {settings.max_population // 2} (half the population cap "
                         f"{settings.max_population}: each direction may take two candidates)")
 
+    if spec.pegasus.select == "validation" and spec.objective.name == "external":
+        raise SpecError(("pegasus", "select"), "an ask/tell job has no held-out scenarios of the service's")
+    if spec.pegasus.select == "validation" and spec.pegasus.validation == 0:
+        raise SpecError(("pegasus", "select"), "validation selects the best by held-out scenarios: set "
+                                               "pegasus.validation > 0")
     if spec.pegasus.aggregate != AggregateSpec() and (
             optimizers.kind(spec.algorithm.name) == optimizers.TRAJECTORY or spec.objective.name == "external"):
         raise SpecError(("pegasus", "aggregate"), "applies to episodic jobs (a value per candidate over its "

@@ -62,6 +62,10 @@ class PegasusSpec(Strict):
     validation_seed: int | None = Field(None, ge=0, le=2**32 - 1,
                                         description="seed the held-out set is drawn from (default: the job's seed; "
                                                     "a study gives all its jobs one)")
+    select: Literal["training", "validation"] = Field(
+        "training", description="what picks the job's best: the evaluation row with the best training value, or "
+                                "(validation) the incumbent with the best held-out value, scored every iteration "
+                                "on the validation scenarios (needs validation > 0)")
     aggregate: AggregateSpec = Field(
         default_factory=AggregateSpec,
         description="how a candidate's returns over the scenarios become its value (told, stored, compared for "
