@@ -591,8 +591,10 @@ def test_sweep_page_draws_the_rungs_the_parallel_coordinates_and_the_leaderboard
     drawn = page.eval_on_selector("#rungs", "(c) => c.data.map((t) => [t.meta.series, t.y.length, t.visible])")
     assert sorted(n for _, n, _ in drawn) == sorted(judged.values())
     assert sum(visible is True for _, _, visible in drawn) == 10  # the leaders; the rest switched off
-    dimensions = page.eval_on_selector("#parallel", "(c) => c.data[0].dimensions.map((d) => d.label)")
-    assert dimensions == ["log10 sigma0", "popsize", "rung", "value"]
+    assert json.loads(page.locator("#parallel").get_attribute("data-axes")) == ["log10 sigma0", "popsize", "rung",
+                                                                                  "value"]
+    lines = page.eval_on_selector("#parallel", "(c) => c.data.map((t) => t.x.filter((x) => x === null).length)")
+    assert sum(lines) == 12  # one polyline per judged configuration
     assert page.locator("#best-spec").get_attribute("href") == f"/v1/sweeps/{sweep['id']}/best-spec"
     assert page.locator("#cancel").is_hidden()
     page.screenshot(path=ARTIFACTS / "sweep.png", full_page=True)

@@ -48,23 +48,50 @@
                                hidden: series.slice(LEADERS).map((s) => s.name)});
   }
 
+  // Parallel coordinates drawn as SVG lines (Plotly's parcoords needs WebGL, which not every browser has):
+  // one polyline per configuration through its settings scaled to each axis's range, coloured by its value.
+  const COLOURS = ["#440154", "#482878", "#3e4989", "#31688e", "#26828e", "#1f9e89", "#35b779", "#6ece58",
+                   "#b5de2b", "#fde725"];
+
   function renderParallel() {
     const rows = results.leaderboard.filter((r) => r.mean !== null);
     if (!rows.length) { $("parallel").textContent = "No configuration judged yet."; return; }
-    const dimensions = Object.entries(sweep.spec.space).map(([path, dim]) => {
+    const axes = Object.entries(sweep.spec.space).map(([path, dim]) => {
       if (dim.type === "choice") {
         const labels = dim.values.map((v) => JSON.stringify(v));
         return {label: short(path), values: rows.map((r) => labels.indexOf(JSON.stringify(r.values[path]))),
-                tickvals: labels.map((_, i) => i), ticktext: labels};
+                ticks: labels};
       }
       const values = rows.map((r) => r.values[path]);
       return dim.log ? {label: `log10 ${short(path)}`, values: values.map(Math.log10)} : {label: short(path), values};
     });
-    dimensions.push({label: "rung", values: rows.map((r) => r.rung)});
-    dimensions.push({label: "value", values: rows.map((r) => r.mean)});
-    Plotly.react($("parallel"), [{type: "parcoords", dimensions,
-      line: {color: rows.map((r) => r.mean), colorscale: "Viridis", showscale: true}}],
-    {height: 340, margin: {l: 60, r: 60, t: 40, b: 20}}, {responsive: true, displaylogo: false});
+    axes.push({label: "rung", values: rows.map((r) => r.rung)});
+    axes.push({label: "value", values: rows.map((r) => r.mean)});
+    const scaled = axes.map((axis) => {
+      const lo = Math.min(...axis.values), hi = Math.max(...axis.values);
+      return axis.values.map((v) => hi > lo ? (v - lo) / (hi - lo) : 0.5);
+    });
+    const value = scaled[scaled.length - 1];
+    const traces = COLOURS.map((colour, bin) => ({type: "scatter", mode: "lines", name: `value bin ${bin + 1}`,
+      x: [], y: [], line: {color: colour, width: 1.5}, hoverinfo: "skip", showlegend: false,
+      meta: {series: `bin ${bin}`, role: "line"}}));
+    rows.forEach((row, i) => {
+      const trace = traces[Math.min(COLOURS.length - 1, Math.floor(value[i] * COLOURS.length))];
+      axes.forEach((_, a) => { trace.x.push(a); trace.y.push(scaled[a][i]); });
+      trace.x.push(null); trace.y.push(null);
+    });
+    const ends = axes.flatMap((axis, a) => {
+      const lo = Math.min(...axis.values), hi = Math.max(...axis.values);
+      const text = (v) => axis.ticks ? axis.ticks[v] : PS.num(v);
+      return [{x: a, y: 1.04, text: text(hi), showarrow: false, font: {size: 10}},
+              {x: a, y: -0.04, text: text(lo), showarrow: false, font: {size: 10}}];
+    });
+    Plotly.react($("parallel"), traces.filter((t) => t.x.length), {
+      height: 340, margin: {l: 40, r: 40, t: 30, b: 50}, annotations: ends, plot_bgcolor: "#fff",
+      xaxis: {tickvals: axes.map((_, a) => a), ticktext: axes.map((axis) => axis.label), range: [-0.2, axes.length - 0.8],
+              showgrid: true, gridcolor: "#8c959f", zeroline: false},
+      yaxis: {visible: false, range: [-0.1, 1.1]}}, {responsive: true, displaylogo: false});
+    $("parallel").dataset.axes = JSON.stringify(axes.map((axis) => axis.label));
   }
 
   function renderLeaderboard() {
