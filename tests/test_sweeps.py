@@ -116,6 +116,8 @@ def client(shared_server) -> httpx.Client:
     ({"space": {"algorithm.params.nope": {"type": "int", "low": 1, "high": 3}}},
      ["body", "base", "algorithm", "params", "nope"]),
     ({"seeds": [1, 1]}, ["body"]),
+    ({"base": {**BASE, "objective": {"name": "external", "params": {"dimension": 2}}}},
+     ["body", "base", "objective", "name"]),
 ])
 def test_a_bad_sweep_is_a_422_naming_the_field(client, change, loc):
     answer = client.post("/v1/sweeps", json=sweep_spec(**change))
@@ -153,6 +155,8 @@ def test_a_sweep_runs_promotes_by_continuing_its_jobs_and_gives_its_best_as_a_sp
     assert leader[0]["spec"]["algorithm"]["params"] == {
         k.rsplit(".", 1)[-1]: v for k, v in board[0]["values"].items()}
 
+    refused = client.post(f"/v1/jobs/{leader[0]['id']}/continue", json={"budget": {"max_evaluations": 999}})
+    assert refused.status_code == 409 and "rungs decide" in refused.text
     best = client.get(f"/v1/sweeps/{sweep['id']}/best-spec")
     assert best.status_code == 200 and best.json()["budget"]["max_evaluations"] == 144
     submitted = client.post("/v1/jobs", json=best.json())

@@ -19,6 +19,8 @@ def continued_spec(job: Any, change: BudgetChange) -> JobSpec:
     """The spec of job row ``job`` with ``change`` applied to its budget; :class:`Conflict` if it cannot go on."""
     if job.external:
         raise Conflict(f"job {job.id} is an ask/tell job: its client drives it, not a budget")
+    if job.sweep_id is not None:
+        raise Conflict(f"job {job.id} belongs to sweep {job.sweep_id}, whose rungs decide its budget")
     if job.state != "succeeded":
         raise Conflict(f"job {job.id} is {job.state}: only a job that succeeded by its budget can be continued")
     others = sorted(set(job.stop_reason or {}) - set(BUDGET_LIMITS))

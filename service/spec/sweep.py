@@ -194,6 +194,8 @@ def configured(base: dict[str, Any], values: dict[str, Any], *, seed: int, resou
 
 def check_sweep(sweep: SweepSpec, registry: ObjectiveRegistry, settings: Settings) -> None:
     """Caps and the first configuration's job built as the runner will; :class:`SpecError` naming the field."""
+    if sweep.base.objective.name == "external":
+        raise SpecError(("base", "objective", "name"), "an ask/tell job is driven by its client, not by a sweep")
     if sweep.base.init is not None:
         raise SpecError(("base", "init"), "a sweep's jobs start from the base spec itself")
     if sweep.base.x0 is not None and any(path.startswith("objective.") for path in sweep.space):
