@@ -12,7 +12,7 @@ import pytest
 
 from polsearch.service.engine.sweeps import JobView, SweepState, advance, initial_state
 from polsearch.service.spec.sweep import SweepSpec, decode, grid
-from tests.conftest import make_database, start_server
+from tests.conftest import DATABASES, make_database, start_server
 from tests.service_helpers import all_pages, curve_without_timing, run_cli, wait_for
 
 BASE = {"algorithm": {"name": "cmaes", "params": {}}, "objective": {"name": "sphere", "params": {"dimension": 4}},
@@ -205,10 +205,11 @@ def test_cancelling_a_sweep_cancels_its_jobs_and_stops_its_decisions(client):
     assert client.delete(f"/v1/sweeps/{sweep['id']}").status_code == 204
 
 
-def test_kill_minus_nine_mid_sweep_resumes_to_the_same_decisions(tmp_path):
+@pytest.mark.parametrize("kind", DATABASES)
+def test_kill_minus_nine_mid_sweep_resumes_to_the_same_decisions(kind, tmp_path):
     spec = sweep_spec(name="killed", base={**BASE, "objective": {"name": "slow-sphere",
                                                                   "params": {"dimension": 3, "delay_s": 0.01}}})
-    with make_database("sqlite", tmp_path) as url:
+    with make_database(kind, tmp_path) as url:
         first = start_server(url, tmp_path)
         try:
             with httpx.Client(base_url=first.url, timeout=30) as c:
