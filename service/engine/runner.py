@@ -56,7 +56,7 @@ from typing import Any, Callable, Generator
 
 import psutil
 from sqlalchemy import Engine
-from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import IntegrityError, OperationalError
 
 from polsearch import optimizers
 from polsearch.service.config import Settings
@@ -472,11 +472,15 @@ class JobRunner:
         job_id, job = active.job_id, active.running
         iteration, updates = job.progress.record(index, outcome, wall_s)
         ITERATION_SECONDS.observe(wall_s)
-        with self.sessions() as session:
-            written = store.record_iteration(
-                session, job_id=job_id, runner_id=self.runner_id, iteration=iteration, evaluations=outcome.rows,
-                optimizer_state=job.optimizer.state_dict(), objective_state=job.objective.state_dict(),
-                job_updates=updates, keep_checkpoints=self.settings.keep_checkpoints, lease_s=self.settings.lease_s)
+        try:
+            with self.sessions() as session:
+                written = store.record_iteration(
+                    session, job_id=job_id, runner_id=self.runner_id, iteration=iteration, evaluations=outcome.rows,
+                    optimizer_state=job.optimizer.state_dict(), objective_state=job.objective.state_dict(),
+                    job_updates=updates, keep_checkpoints=self.settings.keep_checkpoints,
+                    lease_s=self.settings.lease_s)
+        except IntegrityError:  # a driver that lost its lease under load wrote this iteration first
+            written = None
         if written is None:
             log.warning("runner %s lost job %s; another runner continues it", self.runner_id, job_id,
                         extra=_context(job_id, self.runner_id))
