@@ -83,14 +83,14 @@ def test_protected_reads_leave_every_dashboard_page_open(tmp_path):
         pages = [route.path for route in dashboard.router.routes
                  if not route.include_in_schema and not route.path.startswith("/static/")]
         assert {"/", "/compare", "/jobs/{job_id}", "/jobs/{job_id}/flight", "/studies",
-                "/studies/{study_id}"} <= set(pages)
+                "/studies/{study_id}", "/sweeps", "/sweeps/{sweep_id}"} <= set(pages)
         for page in pages:
-            url = page.replace("{job_id}", "1").replace("{study_id}", "1")
+            url = page.replace("{job_id}", "1").replace("{study_id}", "1").replace("{sweep_id}", "1")
             answer = client.get(url)
             assert answer.status_code == 200 and answer.headers["content-type"].startswith("text/html"), url
         assert client.get("/static/style.css").status_code == 200  # and so are the assets
         assert client.get("/static/vendor/plotly.min.js").status_code == 200  # plotly.js too
-        for data in ("/v1/studies", "/v1/studies/1", "/v1/dashboard/summary", "/metrics"):
+        for data in ("/v1/studies", "/v1/studies/1", "/v1/sweeps", "/v1/sweeps/1", "/v1/dashboard/summary", "/metrics"):
             assert client.get(data).status_code == 401, data
 
 
