@@ -9,6 +9,7 @@ from typing import Annotated, Any, Generic, Literal, TypeVar
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_validator
 
 from polsearch.service.engine.progress import progress_dict
+from polsearch.service.engine.sweeps import SweepState, planned
 from polsearch.service.storage.models import (EvaluationModel, IterationModel, JobModel, RunnerModel, StudyModel,
                                               SweepModel)
 from polsearch.service.storage.studies import study_state
@@ -457,12 +458,10 @@ class SweepResults(BaseModel):
 
 def sweep_public(sweep: SweepModel, jobs: list[JobModel]) -> SweepPublic:
     """The public view of a sweep row and its jobs."""
-    spec = SweepSpec.model_validate(sweep.spec)
-    decisions = sweep.decisions
-    planned = len(decisions["configs"]) if spec.searcher.name in ("grid", "random") else spec.searcher.configurations
+    spec, state = SweepSpec.model_validate(sweep.spec), SweepState.from_dict(sweep.decisions)
     return SweepPublic(id=sweep.id, name=sweep.name, state=sweep.state, spec=sweep.spec, measured_on=spec.measured_on,
                        budgets=spec.schedule.budgets, created_at=as_utc(sweep.created_at),
                        finished_at=as_utc(sweep.finished_at),
-                       progress=SweepProgress(configurations=planned, started=decisions["started"],
-                                              judged=decisions["judged"], jobs=len(jobs),
+                       progress=SweepProgress(configurations=planned(spec, state), started=state.started,
+                                              judged=state.judged, jobs=len(jobs),
                                               states=dict(Counter(job.state for job in jobs))))

@@ -43,8 +43,7 @@ def check_room(job: Any, spec: JobSpec, optimizer: Any, eval_cap: int, last_incu
     reached = progress.limits_reached(spec.budget, eval_cap, upcoming_timesteps=upcoming)
     done = {"max_evaluations": f"{job.evaluations} evaluations", "max_iterations": f"{job.iterations} iterations",
             "max_timesteps": f"{job.timesteps} timesteps" + (f" and a batch of {upcoming}" if upcoming else ""),
-            "max_seconds": f"{job.elapsed_s:.1f} s", "target": f"an incumbent of {last_incumbent}",
-            "stored_evaluations_cap": f"{job.evaluations} stored evaluations"}
+            "max_seconds": f"{job.elapsed_s:.1f} s", "target": f"an incumbent of {last_incumbent}"}
     for key in reached:
         if key == "stored_evaluations_cap":
             raise SpecError(("budget",), f"job {job.id} has stored {job.evaluations} evaluations, the cap "

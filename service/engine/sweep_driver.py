@@ -48,16 +48,15 @@ class SweepDriver:
     def _advance(self, session: Session, sweep: Any, jobs: list[Any], values: dict[int, tuple]) -> bool:
         spec = SweepSpec.model_validate(sweep.spec)
         state = SweepState.from_dict(sweep.decisions)
-        was_done, views = state.done, [_view(spec, job, values.get(job.id)) for job in jobs]
+        views = [_view(spec, job, values.get(job.id)) for job in jobs]
         actions = advance(spec, state, views)
-        if not actions and state.done == was_done and state.to_dict() == sweep.decisions:
+        if not actions and state.to_dict() == sweep.decisions:
             return False
-        requeue = []
-        for config, budget in actions.promote:
-            for view, job in zip(views, jobs):
-                if view.config == config and view.can_go_on:
-                    requeue.append((job.id, {**job.spec, "budget": {**job.spec["budget"],
-                                                                    spec.schedule.resource: budget}}))
+        of_config: dict[int, list[tuple[JobView, Any]]] = {}
+        for view, job in zip(views, jobs):
+            of_config.setdefault(view.config, []).append((view, job))
+        requeue = [(job.id, {**job.spec, "budget": {**job.spec["budget"], spec.schedule.resource: budget}})
+                   for config, budget in actions.promote for view, job in of_config.get(config, []) if view.can_go_on]
         create = [(config, job_spec["name"], job_spec) for config, _seed, job_spec in actions.create]
         return sweep_store.apply_decisions(session, sweep_id=sweep.id, version=sweep.version,
                                            decisions=state.to_dict(), done=state.done, create=create,

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from polsearch.service.analysis import statistics
-from polsearch.service.engine.sweeps import SweepState, highest_rung
+from polsearch.service.engine.sweeps import SweepState, highest_rungs
 from polsearch.service.spec.sweep import SweepSpec, configured
 
 BOOTSTRAP_RESAMPLES = 1000
@@ -23,12 +23,10 @@ def leaderboard(spec: SweepSpec, state: SweepState) -> list[dict[str, Any]]:
     """Every judged configuration, best first: values, rung, budget, per-seed values, mean, and for the
     first :data:`INTERVALS` rows the bootstrap interval of the mean (None beyond: bounded work per request)."""
     budgets, rows = spec.schedule.budgets, []
-    for config in range(state.started):
-        rung, values = highest_rung(state, config)
-        if rung >= 0:
-            rows.append({"config": config, "values": state.configs[config]["values"], "rung": rung,
-                         "budget": budgets[rung], "seed_values": values, "interval": None,
-                         "mean": None if values is None else float(np.mean(values))})
+    for config, (rung, values) in highest_rungs(state).items():
+        rows.append({"config": config, "values": state.configs[config]["values"], "rung": rung,
+                     "budget": budgets[rung], "seed_values": values, "interval": None,
+                     "mean": None if values is None else float(np.mean(values))})
     rows.sort(key=lambda r: (r["mean"] is None, -r["rung"], -(r["mean"] or 0.0), r["config"]))
     rng = np.random.default_rng(spec.bootstrap_seed)
     for row in rows[:INTERVALS]:

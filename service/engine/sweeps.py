@@ -104,10 +104,9 @@ def initial_state(spec: SweepSpec) -> SweepState:
 def _searcher(spec: SweepSpec, state: dict[str, Any] | None = None) -> Any:
     """The CMA-ES or CEM optimizer over the unit cube that proposes configurations (restored from ``state``)."""
     dim = len(spec.space)
-    params: dict[str, Any] = {"bounds": [[0.0] * dim, [1.0] * dim]}
+    params: dict[str, Any] = {"bounds": [[0.0] * dim, [1.0] * dim], "sigma0": 0.3}
     if spec.searcher.popsize is not None:
         params["popsize"] = spec.searcher.popsize
-    params["sigma0"] = 0.3
     optimizer = optimizers.make(spec.searcher.name, dim, np.full(dim, 0.5), spec.searcher.seed, **params)
     if state is not None:
         optimizer.load_state_dict(state)
@@ -125,9 +124,10 @@ def advance(spec: SweepSpec, state: SweepState, jobs: Sequence[JobView]) -> Acti
         by_config.setdefault(job.config, []).append(job)
     for k, budget in enumerate(budgets):
         _judge_rung(spec, state, k, budget, by_config, actions)
-    _propose(spec, state)
-    settled = [_settled(state, c) for c in range(state.started)]
-    room = spec.schedule.parallel - settled.count(False)
+    in_flight = _in_flight(state)
+    if not in_flight and state.started == len(state.configs):
+        _propose(spec, state)
+    room = spec.schedule.parallel - len(in_flight)
     while room > 0 and state.started < len(state.configs):
         config = state.started
         for seed in spec.seeds:
@@ -138,8 +138,7 @@ def advance(spec: SweepSpec, state: SweepState, jobs: Sequence[JobView]) -> Acti
         state.rungs[0].append({"config": config, "values": None})
         state.started += 1
         room -= 1
-    if not actions and state.started == len(state.configs) == _planned(spec, state) and \
-            all(_settled(state, c) for c in range(state.started)):
+    if not actions and not in_flight and state.started == len(state.configs) == planned(spec, state):
         state.done = True
     return actions
 
@@ -148,6 +147,7 @@ def _judge_rung(spec: SweepSpec, state: SweepState, k: int, budget: int, by_conf
                 actions: Actions) -> None:
     """Judge rung ``k``'s entries in order while their jobs are done, promoting the top 1/eta so far."""
     entries, last = state.rungs[k], k == len(state.rungs) - 1
+    promoted = set() if last else {e["config"] for e in state.rungs[k + 1]}
     while state.judged[k] < len(entries):
         entry = entries[state.judged[k]]
         values = _rung_values(by_config.get(entry["config"], []), budget, len(spec.seeds))
@@ -160,10 +160,10 @@ def _judge_rung(spec: SweepSpec, state: SweepState, k: int, budget: int, by_conf
         judged = entries[:state.judged[k]]
         ranked = sorted((i for i, e in enumerate(judged) if e["values"] is not None),
                         key=lambda i: (-float(np.mean(judged[i]["values"])), i))
-        promoted = {e["config"] for e in state.rungs[k + 1]}
         for i in ranked[:len(judged) // spec.schedule.eta]:
             config = judged[i]["config"]
             if config not in promoted:
+                promoted.add(config)
                 state.rungs[k + 1].append({"config": config, "values": None})
                 actions.promote.append((config, spec.schedule.budgets[k + 1]))
 
@@ -184,74 +184,61 @@ def _rung_values(jobs: list[JobView], budget: int, seeds: int) -> list[float] | 
     return values
 
 
-def _settled(state: SweepState, config: int) -> bool:
-    """Whether a started configuration has nothing in flight: judged at its last rung and not promoted from it."""
+def _in_flight(state: SweepState) -> set[int]:
+    """The started configurations not yet judged at the highest rung they entered (one pass over the rungs)."""
+    seen: set[int] = set()
+    waiting: set[int] = set()
     for k in range(len(state.rungs) - 1, -1, -1):
-        positions = [i for i, e in enumerate(state.rungs[k]) if e["config"] == config]
-        if positions:
-            return positions[0] < state.judged[k]
-    return False
+        for i, entry in enumerate(state.rungs[k]):
+            if entry["config"] not in seen:
+                seen.add(entry["config"])
+                if i >= state.judged[k]:
+                    waiting.add(entry["config"])
+    return waiting
 
 
-def _planned(spec: SweepSpec, state: SweepState) -> int:
+def planned(spec: SweepSpec, state: SweepState) -> int:
     """How many configurations the sweep will try in all."""
-    if spec.searcher.name in ("grid", "random"):
-        return len(state.configs)
-    return spec.searcher.configurations
+    return len(state.configs) if state.searcher is None else spec.searcher.configurations
 
 
 def _propose(spec: SweepSpec, state: SweepState) -> None:
-    """A model searcher: once its last generation is settled, tell it their results and ask the next one."""
-    if state.searcher is None or len(state.configs) >= spec.searcher.configurations:
-        if state.searcher is not None and state.told < _generations(state):
-            _tell_if_settled(spec, state)
+    """A model searcher, with every configuration it proposed settled: tell it the last generation's scores, then
+    ask the next generation while configurations are left to try."""
+    if state.searcher is None:
         return
-    if state.started < len(state.configs) or not all(_settled(state, c) for c in range(state.started)):
-        return
-    _tell_if_settled(spec, state)
-    optimizer = _searcher(spec, state.searcher)
-    points = optimizer.ask()
-    state.searcher = optimizer.state_dict()
-    generation = _generations(state)
-    room = spec.searcher.configurations - len(state.configs)
-    state.configs.extend({"values": decode(spec.space, u), "u": [float(x) for x in u], "generation": generation}
-                         for u in points[:room])
-    state.configs[-1]["asked"] = len(points)
-
-
-def _generations(state: SweepState) -> int:
-    return len({c["generation"] for c in state.configs})
-
-
-def _tell_if_settled(spec: SweepSpec, state: SweepState) -> None:
-    """Tell the searcher its last generation's scores (once every one of them is settled)."""
     generation = state.told
-    members = [i for i, c in enumerate(state.configs) if c.get("generation") == generation]
-    if not members or not all(i < state.started and _settled(state, i) for i in members):
-        return
-    asked = state.configs[members[-1]]["asked"]
-    if len(members) < asked:  # a last generation cut short: the searcher is not told (no generation follows)
+    members = [i for i, c in enumerate(state.configs) if c["generation"] == generation]
+    if members:
+        if len(members) == state.configs[members[-1]]["asked"]:  # a last generation cut short is not told
+            optimizer = _searcher(spec, state.searcher)
+            reached = highest_rungs(state)
+            optimizer.tell(np.array([state.configs[i]["u"] for i in members]),
+                           np.array([score(*reached.get(i, (-1, None))) for i in members]))
+            state.searcher = optimizer.state_dict()
         state.told += 1
-        return
-    optimizer = _searcher(spec, state.searcher)
-    scores = [score(state, i) for i in members]
-    optimizer.tell(np.array([state.configs[i]["u"] for i in members]), np.array(scores))
-    state.searcher = optimizer.state_dict()
-    state.told += 1
+    room = spec.searcher.configurations - len(state.configs)
+    if room > 0:
+        optimizer = _searcher(spec, state.searcher)
+        points = optimizer.ask()
+        state.searcher = optimizer.state_dict()
+        state.configs.extend({"values": decode(spec.space, u), "u": [float(x) for x in u], "generation": state.told}
+                             for u in points[:room])
+        state.configs[-1]["asked"] = len(points)
 
 
-def highest_rung(state: SweepState, config: int) -> tuple[int, list[float] | None]:
-    """The highest rung at which ``config`` was judged, with its per-seed values there (``(-1, None)``: none)."""
+def highest_rungs(state: SweepState) -> dict[int, tuple[int, list[float] | None]]:
+    """Each judged configuration's highest judged rung with its per-seed values there (one pass over the rungs)."""
+    reached: dict[int, tuple[int, list[float] | None]] = {}
     for k in range(len(state.rungs) - 1, -1, -1):
-        for i, entry in enumerate(state.rungs[k][:state.judged[k]]):
-            if entry["config"] == config:
-                return k, entry["values"]
-    return -1, None
+        for entry in state.rungs[k][:state.judged[k]]:
+            reached.setdefault(entry["config"], (k, entry["values"]))
+    return reached
 
 
-def score(state: SweepState, config: int) -> float:
-    """What the searcher is told of a configuration: its highest rung first, then its value there (higher is better)."""
-    rung, values = highest_rung(state, config)
+def score(rung: int, values: list[float] | None) -> float:
+    """What the searcher is told of a configuration judged at ``rung`` with ``values``: its highest rung first,
+    then its value there (higher is better)."""
     if values is None:
         return -1e300
     value = float(np.mean(values))

@@ -200,9 +200,10 @@ def check_sweep(sweep: SweepSpec, registry: ObjectiveRegistry, settings: Setting
         raise SpecError(("base", "init"), "a sweep's jobs start from the base spec itself")
     if sweep.base.x0 is not None and any(path.startswith("objective.") for path in sweep.space):
         raise SpecError(("base", "x0"), "an objective parameter may change the dimension: leave x0 out")
-    if sweep.searcher.name == "grid" and len(grid(sweep.space)) > sweep.searcher.configurations:
+    points = grid(sweep.space) if sweep.searcher.name == "grid" else [decode(sweep.space, [0.5] * len(sweep.space))]
+    if sweep.searcher.name == "grid" and len(points) > sweep.searcher.configurations:
         raise SpecError(("searcher", "configurations"),
-                        f"the grid has {len(grid(sweep.space))} points; raise configurations or use fewer steps")
+                        f"the grid has {len(points)} points; raise configurations or use fewer steps")
     jobs = sweep.searcher.configurations * len(sweep.seeds)
     total = jobs * sweep.schedule.max_budget
     if sweep.schedule.resource in ("max_evaluations", "max_iterations") and \
@@ -214,7 +215,7 @@ def check_sweep(sweep: SweepSpec, registry: ObjectiveRegistry, settings: Setting
     if total > settings.max_sweep_budget:
         raise SpecError(("schedule", "max_budget"), f"configurations x seeds x max_budget = {total}; at most "
                                                     f"{settings.max_sweep_budget} (POLSEARCH_MAX_SWEEP_BUDGET)")
-    first = grid(sweep.space)[0] if sweep.searcher.name == "grid" else decode(sweep.space, [0.5] * len(sweep.space))
+    first = points[0]
     spec = configured(sweep.base.model_dump(mode="json"), first, seed=sweep.seeds[0],
                       resource=sweep.schedule.resource, budget=sweep.schedule.budgets[0], name=sweep.name)
     try:
