@@ -61,9 +61,19 @@ class Settings(BaseSettings):
     max_evaluate_scenarios: int = Field(100, ge=1, description="scenarios accepted by one POST /v1/evaluate")
     plugins: str = Field(
         "", description="extra objectives, comma-separated 'name=module:factory' entries (operator only)")
-    api_token: str | None = Field(None, description="when set, mutating requests need 'Authorization: Bearer <token>'")
+    api_token: str | None = Field(
+        None, description="a built-in admin key (named 'api-token'): when set, or once an API key exists "
+                          "('polsearch keys create'), every change needs 'Authorization: Bearer <key>'")
     protect_reads: bool = Field(
-        False, description="reads (GET) need the token too, except /healthz and the dashboard's pages; needs api_token")
+        False, description="reads (GET) need a key (or a dashboard sign-in) too, except /healthz, the sign-in and "
+                           "the dashboard's pages and assets")
+    session_ttl_s: float = Field(
+        8 * 3600.0, gt=0, le=30 * 24 * 3600.0,
+        description="how long a dashboard sign-in lasts (at most the key's own expiry; sign-out ends it sooner)")
+    auth_failure_limit: int = Field(
+        10, ge=1, description="failed authentications per client address within auth_failure_window_s before its "
+                              "requests with credentials get 429")
+    auth_failure_window_s: float = Field(60.0, gt=0, description="the window of auth_failure_limit, in seconds")
     ray_runtime_env: dict[str, Any] | None = Field(
         None, description="Ray runtime environment of the workers with --backend ray, as JSON, e.g. "
                           '{"py_modules": ["/path/to/my_plugin"]} (docs/ray.md)')
@@ -99,8 +109,6 @@ class Settings(BaseSettings):
     def _no_contradiction(self) -> Settings:
         """Refuse settings that contradict each other, in one line that names both of each pair."""
         problems = []
-        if self.protect_reads and not self.api_token:
-            problems.append("POLSEARCH_PROTECT_READS needs POLSEARCH_API_TOKEN (the token reads must carry)")
         if self.heartbeat_s >= self.lease_s:
             problems.append(f"POLSEARCH_HEARTBEAT_S ({self.heartbeat_s:g} s) must be less than POLSEARCH_LEASE_S "
                             f"({self.lease_s:g} s): every lease would lapse between two heartbeats")

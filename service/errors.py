@@ -11,6 +11,8 @@ exception of another type that reaches the API is a bug, and a 500.
 - :class:`BadState` (409): what is stored of a job cannot be used for
   the operation: a checkpoint that does not fit the job's optimizer, a best
   without usable metadata, a spec that no longer builds. Retrying will not help.
+- :class:`Forbidden` (403): the caller is known, but its role (or ownership)
+  does not allow the operation; the message names the role it needs.
 - :class:`BadInput` (422): a field of the request is invalid; ``loc`` is
   its path (``SpecError``, the spec layer's name for it, is this class).
 """
@@ -32,6 +34,10 @@ class Conflict(ServiceError):
 
 class BadState(ServiceError):
     """What is stored of a job (checkpoint, best, spec) cannot be used for the operation."""
+
+
+class Forbidden(ServiceError):
+    """The authenticated caller may not do this: its role is too low, or what it names belongs to another owner."""
 
 
 class BadInput(ServiceError, ValueError):

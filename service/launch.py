@@ -23,7 +23,7 @@ from polsearch.service.engine.runner import JobRunner
 from polsearch.service.pools import service_pool
 from polsearch.service.spec import JobSpec, SpecError, build
 from polsearch.service.spec.registry import ObjectiveRegistry
-from polsearch.service.storage import store
+from polsearch.service.storage import keys, store
 from polsearch.service.storage.db import prepare, session_factory, upgrade
 
 log = logging.getLogger("polsearch.server")
@@ -51,10 +51,11 @@ def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, workers: int | Non
     """
     configure_logging()
     settings = settings or get_settings()
-    warning = exposure_warning(host, settings)
+    engine = prepare(settings)
+    with session_factory(engine)() as session:
+        warning = exposure_warning(host, settings, keys_exist=keys.any_key(session))
     if warning:
         log.warning(warning)
-    engine = prepare(settings)
     registry = registry_for(settings)
     runner = pool = thread = None
     if run_jobs:

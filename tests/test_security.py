@@ -9,7 +9,7 @@ import httpx
 import pytest
 
 from polsearch.service.api import dashboard
-from polsearch.service.api import dependencies
+from polsearch.service.auth import credentials
 from polsearch.service.api.app import create_app
 from polsearch.service.cli.main import build_parser
 from polsearch.service.config import Settings
@@ -45,16 +45,17 @@ def test_without_a_token_everything_is_open(tmp_path):
 
 def test_every_mutating_route_needs_the_token(tmp_path, monkeypatch):
     compared = []
-    real = dependencies.hmac.compare_digest
-    monkeypatch.setattr(dependencies.hmac, "compare_digest", lambda a, b: compared.append(1) or real(a, b))
-    with local_client(tmp_path, api_token=TOKEN) as client:
+    real = credentials.hmac.compare_digest
+    monkeypatch.setattr(credentials.hmac, "compare_digest", lambda a, b: compared.append(1) or real(a, b))
+    with local_client(tmp_path, api_token=TOKEN, auth_failure_limit=10_000) as client:  # many wrong keys on purpose
         routes = [(method.upper(), path) for path, operations in client.app.openapi()["paths"].items()
-                  for method in operations if method.upper() not in ("GET", "HEAD", "OPTIONS")]
+                  for method in operations if method.upper() not in ("GET", "HEAD", "OPTIONS")
+                  and path != "/v1/session"]  # the sign-in and sign-out authenticate themselves
         assert {("POST", "/v1/jobs"), ("POST", "/v1/jobs/{job_id}/ask"), ("POST", "/v1/jobs/{job_id}/tell"),
                 ("POST", "/v1/jobs/{job_id}/cancel"), ("DELETE", "/v1/jobs/{job_id}"),
                 ("POST", "/v1/evaluate")} <= set(routes)
         for method, path in routes:
-            url = path.replace("{job_id}", "1")
+            url = path.replace("{job_id}", "1").replace("{key_id}", "1")
             for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": TOKEN}):
                 answer = client.request(method, url, json={}, headers=headers)
                 assert answer.status_code == 401, (method, path, headers, answer.text)
@@ -66,8 +67,9 @@ def test_every_mutating_route_needs_the_token(tmp_path, monkeypatch):
 
 
 def test_protected_reads_need_the_token_except_health_and_pages(tmp_path):
-    with pytest.raises(ValueError, match="POLSEARCH_PROTECT_READS needs POLSEARCH_API_TOKEN"):
-        Settings(protect_reads=True)
+    with local_client(tmp_path, protect_reads=True) as client:  # without a token: reads wait for a first API key
+        assert client.get("/v1/jobs").status_code == 401
+        assert client.get("/healthz").status_code == 200
     with local_client(tmp_path, api_token=TOKEN, protect_reads=True) as client:
         for path in ("/v1/jobs", "/v1/objectives", "/v1/algorithms", "/v1/jobs/1", "/v1/jobs/1/iterations"):
             assert client.get(path).status_code == 401, path
@@ -202,7 +204,8 @@ def test_binding_beyond_loopback_without_a_token_warns(tmp_path):
     for host in ("127.0.0.1", "::1", "localhost"):
         assert exposure_warning(host, Settings()) is None
     assert exposure_warning("0.0.0.0", Settings(api_token=TOKEN)) is None
-    assert "POLSEARCH_API_TOKEN is not set" in exposure_warning("0.0.0.0", Settings())
+    assert exposure_warning("0.0.0.0", Settings(), keys_exist=True) is None
+    assert "neither POLSEARCH_API_TOKEN nor any API key is set" in exposure_warning("0.0.0.0", Settings())
 
     port = free_port()
     exposed = ServiceProcess(f"from polsearch.service.launch import serve; serve('0.0.0.0', {port}, 1)",

@@ -3,7 +3,8 @@
 Error contract: bad input is a 422 whose ``detail`` is a list of
 ``{loc, msg, type}`` naming the field (the same shape FastAPI uses for
 schema errors); an unknown job is a 404, an operation that does not fit
-the job's state a 409, and so is a job whose stored state cannot be used
+the job's state a 409, and so is a job whose stored state cannot be used; a
+caller without a valid key is a 401, one whose role or ownership falls short a 403
 (``polsearch.service.errors``, mapped here once: :data:`ERROR_STATUS`). None of them
 changes stored data.
 """
@@ -25,15 +26,16 @@ from sqlalchemy.exc import OperationalError
 
 from polsearch.common.jsonable import jsonable
 
-from polsearch.service.api import (algorithms, asktell, dashboard, evaluate, health, jobs, metrics, objectives, replay,
-                         studies, sweeps, workers)
+from polsearch.service.api import (algorithms, asktell, dashboard, evaluate, health, jobs, keys, metrics, objectives,
+                                   replay, session, studies, sweeps, workers)
+from polsearch.service.api.auth import AuthState, authorize
 from polsearch.service.api.metrics import RequestMetrics, app_registry
 from polsearch.service.api.openapi import service_openapi
 from polsearch.service.config import Settings
 from polsearch.service.storage.db import session_factory
 from polsearch.service.spec.registry import ObjectiveRegistry
-from polsearch.service.api.security import BodySizeLimit, limit_active_jobs, require_token
-from polsearch.service.errors import BadInput, BadState, Conflict, NotFound, ServiceError
+from polsearch.service.api.security import BodySizeLimit, limit_active_jobs
+from polsearch.service.errors import BadInput, BadState, Conflict, Forbidden, NotFound, ServiceError
 
 
 log = logging.getLogger("polsearch.api")
@@ -78,7 +80,7 @@ async def _bad_input(_request: Request, exc: BadInput) -> JSONResponse:
 
 
 # The one place where the service's refusals (service.errors) become statuses; BadInput has its own body.
-ERROR_STATUS: dict[type[ServiceError], int] = {NotFound: 404, Conflict: 409, BadState: 409}
+ERROR_STATUS: dict[type[ServiceError], int] = {NotFound: 404, Conflict: 409, BadState: 409, Forbidden: 403}
 
 
 async def _refusal(_request: Request, exc: ServiceError) -> JSONResponse:
@@ -94,11 +96,12 @@ def create_app(*, settings: Settings, engine: Engine, registry: ObjectiveRegistr
     """
     app = FastAPI(title="polsearch", version="0.1.0",
                   description="Derivative-free optimization and policy search as a service.",
-                  dependencies=[Depends(require_token)])  # the API token, for every route (service.api.security)
+                  dependencies=[Depends(authorize)])  # who calls, and whether its role allows it (service.api.auth)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_request_bytes)
     app.state.metrics = app_registry(session_factory(engine), settings.lease_s)
     app.add_middleware(RequestMetrics, registry=app.state.metrics)  # outermost: also counts 413s and 401s
     app.state.settings = settings
+    app.state.auth = AuthState(settings, app.state.metrics)
     app.state.engine = engine
     app.state.sessions = session_factory(engine)
     app.state.registry = registry
@@ -114,6 +117,8 @@ def create_app(*, settings: Settings, engine: Engine, registry: ObjectiveRegistr
     app.include_router(replay.router)
     app.include_router(dashboard.router)
     app.include_router(workers.router)
+    app.include_router(keys.router)
+    app.include_router(session.router)
     app.include_router(metrics.router)
     app.openapi = functools.partial(service_openapi, app, registry)
     app.add_exception_handler(StarletteHTTPException, _http_error)

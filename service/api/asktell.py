@@ -3,7 +3,7 @@
 A job of the ``external`` objective is driven by these two calls (see
 :mod:`polsearch.service.engine.asktell`): ask leases trials of the optimizer's current
 population, tell reports their values; the optimizer advances when the
-population is complete. Both need the API token when one is set.
+population is complete. Both need the submit role and, below the admin role, the job's owner.
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, model_valida
 from fastapi import APIRouter, Response
 
 from polsearch.service.engine import asktell
-from polsearch.service.api.dependencies import (MAX_REQUEST_INTEGER, JobIdDep, RegistryDep, SessionsDep, SettingsDep,
-                                      WriteAccess)
+from polsearch.service.api.auth import OwnJob
+from polsearch.service.api.dependencies import MAX_REQUEST_INTEGER, JobIdDep, RegistryDep, SessionsDep, SettingsDep
 from polsearch.service.api.schemas import JsonInt, as_utc, errors, integral
 from polsearch.service.config import MAX_TRIAL_LEASE_S
 from polsearch.service.spec import SpecError
@@ -107,7 +107,7 @@ def _json(body: BaseModel) -> Response:
     return Response(body.model_dump_json(), media_type="application/json")
 
 
-@router.post("/{job_id}/ask", response_model=AskResponse, dependencies=WriteAccess,
+@router.post("/{job_id}/ask", response_model=AskResponse, dependencies=OwnJob,
              responses=errors(400, 404, 409, 413))
 def ask(job_id: JobIdDep, body: AskRequest, sessions: SessionsDep, settings: SettingsDep,
         registry: RegistryDep) -> Response:
@@ -122,7 +122,7 @@ def ask(job_id: JobIdDep, body: AskRequest, sessions: SessionsDep, settings: Set
     return _json(AskResponse(trials=trials, iteration=leased["iteration"], outstanding=leased["outstanding"]))
 
 
-@router.post("/{job_id}/tell", response_model=TellResponse, dependencies=WriteAccess,
+@router.post("/{job_id}/tell", response_model=TellResponse, dependencies=OwnJob,
              responses=errors(400, 404, 409, 413))
 def tell(job_id: JobIdDep, body: TellRequest, sessions: SessionsDep, settings: SettingsDep,
          registry: RegistryDep) -> Response:

@@ -1,4 +1,6 @@
-"""Dependencies of the route handlers: database session, settings, registry, write access, job and study ids.
+"""Dependencies of the route handlers: database session, settings, registry, job, study and sweep ids.
+
+Who may call a route is ``service.api.auth``'s.
 
 Those that only read the request are ``async``: FastAPI runs a plain function
 dependency in a worker thread, a hand-off that costs more than such a
@@ -7,10 +9,9 @@ dependency's work. Only the session (database I/O) stays in the thread pool.
 
 from __future__ import annotations
 
-import hmac
 from typing import Annotated, Iterator
 
-from fastapi import Depends, HTTPException, Query, Request
+from fastapi import Depends, Query, Request
 from sqlalchemy.orm import Session, sessionmaker
 
 from polsearch.service.config import Settings
@@ -46,23 +47,6 @@ async def get_registry(request: Request) -> ObjectiveRegistry:
     return request.app.state.registry
 
 
-def require_write_access(request: Request, settings: Annotated[Settings, Depends(get_settings)]) -> None:
-    """With ``POLSEARCH_API_TOKEN`` set, a mutating request needs ``Authorization: Bearer <token>``."""
-    if not settings.api_token:
-        return
-    scheme, _, token = request.headers.get("authorization", "").partition(" ")
-    # bytes, not str: compare_digest refuses a non-ASCII str, and any header byte may come in
-    given = token.strip().encode("utf-8", "surrogateescape")
-    if scheme.lower() != "bearer" or not hmac.compare_digest(given, settings.api_token.encode("utf-8")):
-        raise HTTPException(status_code=401, detail="missing or wrong API token (Authorization: Bearer <token>)",
-                            headers={"WWW-Authenticate": "Bearer"})
-
-
-async def _write_access(request: Request, settings: Annotated[Settings, Depends(get_settings)]) -> None:
-    """:func:`require_write_access` as a dependency that runs in the event loop."""
-    require_write_access(request, settings)
-
-
 def _path_id(text: str, what: str) -> int:
     """The integer id in a path; anything else names no ``what`` (404, not 422)."""
     if not (text.isascii() and text.isdigit()) or len(text) > _MAX_ID_DIGITS or int(text) > MAX_REQUEST_INTEGER:
@@ -85,6 +69,11 @@ async def sweep_id_of(sweep_id: str) -> int:
     return _path_id(sweep_id, "sweep")
 
 
+async def key_id_of(key_id: str) -> int:
+    """The API key id in the path (404 for anything that is not one)."""
+    return _path_id(key_id, "key")
+
+
 SessionDep = Annotated[Session, Depends(get_session)]
 SessionsDep = Annotated[sessionmaker[Session], Depends(get_sessions)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
@@ -92,5 +81,6 @@ RegistryDep = Annotated[ObjectiveRegistry, Depends(get_registry)]
 JobIdDep = Annotated[int, Depends(job_id_of)]
 StudyIdDep = Annotated[int, Depends(study_id_of)]
 SweepIdDep = Annotated[int, Depends(sweep_id_of)]
-WriteAccess = [Depends(_write_access)]
+KeyIdDep = Annotated[int, Depends(key_id_of)]
+OwnerFilter = Annotated[str | None, Query(max_length=100, description="only those of this owner (an API key's name)")]
 Offset = Annotated[int, Query(ge=0, le=MAX_REQUEST_INTEGER, description="rows to skip")]

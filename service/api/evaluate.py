@@ -12,7 +12,8 @@ from fastapi import APIRouter, Request
 from polsearch import optimizers
 from polsearch.service.errors import BadState
 from polsearch.service.storage import store
-from polsearch.service.api.dependencies import RegistryDep, SettingsDep, WriteAccess
+from polsearch.service.api.auth import PrincipalDep, SubmitAccess, require_owner
+from polsearch.service.api.dependencies import RegistryDep, SettingsDep
 from polsearch.service.engine.tasks import EvaluationTask, evaluate_task
 from polsearch.service.spec.registry import ObjectiveRegistry
 from polsearch.service.pools import SerialPool
@@ -29,16 +30,17 @@ from polsearch.simulators.trajectory_sources import policy_from_metadata, score_
 router = APIRouter(prefix="/v1", tags=["evaluate"])
 
 
-@router.post("/evaluate", response_model=EvaluateResponse, dependencies=WriteAccess,
+@router.post("/evaluate", response_model=EvaluateResponse, dependencies=SubmitAccess,
              responses=errors(400, 404, 409, 413, 503))
-def evaluate_params(body: EvaluateRequest, request: Request, settings: SettingsDep,
-                    registry: RegistryDep) -> EvaluateResponse:
+def evaluate_params(body: EvaluateRequest, request: Request, settings: SettingsDep, registry: RegistryDep,
+                    principal: PrincipalDep) -> EvaluateResponse:
     """The mean return and per-scenario outcomes of ``params``, or of the best of ``job``.
 
     Runs in the service's evaluation worker (in process when there is none).
     An objective that raises, crashes or times out yields 422 naming ``params`` (or ``job``);
     an unknown job is a 404, a job without a best yet a 409, and so is a job whose stored best
     cannot be scored (its spec no longer builds, its metadata does not rebuild the policy).
+    Below the admin role, ``job`` must be the caller's own (403).
     """
     if len(body.scenarios) > settings.max_evaluate_scenarios:
         raise SpecError(("scenarios",), f"at most {settings.max_evaluate_scenarios} scenarios per request")
@@ -51,6 +53,7 @@ def evaluate_params(body: EvaluateRequest, request: Request, settings: SettingsD
         with request.app.state.sessions() as session:
             job = store.get_job(session, job_id=body.job)
             spec, params, metadata = job.spec, job.best_params, job.best_metadata
+        require_owner(principal, job.owner, f"job {body.job}")
         if params is None:
             raise store.Conflict(f"job {body.job} has no best parameters yet")
         job_spec = JobSpec.model_validate(spec)

@@ -8,8 +8,9 @@ from typing import Literal
 from fastapi import APIRouter, Query, Response
 
 from polsearch.service.storage import store
-from polsearch.service.api.dependencies import (MAX_REQUEST_INTEGER, JobIdDep, Offset, RegistryDep, SessionDep, SettingsDep,
-                                      WriteAccess)
+from polsearch.service.api.auth import OwnJob, PrincipalDep, SubmitAccess
+from polsearch.service.api.dependencies import (MAX_REQUEST_INTEGER, JobIdDep, Offset, OwnerFilter, RegistryDep,
+                                                SessionDep, SettingsDep)
 from polsearch.service.storage.models import JOB_STATES
 from polsearch.service.api.schemas import (Best, EvaluationPublic, IterationPublic, JobPublic, Page, best_public, errors,
                                  evaluation_public, iteration_public, job_public)
@@ -26,8 +27,10 @@ DELETE_WAIT_S = 5.0
 State = Literal[JOB_STATES]  # type: ignore[valid-type]
 
 
-@router.post("", status_code=201, response_model=JobPublic, dependencies=WriteAccess, responses=errors(400, 413, 429))
-def submit_job(spec: JobSpec, session: SessionDep, settings: SettingsDep, registry: RegistryDep) -> JobPublic:
+@router.post("", status_code=201, response_model=JobPublic, dependencies=SubmitAccess,
+             responses=errors(400, 413, 429))
+def submit_job(spec: JobSpec, session: SessionDep, settings: SettingsDep, registry: RegistryDep,
+               principal: PrincipalDep) -> JobPublic:
     """Validate the spec by building its objective and optimizer, then queue the job.
 
     With ``init.from_job`` the job starts from that job's best: its parameters are written into
@@ -36,15 +39,15 @@ def submit_job(spec: JobSpec, session: SessionDep, settings: SettingsDep, regist
     if spec.init is not None:
         spec = warm_started(spec, _source_best(session, spec.init.from_job))
     build(spec, registry, settings)
-    job = store.create_job(session, name=spec.display_name, spec=spec.model_dump(mode="json"))
+    job = store.create_job(session, name=spec.display_name, spec=spec.model_dump(mode="json"), owner=principal.owner)
     return job_public(job)
 
 
 @router.get("", response_model=Page[JobPublic], responses=errors())
-def list_jobs(session: SessionDep, state: State | None = None, limit: int = Query(50, ge=1, le=1000),
-              offset: Offset = 0) -> Page[JobPublic]:
-    """Jobs, newest first, optionally of one state."""
-    items, total = store.list_jobs(session, state=state, limit=limit, offset=offset)
+def list_jobs(session: SessionDep, state: State | None = None, owner: OwnerFilter = None,
+              limit: int = Query(50, ge=1, le=1000), offset: Offset = 0) -> Page[JobPublic]:
+    """Jobs, newest first, optionally of one state and one owner."""
+    items, total = store.list_jobs(session, state=state, owner=owner, limit=limit, offset=offset)
     return Page[JobPublic](items=[job_public(j) for j in items], total=total, limit=limit, offset=offset)
 
 
@@ -83,13 +86,13 @@ def get_best(job_id: JobIdDep, session: SessionDep) -> Best:
     return best
 
 
-@router.post("/{job_id}/cancel", response_model=JobPublic, dependencies=WriteAccess, responses=errors(404, 409))
-def cancel_job(job_id: JobIdDep, session: SessionDep) -> JobPublic:
+@router.post("/{job_id}/cancel", response_model=JobPublic, dependencies=OwnJob, responses=errors(404, 409))
+def cancel_job(job_id: JobIdDep, session: SessionDep, principal: PrincipalDep) -> JobPublic:
     """Cancel a queued job now, or a running one after its current iteration (409 if finished)."""
-    return job_public(store.cancel_job(session, job_id=job_id))
+    return job_public(store.cancel_job(session, job_id=job_id, by=principal.owner))
 
 
-@router.post("/{job_id}/continue", response_model=JobPublic, dependencies=WriteAccess,
+@router.post("/{job_id}/continue", response_model=JobPublic, dependencies=OwnJob,
              responses=errors(400, 404, 409))
 def continue_job(job_id: JobIdDep, request: ContinueRequest, session: SessionDep, settings: SettingsDep,
                  registry: RegistryDep) -> JobPublic:
@@ -118,12 +121,12 @@ def _source_best(session: SessionDep, job_id: int) -> SourceBest:
                       metadata=source.best_metadata, timesteps=source.timesteps)
 
 
-@router.delete("/{job_id}", status_code=204, dependencies=WriteAccess, responses=errors(404, 409))
-def delete_job(job_id: JobIdDep, session: SessionDep) -> Response:
+@router.delete("/{job_id}", status_code=204, dependencies=OwnJob, responses=errors(404, 409))
+def delete_job(job_id: JobIdDep, session: SessionDep, principal: PrincipalDep) -> Response:
     """Delete a job with all its rows; a running one is cancelled first (409 if it has not stopped in time)."""
     if store.get_job(session, job_id=job_id).state == "running":
         try:
-            store.cancel_job(session, job_id=job_id)  # its runner drops the iteration within moments
+            store.cancel_job(session, job_id=job_id, by=principal.owner)  # its runner drops the iteration soon
         except store.Conflict:  # it has just ended by itself
             pass
         deadline = time.monotonic() + DELETE_WAIT_S

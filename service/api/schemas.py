@@ -36,17 +36,20 @@ class ErrorResponse(BaseModel):
 
 
 _ERROR_MEANINGS = {
-    400: "the request cannot be parsed", 401: "missing or wrong API token (when POLSEARCH_API_TOKEN is set)",
+    400: "the request cannot be parsed",
+    401: "missing, wrong, revoked or expired API key (once authentication is on: docs/security.md)",
+    403: "the caller's role (or ownership) does not allow it; the message names the role needed",
     404: "no such job (or trial, or study)", 409: "the job's (or study's jobs') state does not allow it", 413: "the body is over the size limit",
-    429: "over a limit of the service (running jobs, replays flying); retry later",
+    429: "over a limit of the service (running jobs, replays flying, failed authentications); retry later",
     503: "the database is unavailable, read-only or full, or the evaluation worker failed: nothing was changed",
 }
 
 
 def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
-    """The ``responses`` of a route that may answer ``codes``, besides 401, 503 (the database) and 422 (FastAPI's)."""
+    """The ``responses`` of a route that may answer ``codes``, besides 401, 403, 429 (authentication), 503 (the
+    database) and 422 (FastAPI's)."""
     return {code: {"model": ErrorResponse, "description": _ERROR_MEANINGS[code]}
-            for code in sorted({401, 503, *codes})}
+            for code in sorted({401, 403, 429, 503, *codes})}
 
 
 def as_utc(value: dt.datetime | None) -> dt.datetime | None:
@@ -99,11 +102,18 @@ class JobPublic(BaseModel):
     error: str | None
     stop_reason: dict[str, Any] | None
     cancel_requested: bool
+    # The name of the API key that submitted it (null: submitted without authentication), and of the one that
+    # asked for its cancel.
+    owner: str | None = None
+    cancelled_by: str | None = None
     # The runner ("host:pid:token", see GET /v1/workers) that holds the job while it runs.
     runner: str | None = None
     # The study the job belongs to (GET /v1/studies/{id}), and its arm there; null for a plain job.
     study: int | None = None
     arm: str | None = None
+    # The sweep the job belongs to (GET /v1/sweeps/{id}), and its configuration's index there.
+    sweep: int | None = None
+    sweep_config: int | None = None
 
 
 def best_public(job: JobModel) -> Best | None:
@@ -124,7 +134,8 @@ def job_public(job: JobModel) -> JobPublic:
                                           timesteps=job.timesteps, elapsed_s=job.elapsed_s,
                                           failed=job.failed_evaluations, budget=budget)),
         budget=budget, best=best_public(job), error=job.error, stop_reason=job.stop_reason,
-        cancel_requested=job.cancel_requested, runner=job.runner_id, study=job.study_id, arm=job.study_arm)
+        cancel_requested=job.cancel_requested, owner=job.owner, cancelled_by=job.cancelled_by, runner=job.runner_id,
+        study=job.study_id, arm=job.study_arm, sweep=job.sweep_id, sweep_config=job.sweep_config)
 
 
 class IterationPublic(BaseModel):
@@ -296,6 +307,8 @@ class StudyPublic(BaseModel):
     state: str
     spec: dict[str, Any]
     created_at: dt.datetime
+    owner: str | None = Field(None, description="the name of the API key that created it")
+    cancelled_by: str | None = None
     progress: StudyProgress
     arms: list[str]
     seeds: list[int]
@@ -312,7 +325,7 @@ def study_public(study: StudyModel, jobs: list[JobModel]) -> StudyPublic:
     fractions = [v.progress.fraction for v in views if v.progress.fraction is not None]
     states = dict(Counter(job.state for job in jobs))
     return StudyPublic(id=study.id, name=study.name, state=study_state([job.state for job in jobs]), spec=study.spec,
-                       created_at=as_utc(study.created_at),
+                       created_at=as_utc(study.created_at), owner=study.owner, cancelled_by=study.cancelled_by,
                        progress=StudyProgress(jobs=len(jobs), states=states,
                                               fraction=sum(fractions) / len(fractions) if fractions else None),
                        arms=[arm["name"] for arm in study.spec["arms"]], seeds=list(study.spec["seeds"]), jobs=views)
@@ -414,6 +427,8 @@ class SweepPublic(BaseModel):
     budgets: list[int]
     created_at: dt.datetime
     finished_at: dt.datetime | None
+    owner: str | None = Field(None, description="the name of the API key that created it (and owns its jobs)")
+    cancelled_by: str | None = None
     progress: SweepProgress
 
 
@@ -461,7 +476,7 @@ def sweep_public(sweep: SweepModel, jobs: list[JobModel]) -> SweepPublic:
     spec, state = SweepSpec.model_validate(sweep.spec), SweepState.from_dict(sweep.decisions)
     return SweepPublic(id=sweep.id, name=sweep.name, state=sweep.state, spec=sweep.spec, measured_on=spec.measured_on,
                        budgets=spec.schedule.budgets, created_at=as_utc(sweep.created_at),
-                       finished_at=as_utc(sweep.finished_at),
+                       finished_at=as_utc(sweep.finished_at), owner=sweep.owner, cancelled_by=sweep.cancelled_by,
                        progress=SweepProgress(configurations=planned(spec, state), started=state.started,
                                               judged=state.judged, jobs=len(jobs),
                                               states=dict(Counter(job.state for job in jobs))))

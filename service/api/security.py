@@ -1,16 +1,11 @@
-"""What keeps the service safe to expose: token checks, request size limit, job cap, bind warning.
+"""What keeps the service safe to expose besides its keys (``service.api.auth``): size limit, job cap, bind warning.
 
-- Every request whose method is not GET/HEAD/OPTIONS needs the API token when
-  ``POLSEARCH_API_TOKEN`` is set (:func:`require_token`, applied to the whole
-  app, so a new route cannot forget it); with ``POLSEARCH_PROTECT_READS``
-  reads need it too, except ``/healthz`` and the dashboard's HTML and assets
-  (their data calls to ``/v1`` are reads like any other).
 - :class:`BodySizeLimit` answers 413 to a body over ``POLSEARCH_MAX_REQUEST_BYTES``
   before the application reads it (declared length, or counted while chunks arrive).
 - :func:`limit_active_jobs` answers 429 to a submission while
   ``POLSEARCH_MAX_ACTIVE_JOBS`` jobs are queued or running.
 - :func:`exposure_warning`: the text ``serve`` prints when it listens beyond
-  the loopback interface without a token.
+  the loopback interface with authentication off.
 """
 
 from __future__ import annotations
@@ -21,31 +16,8 @@ from typing import Any, Awaitable, Callable
 
 from fastapi import HTTPException, Request
 
-from polsearch.service.api.dashboard import PAGE_ROUTES
-from polsearch.service.api.dependencies import require_write_access
 from polsearch.service.config import Settings
 from polsearch.service.storage import store
-
-SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
-# Routes (by template) open even with POLSEARCH_PROTECT_READS: liveness probes, and every page and asset of
-# the dashboard (each of its routes outside the API schema, so that a new page cannot be forgotten here).
-OPEN_READ_ROUTES = frozenset({"/healthz"}) | PAGE_ROUTES
-
-
-def _is_open_read(request: Request) -> bool:
-    """Whether the request's route is open to reads without the token (the dependency runs after routing)."""
-    return getattr(request.scope.get("route"), "path", None) in OPEN_READ_ROUTES
-
-
-async def require_token(request: Request) -> None:
-    """App-wide dependency: mutating requests (and, if protected, reads) carry the bearer token.
-
-    ``async`` because it only reads headers: FastAPI runs it in the event loop, not in a worker thread.
-    """
-    settings: Settings = request.app.state.settings
-    if request.method in SAFE_METHODS and (not settings.protect_reads or _is_open_read(request)):
-        return
-    require_write_access(request, settings)
 
 
 def limit_active_jobs(request: Request) -> None:
@@ -124,10 +96,11 @@ def is_loopback(host: str) -> bool:
         return False
 
 
-def exposure_warning(host: str, settings: Settings) -> str | None:
-    """The warning for listening on ``host`` without an API token (None when it is loopback or a token is set)."""
-    if is_loopback(host) or settings.api_token:
+def exposure_warning(host: str, settings: Settings, *, keys_exist: bool = False) -> str | None:
+    """The warning for listening on ``host`` with authentication off (None when it is loopback, or a token,
+    protected reads or an API key turn authentication on)."""
+    if is_loopback(host) or settings.api_token or settings.protect_reads or keys_exist:
         return None
-    return (f"WARNING: polsearch listens on {host}, reachable from other machines, and POLSEARCH_API_TOKEN is not "
-            "set: anyone who can reach it can submit, cancel and delete jobs. Set POLSEARCH_API_TOKEN, or bind "
-            "127.0.0.1 (the default).")
+    return (f"WARNING: polsearch listens on {host}, reachable from other machines, and neither POLSEARCH_API_TOKEN "
+            "nor any API key is set: anyone who can reach it can submit, cancel and delete jobs. Create a key "
+            "('polsearch keys create NAME --role admin') or set POLSEARCH_API_TOKEN, or bind 127.0.0.1 (the default).")

@@ -8,7 +8,8 @@ from fastapi import APIRouter, Query, Response
 from sqlalchemy.orm import Session
 
 from polsearch.service.engine.sweep_results import best_spec, leaderboard, rung_decisions
-from polsearch.service.api.dependencies import Offset, RegistryDep, SessionDep, SettingsDep, SweepIdDep, WriteAccess
+from polsearch.service.api.auth import OwnSweep, PrincipalDep, SubmitAccess
+from polsearch.service.api.dependencies import Offset, OwnerFilter, RegistryDep, SessionDep, SettingsDep, SweepIdDep
 from polsearch.service.api.schemas import Page, SweepPublic, SweepResults, errors, sweep_public
 from polsearch.service.engine.sweeps import SweepState, initial_state
 from polsearch.service.spec.sweep import SweepSpec, check_sweep
@@ -26,21 +27,23 @@ def _public(session: Session, sweep: SweepModel) -> SweepPublic:
     return sweep_public(sweep, sweep_store.jobs_of_sweeps(session, sweep_ids=[sweep.id])[sweep.id])
 
 
-@router.post("", status_code=201, response_model=SweepPublic, dependencies=WriteAccess,
+@router.post("", status_code=201, response_model=SweepPublic, dependencies=SubmitAccess,
              responses=errors(400, 413, 429))
-def create_sweep(spec: SweepSpec, session: SessionDep, settings: SettingsDep, registry: RegistryDep) -> SweepPublic:
+def create_sweep(spec: SweepSpec, session: SessionDep, settings: SettingsDep, registry: RegistryDep,
+                 principal: PrincipalDep) -> SweepPublic:
     """Check the sweep (caps; its first configuration's job is built), then start it: the job runners create
     and continue its jobs as successive halving decides."""
     check_sweep(spec, registry, settings)
     sweep = sweep_store.create_sweep(session, name=spec.name, spec=spec.model_dump(mode="json"),
-                                     decisions=initial_state(spec).to_dict())
+                                     decisions=initial_state(spec).to_dict(), owner=principal.owner)
     return _public(session, sweep)
 
 
 @router.get("", response_model=Page[SweepPublic], responses=errors())
-def list_sweeps(session: SessionDep, limit: int = Query(50, ge=1, le=1000), offset: Offset = 0) -> Page[SweepPublic]:
-    """Sweeps, newest first."""
-    items, total = sweep_store.list_sweeps(session, limit=limit, offset=offset)
+def list_sweeps(session: SessionDep, owner: OwnerFilter = None, limit: int = Query(50, ge=1, le=1000),
+                offset: Offset = 0) -> Page[SweepPublic]:
+    """Sweeps, newest first, optionally of one owner."""
+    items, total = sweep_store.list_sweeps(session, owner=owner, limit=limit, offset=offset)
     jobs = sweep_store.jobs_of_sweeps(session, sweep_ids=[s.id for s in items])  # one query for the page's jobs
     return Page[SweepPublic](items=[sweep_public(s, jobs[s.id]) for s in items], total=total, limit=limit,
                              offset=offset)
@@ -71,18 +74,18 @@ def get_best_spec(sweep_id: SweepIdDep, session: SessionDep) -> dict:
     return spec
 
 
-@router.post("/{sweep_id}/cancel", response_model=SweepPublic, dependencies=WriteAccess, responses=errors(404, 409))
-def cancel_sweep(sweep_id: SweepIdDep, session: SessionDep) -> SweepPublic:
+@router.post("/{sweep_id}/cancel", response_model=SweepPublic, dependencies=OwnSweep, responses=errors(404, 409))
+def cancel_sweep(sweep_id: SweepIdDep, session: SessionDep, principal: PrincipalDep) -> SweepPublic:
     """Stop deciding and cancel the sweep's jobs that have not ended (409 if it has ended)."""
-    return _public(session, sweep_store.cancel_sweep(session, sweep_id=sweep_id))
+    return _public(session, sweep_store.cancel_sweep(session, sweep_id=sweep_id, by=principal.owner))
 
 
-@router.delete("/{sweep_id}", status_code=204, dependencies=WriteAccess, responses=errors(404, 409))
-def delete_sweep(sweep_id: SweepIdDep, session: SessionDep) -> Response:
+@router.delete("/{sweep_id}", status_code=204, dependencies=OwnSweep, responses=errors(404, 409))
+def delete_sweep(sweep_id: SweepIdDep, session: SessionDep, principal: PrincipalDep) -> Response:
     """Delete the sweep with its jobs; a running sweep is cancelled first (409 if its jobs have not stopped in time)."""
     if sweep_store.get_sweep(session, sweep_id=sweep_id).state == "running":
         try:
-            sweep_store.cancel_sweep(session, sweep_id=sweep_id)
+            sweep_store.cancel_sweep(session, sweep_id=sweep_id, by=principal.owner)
         except store.Conflict:  # it has just ended by itself
             pass
     deadline = time.monotonic() + DELETE_WAIT_S

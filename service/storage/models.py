@@ -1,4 +1,5 @@
-"""SQLAlchemy 2 ORM models: jobs, their iterations, evaluations and optimizer checkpoints; runners; studies; sweeps.
+"""SQLAlchemy 2 ORM models: jobs, their iterations, evaluations and optimizer checkpoints; runners; studies; sweeps;
+API keys and dashboard sessions.
 
 Schema choices:
 
@@ -32,6 +33,10 @@ STATUS_LENGTH = 16
 HOST_LENGTH = 255
 BACKEND_LENGTH = 16
 ARM_LENGTH = 100
+OWNER_LENGTH = 100  # an API key's name, which is the owner of what it creates
+ROLE_LENGTH = 16
+HASH_LENGTH = 64  # a SHA-256 digest in hex
+PREFIX_LENGTH = 32
 
 JOB_STATES = ("queued", "running", "succeeded", "failed", "cancelled")
 FINISHED_STATES = ("succeeded", "failed", "cancelled")
@@ -92,6 +97,10 @@ class JobModel(Base):
     sweep_id: Mapped[int | None] = mapped_column(ForeignKey("sweeps.id", ondelete="CASCADE", name="fk_jobs_sweep_id"),
                                                  nullable=True, index=True)
     sweep_config: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    # The name of the API key that created it (null: created without authentication), and of the one that asked
+    # for its cancel.
+    owner: Mapped[str | None] = mapped_column(String(OWNER_LENGTH), nullable=True, index=True)
+    cancelled_by: Mapped[str | None] = mapped_column(String(OWNER_LENGTH), nullable=True)
 
 
 class StudyModel(Base):
@@ -106,6 +115,10 @@ class StudyModel(Base):
     name: Mapped[str] = mapped_column(String(NAME_LENGTH))
     spec: Mapped[dict[str, Any]] = mapped_column(JSON)
     created_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
+    # The name of the API key that created it (null: created without authentication), and of the one that asked
+    # for its cancel.
+    owner: Mapped[str | None] = mapped_column(String(OWNER_LENGTH), nullable=True, index=True)
+    cancelled_by: Mapped[str | None] = mapped_column(String(OWNER_LENGTH), nullable=True)
 
 
 class SweepModel(Base):
@@ -125,6 +138,10 @@ class SweepModel(Base):
     version: Mapped[int] = mapped_column(Integer, default=0)
     created_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
     finished_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True)
+    # The name of the API key that created it (null: created without authentication), and of the one that asked
+    # for its cancel.
+    owner: Mapped[str | None] = mapped_column(String(OWNER_LENGTH), nullable=True, index=True)
+    cancelled_by: Mapped[str | None] = mapped_column(String(OWNER_LENGTH), nullable=True)
 
 
 class IterationModel(Base):
@@ -257,3 +274,47 @@ class TrialModel(Base):
     error: Mapped[str | None] = mapped_column(Text, nullable=True)
     told_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True)
     created_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
+
+
+
+class ApiKeyModel(Base):
+    """An API key: its name (the owner of what it creates), role and lifetime; never the secret itself.
+
+    ``prefix`` is the public part of the key (shown in listings, used to find the row); ``secret_hash``
+    the SHA-256 of the whole key. A key is never deleted, only revoked, so that the owners it named stay known.
+    """
+
+    __tablename__ = "api_keys"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    name: Mapped[str] = mapped_column(String(OWNER_LENGTH), index=True)
+    role: Mapped[str] = mapped_column(String(ROLE_LENGTH))
+    prefix: Mapped[str] = mapped_column(String(PREFIX_LENGTH), unique=True)
+    secret_hash: Mapped[str] = mapped_column(String(HASH_LENGTH))
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
+    created_by: Mapped[str | None] = mapped_column(String(OWNER_LENGTH), nullable=True)
+    expires_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True)
+    revoked_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True)
+    revoked_by: Mapped[str | None] = mapped_column(String(OWNER_LENGTH), nullable=True)
+
+
+class SessionModel(Base):
+    """A dashboard sign-in: the SHA-256 of its opaque cookie value, the credential it was made from, its CSRF token.
+
+    ``key_id`` is the API key signed in with (null: the built-in ``POLSEARCH_API_TOKEN``, whose hash is
+    ``credential_hash``); the session ends with its expiry, its sign-out, or the key's revocation or expiry.
+    """
+
+    __tablename__ = "auth_sessions"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    token_hash: Mapped[str] = mapped_column(String(HASH_LENGTH), unique=True)
+    key_id: Mapped[int | None] = mapped_column(ForeignKey("api_keys.id", ondelete="CASCADE",
+                                                          name="fk_auth_sessions_key_id"), nullable=True)
+    credential_hash: Mapped[str] = mapped_column(String(HASH_LENGTH))
+    name: Mapped[str] = mapped_column(String(OWNER_LENGTH))
+    role: Mapped[str] = mapped_column(String(ROLE_LENGTH))
+    csrf_token: Mapped[str] = mapped_column(String(HASH_LENGTH))
+    created_at: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
+    expires_at: Mapped[dt.datetime] = mapped_column(DateTime, index=True)
+    revoked_at: Mapped[dt.datetime | None] = mapped_column(DateTime, nullable=True)

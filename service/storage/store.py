@@ -34,19 +34,19 @@ def commit_queued(session: Session) -> None:
     wakeups.wake_here()
 
 
-def new_job(*, name: str, spec: dict[str, Any], study_id: int | None = None, study_arm: str | None = None,
-            sweep_id: int | None = None, sweep_config: int | None = None) -> JobModel:
+def new_job(*, name: str, spec: dict[str, Any], owner: str | None = None, study_id: int | None = None,
+            study_arm: str | None = None, sweep_id: int | None = None, sweep_config: int | None = None) -> JobModel:
     """A job row to insert: queued, or running for the ``external`` objective (ask/tell drives it)."""
     external = spec.get("objective", {}).get("name") == EXTERNAL_OBJECTIVE
     return JobModel(name=name, state="running" if external else "queued", spec=spec, iterations=0, evaluations=0,
                     failed_evaluations=0, timesteps=0, elapsed_s=0.0, cancel_requested=False, created_at=utcnow(),
-                    external=external, study_id=study_id, study_arm=study_arm, sweep_id=sweep_id,
+                    external=external, owner=owner, study_id=study_id, study_arm=study_arm, sweep_id=sweep_id,
                     sweep_config=sweep_config)
 
 
-def create_job(session: Session, *, name: str, spec: dict[str, Any]) -> JobModel:
-    """Insert a queued job (see :func:`new_job`)."""
-    job = new_job(name=name, spec=spec)
+def create_job(session: Session, *, name: str, spec: dict[str, Any], owner: str | None = None) -> JobModel:
+    """Insert a queued job owned by ``owner`` (see :func:`new_job`)."""
+    job = new_job(name=name, spec=spec, owner=owner)
     session.add(job)
     commit_queued(session)
     return job
@@ -60,14 +60,15 @@ def get_job(session: Session, *, job_id: int) -> JobModel:
     return job
 
 
-def list_jobs(session: Session, *, state: str | None = None, limit: int = 50,
+def list_jobs(session: Session, *, state: str | None = None, owner: str | None = None, limit: int = 50,
               offset: int = 0) -> tuple[Sequence[JobModel], int]:
-    """Jobs, newest first, optionally of one state; with the total count."""
+    """Jobs, newest first, optionally of one state and one owner; with the total count."""
     query = select(JobModel)
     count = select(func.count()).select_from(JobModel)
-    if state is not None:
-        query = query.where(JobModel.state == state)
-        count = count.where(JobModel.state == state)
+    for column, wanted in ((JobModel.state, state), (JobModel.owner, owner)):
+        if wanted is not None:
+            query = query.where(column == wanted)
+            count = count.where(column == wanted)
     items = session.scalars(query.order_by(JobModel.id.desc()).limit(limit).offset(offset)).all()
     return items, int(session.scalar(count) or 0)
 
@@ -78,13 +79,14 @@ def count_active_jobs(session: Session) -> int:
                               .where(JobModel.state.not_in(FINISHED_STATES))) or 0)
 
 
-def cancel_job(session: Session, *, job_id: int) -> JobModel:
+def cancel_job(session: Session, *, job_id: int, by: str | None = None) -> JobModel:
     """Cancel a queued job at once, or ask the runner of a running one to stop after this iteration.
 
     One conditional UPDATE decides: a job that ends meanwhile (its runner
-    writes ``succeeded``) is a 409, never turned into ``cancelled``.
+    writes ``succeeded``) is a 409, never turned into ``cancelled``. ``by``
+    (who asked) is recorded in ``cancelled_by``.
     """
-    changed = cancel_unfinished(session, where=JobModel.id == job_id)
+    changed = cancel_unfinished(session, where=JobModel.id == job_id, by=by)
     if changed != 1:
         session.rollback()
         raise Conflict(f"job {job_id} is already {get_job(session, job_id=job_id).state}")
@@ -92,13 +94,13 @@ def cancel_job(session: Session, *, job_id: int) -> JobModel:
     return session.get(JobModel, job_id, populate_existing=True)
 
 
-def cancel_unfinished(session: Session, *, where: ColumnElement[bool]) -> int:
-    """Cancel the jobs matching ``where`` that have not ended (no commit): queued and external ones at once,
-    running ones by their runner after its iteration; how many were not ended."""
+def cancel_unfinished(session: Session, *, where: ColumnElement[bool], by: str | None = None) -> int:
+    """Cancel the jobs matching ``where`` that have not ended, as asked by ``by`` (no commit): queued and
+    external ones at once, running ones by their runner after its iteration; how many were not ended."""
     ends_now = or_(JobModel.state == "queued", JobModel.external.is_(True))  # an external job has no runner
     changed = session.execute(
         update(JobModel).where(where, JobModel.state.notin_(FINISHED_STATES))
-        .values(cancel_requested=True, state=case((ends_now, "cancelled"), else_=JobModel.state),
+        .values(cancel_requested=True, cancelled_by=by, state=case((ends_now, "cancelled"), else_=JobModel.state),
                 finished_at=case((ends_now, utcnow()), else_=JobModel.finished_at))
         .execution_options(synchronize_session=False))
     return changed.rowcount

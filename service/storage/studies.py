@@ -16,13 +16,14 @@ from polsearch.service.storage import store
 from polsearch.service.storage.models import FINISHED_STATES, IterationModel, JobModel, StudyModel, utcnow
 
 
-def create_study(session: Session, *, name: str, spec: dict[str, Any],
-                 jobs: Sequence[tuple[str, str, dict[str, Any]]]) -> StudyModel:
-    """Insert the study and its queued jobs, given as ``(arm, job name, job spec)``, in one transaction."""
-    study = StudyModel(name=name, spec=spec, created_at=utcnow())
+def create_study(session: Session, *, name: str, spec: dict[str, Any], jobs: Sequence[tuple[str, str, dict[str, Any]]],
+                 owner: str | None = None) -> StudyModel:
+    """Insert the study and its queued jobs, given as ``(arm, job name, job spec)``, all owned by ``owner``, in one
+    transaction."""
+    study = StudyModel(name=name, spec=spec, created_at=utcnow(), owner=owner)
     session.add(study)
     session.flush()
-    session.add_all(store.new_job(name=job_name, spec=job_spec, study_id=study.id, study_arm=arm)
+    session.add_all(store.new_job(name=job_name, spec=job_spec, owner=owner, study_id=study.id, study_arm=arm)
                     for arm, job_name, job_spec in jobs)
     store.commit_queued(session)
     return study
@@ -36,10 +37,13 @@ def get_study(session: Session, *, study_id: int) -> StudyModel:
     return study
 
 
-def list_studies(session: Session, *, limit: int = 50, offset: int = 0) -> tuple[Sequence[StudyModel], int]:
-    """Studies, newest first, with the total count."""
-    items = session.scalars(select(StudyModel).order_by(StudyModel.id.desc()).limit(limit).offset(offset)).all()
-    return items, int(session.scalar(select(func.count()).select_from(StudyModel)) or 0)
+def list_studies(session: Session, *, owner: str | None = None, limit: int = 50,
+                 offset: int = 0) -> tuple[Sequence[StudyModel], int]:
+    """Studies, newest first, optionally of one owner, with the total count."""
+    where = [] if owner is None else [StudyModel.owner == owner]
+    items = session.scalars(select(StudyModel).where(*where).order_by(StudyModel.id.desc()).limit(limit)
+                            .offset(offset)).all()
+    return items, int(session.scalar(select(func.count()).select_from(StudyModel).where(*where)) or 0)
 
 
 def study_jobs(session: Session, *, study_id: int) -> Sequence[JobModel]:
@@ -82,20 +86,15 @@ def study_state(states: Sequence[str]) -> str:
     return "succeeded"
 
 
-def cancel_study(session: Session, *, study_id: int) -> StudyModel:
-    """Cancel every job of the study that has not ended (409 when all have)."""
+def cancel_study(session: Session, *, study_id: int, by: str | None = None) -> StudyModel:
+    """Cancel every job of the study that has not ended, as asked by ``by`` (409 when all have)."""
     study = get_study(session, study_id=study_id)
-    open_jobs = [job.id for job in study_jobs(session, study_id=study_id) if job.state not in FINISHED_STATES]
-    cancelled = 0
-    for job_id in open_jobs:
-        try:
-            store.cancel_job(session, job_id=job_id)
-            cancelled += 1
-        except store.Conflict:  # it has just ended by itself
-            pass
-    if not cancelled:
+    if not store.cancel_unfinished(session, where=JobModel.study_id == study_id, by=by):
+        session.rollback()
         raise store.Conflict(f"every job of study {study_id} has already ended")
-    return study
+    study.cancelled_by = by
+    session.commit()
+    return session.get(StudyModel, study_id, populate_existing=True)
 
 
 def delete_study(session: Session, *, study_id: int) -> None:

@@ -19,9 +19,12 @@ from polsearch.service.storage import store
 from polsearch.service.storage.models import IterationModel, JobModel, SweepModel, utcnow
 
 
-def create_sweep(session: Session, *, name: str, spec: dict[str, Any], decisions: dict[str, Any]) -> SweepModel:
-    """Insert a running sweep with its first decisions (its jobs come from the coordinator)."""
-    sweep = SweepModel(name=name, state="running", spec=spec, decisions=decisions, version=0, created_at=utcnow())
+def create_sweep(session: Session, *, name: str, spec: dict[str, Any], decisions: dict[str, Any],
+                 owner: str | None = None) -> SweepModel:
+    """Insert a running sweep owned by ``owner`` with its first decisions (its jobs come from the coordinator,
+    owned by the same owner)."""
+    sweep = SweepModel(name=name, state="running", spec=spec, decisions=decisions, version=0, created_at=utcnow(),
+                       owner=owner)
     session.add(sweep)
     store.commit_queued(session)  # the runners' next look starts its first configurations
     return sweep
@@ -35,10 +38,13 @@ def get_sweep(session: Session, *, sweep_id: int) -> SweepModel:
     return sweep
 
 
-def list_sweeps(session: Session, *, limit: int = 50, offset: int = 0) -> tuple[Sequence[SweepModel], int]:
-    """Sweeps, newest first, with the total count."""
-    items = session.scalars(select(SweepModel).order_by(SweepModel.id.desc()).limit(limit).offset(offset)).all()
-    return items, int(session.scalar(select(func.count()).select_from(SweepModel)) or 0)
+def list_sweeps(session: Session, *, owner: str | None = None, limit: int = 50,
+                offset: int = 0) -> tuple[Sequence[SweepModel], int]:
+    """Sweeps, newest first, optionally of one owner, with the total count."""
+    where = [] if owner is None else [SweepModel.owner == owner]
+    items = session.scalars(select(SweepModel).where(*where).order_by(SweepModel.id.desc()).limit(limit)
+                            .offset(offset)).all()
+    return items, int(session.scalar(select(func.count()).select_from(SweepModel).where(*where)) or 0)
 
 
 def running_sweeps(session: Session) -> Sequence[SweepModel]:
@@ -80,7 +86,8 @@ def apply_decisions(session: Session, *, sweep_id: int, version: int, decisions:
     if changed.rowcount != 1:
         session.rollback()
         return False
-    session.add_all(store.new_job(name=name, spec=spec, sweep_id=sweep_id, sweep_config=config)
+    owner = session.scalar(select(SweepModel.owner).where(SweepModel.id == sweep_id)) if create else None
+    session.add_all(store.new_job(name=name, spec=spec, owner=owner, sweep_id=sweep_id, sweep_config=config)
                     for config, name, spec in create)
     for job_id, spec in requeue:
         if not store.requeue_succeeded(session, job_id=job_id, spec=spec):
@@ -90,15 +97,17 @@ def apply_decisions(session: Session, *, sweep_id: int, version: int, decisions:
     return True
 
 
-def cancel_sweep(session: Session, *, sweep_id: int) -> SweepModel:
-    """End a running sweep as cancelled and cancel its jobs that have not ended (409 if it has ended)."""
+def cancel_sweep(session: Session, *, sweep_id: int, by: str | None = None) -> SweepModel:
+    """End a running sweep as cancelled, as asked by ``by``, and cancel its jobs that have not ended (409 if it
+    has ended)."""
     changed = session.execute(update(SweepModel).where(SweepModel.id == sweep_id, SweepModel.state == "running")
-                              .values(state="cancelled", finished_at=utcnow(), version=SweepModel.version + 1)
+                              .values(state="cancelled", finished_at=utcnow(), version=SweepModel.version + 1,
+                                      cancelled_by=by)
                               .execution_options(synchronize_session=False))
     if changed.rowcount != 1:
         session.rollback()
         raise store.Conflict(f"sweep {sweep_id} is already {get_sweep(session, sweep_id=sweep_id).state}")
-    store.cancel_unfinished(session, where=JobModel.sweep_id == sweep_id)
+    store.cancel_unfinished(session, where=JobModel.sweep_id == sweep_id, by=by)
     session.commit()
     return session.get(SweepModel, sweep_id, populate_existing=True)
 
