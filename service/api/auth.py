@@ -194,7 +194,7 @@ def authorize(request: Request) -> None:
         return
     if principal.via == "session":
         check_same_origin(request, principal)
-    require_role(principal, "submit")
+    require_role(principal, "admin" if _needs_admin(request.scope.get("route")) else "submit")
     audit.info("%s %s by %s (%s, %s)", request.method, request.url.path, principal.name, principal.role,
                principal.via)
 
@@ -213,6 +213,12 @@ async def _submit(principal: PrincipalDep) -> None:
 
 async def _admin(principal: PrincipalDep) -> None:
     require_role(principal, "admin")
+
+
+def _needs_admin(route: object) -> bool:
+    """Whether ``route`` declares :data:`AdminAccess` (so that a 403 names the role it needs, not only submit)."""
+    dependant = getattr(route, "dependant", None)
+    return dependant is not None and any(dep.call is _admin for dep in dependant.dependencies)
 
 
 SubmitAccess = [Depends(_submit)]

@@ -11,6 +11,7 @@ by plotly.js as the ``plotly`` Python package ships it, served at ``/static/vend
 - ``/studies/{id}``       one study: curves per arm with bands, arms and pairs tables, performance profile
 - ``/sweeps``             sweeps table
 - ``/sweeps/{id}``        one sweep: values against budget, parallel coordinates of settings, leaderboard
+- ``/signin``             the sign-in form (an API key in, a session cookie out; ``service.api.session``)
 
 Each page carries a Content-Security-Policy (:data:`CONTENT_SECURITY_POLICY`): scripts, data and images from
 this server only, no inline or evaluated script.
@@ -139,6 +140,12 @@ def sweeps_page() -> FileResponse:
     return _page("sweeps.html")
 
 
+@router.get("/signin", include_in_schema=False)
+def signin_page() -> FileResponse:
+    """The sign-in form: an API key in, a session cookie out (``POST /v1/session``)."""
+    return _page("signin.html")
+
+
 @router.get("/sweeps/{sweep_id}", include_in_schema=False)
 def sweep_page(sweep_id: SweepIdDep) -> FileResponse:
     """One sweep: values against budget per configuration, parallel coordinates, the leaderboard."""
@@ -188,5 +195,5 @@ def static_file(path: str) -> FileResponse:
 
 
 # Every route above outside the OpenAPI schema: the HTML pages and the assets, which carry no data (their
-# data calls are reads under /v1), so service.api.security leaves them open under POLSEARCH_PROTECT_READS.
+# data calls are reads under /v1), so service.api.auth leaves them open under POLSEARCH_PROTECT_READS.
 PAGE_ROUTES = frozenset(route.path for route in router.routes if not getattr(route, "include_in_schema", True))

@@ -92,7 +92,8 @@ class Client:
     Parameters
     ----------
     base_url: the server's address, e.g. ``http://127.0.0.1:8000`` (a trailing ``/`` is ignored).
-    token: API token sent as ``Authorization: Bearer <token>``; default: ``POLSEARCH_API_TOKEN`` from the environment (none if unset).
+    token: API key sent as ``Authorization: Bearer <key>``; default: ``POLSEARCH_API_KEY``, else
+        ``POLSEARCH_API_TOKEN`` from the environment (none if neither is set).
     timeout: seconds to wait for each HTTP answer.
     """
 
@@ -100,7 +101,7 @@ class Client:
                  timeout: float = 30.0) -> None:
         self.base_url = base_url.rstrip("/")
         if token is None:
-            token = os.environ.get("POLSEARCH_API_TOKEN") or None
+            token = os.environ.get("POLSEARCH_API_KEY") or os.environ.get("POLSEARCH_API_TOKEN") or None
         headers = {"Authorization": f"Bearer {token}"} if token else {}
         self._http = httpx.Client(base_url=self.base_url, headers=headers, timeout=timeout)
 
@@ -158,10 +159,11 @@ class Client:
         """``POST /v1/jobs``: submit a job spec; returns the new job (state ``queued``)."""
         return self._request("POST", "/v1/jobs", json=spec)
 
-    def jobs(self, state: str | None = None, *, limit: int | None = None,
+    def jobs(self, state: str | None = None, *, owner: str | None = None, limit: int | None = None,
              offset: int | None = None) -> dict[str, Any]:
-        """``GET /v1/jobs``: one page ``{items, total, limit, offset}``, optionally of one state."""
-        return self._request("GET", "/v1/jobs", params={"state": state, "limit": limit, "offset": offset})
+        """``GET /v1/jobs``: one page ``{items, total, limit, offset}``, optionally of one state and one owner."""
+        return self._request("GET", "/v1/jobs", params={"state": state, "owner": owner, "limit": limit,
+                                                        "offset": offset})
 
     def job(self, job_id: JobId) -> dict[str, Any]:
         """``GET /v1/jobs/{id}``: state, progress, budget, best and error of one job."""

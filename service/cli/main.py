@@ -16,6 +16,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from polsearch.service.cli import keys as keys_cli
 from polsearch.service.cli.client import DEFAULT_URL, Client, ClientError, ServerUnreachable
 from polsearch.service.cli.progress_bar import ProgressBar
 
@@ -267,7 +268,7 @@ def cmd_continue(args: argparse.Namespace) -> int:
 def cmd_jobs(args: argparse.Namespace) -> int:
     """List jobs as a table."""
     with Client(args.url) as client:
-        page = client.jobs(args.state, limit=args.limit, offset=args.offset)
+        page = client.jobs(args.state, owner=args.owner, limit=args.limit, offset=args.offset)
     items = page.get("items", [])
     print(job_table(items))
     total = page.get("total")
@@ -539,6 +540,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("jobs", cmd_jobs, "list jobs")
     p.add_argument("--state", choices=JOB_STATES, default=None, help="only jobs in this state")
+    p.add_argument("--owner", default=None, help="only jobs of this owner (an API key's name)")
     p.add_argument("--limit", type=positive_int, default=50, help="at most this many (default %(default)s)")
     p.add_argument("--offset", type=int, default=0, help="skip this many (default %(default)s)")
 
@@ -612,6 +614,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--database-url", default=None,
                    help="database URL (default: $POLSEARCH_DATABASE_URL or sqlite:///./polsearch.db)")
     p.set_defaults(func=cmd_db_upgrade)
+    keys_cli.add_commands(sub, _run_service, info, CLIError)
     return parser
 
 
@@ -628,7 +631,8 @@ def main(argv: Sequence[str] | None = None) -> int:
              " (or pass --url / set POLSEARCH_URL)")
         return 1
     except ClientError as exc:
-        hint = " (set POLSEARCH_API_TOKEN to the server's token)" if exc.status_code in (401, 403) else ""
+        hint = {401: " (set POLSEARCH_API_KEY to your API key, or POLSEARCH_API_TOKEN to the server's token)",
+                403: " (your API key's role or ownership does not allow it)"}.get(exc.status_code, "")
         info(f"polsearch: error: server answered {exc.status_code}: {exc.message}{hint}")
         return 2 if exc.status_code is not None and 400 <= exc.status_code < 500 else 1
     except KeyboardInterrupt:

@@ -1,11 +1,8 @@
-/* Shared helpers of the dashboard pages: API calls (with the API token), formatting, the header. */
+/* Shared helpers of the dashboard pages: API calls (with the sign-in's CSRF token), formatting, the header. */
 "use strict";
 
 const PS = (() => {
-  const TOKEN_KEY = "polsearch.apiToken";
   const POLL_MS = 2000;
-
-  function token() { return localStorage.getItem(TOKEN_KEY) || ""; }
 
   class ApiError extends Error {
     constructor(status, detail) {
@@ -15,22 +12,46 @@ const PS = (() => {
     }
   }
 
-  /** fetch() of an API path as JSON; mutating requests carry `Authorization: Bearer <token>` when one is set. */
+  /* Who is signed in (GET /v1/session): whether the server asks for a key at all, the name, role and the
+     session's CSRF token. The session itself is an HttpOnly cookie that no script here can read. */
+  let identity = null;
+  const identityLoaded = fetch("/v1/session", {headers: {Accept: "application/json"}})
+    .then((response) => response.ok ? response.json() : null)
+    .catch(() => null)
+    .then((data) => { identity = data; return data; });
+
+  /** The sign-in page, coming back here afterwards. */
+  function signIn() {
+    location.href = `/signin?next=${encodeURIComponent(location.pathname + location.search)}`;
+  }
+
+  /** Whether the signed-in caller may cancel what `owner` owns: an admin, or a submit key that owns it. */
+  function mayChange(owner) {
+    if (!identity) return false;
+    if (!identity.auth_required || identity.role === "admin") return true;
+    return identity.role === "submit" && owner !== null && owner !== undefined && owner === identity.name;
+  }
+
+  /** fetch() of an API path as JSON; changes carry the session's CSRF token; a read refused for want of a
+   *  sign-in (protected reads) goes to the sign-in page. */
   async function api(path, {method = "GET", body} = {}) {
+    await identityLoaded;
     const headers = {Accept: "application/json"};
-    if (method !== "GET" && token()) headers.Authorization = `Bearer ${token()}`;
+    if (method !== "GET" && identity && identity.csrf_token) headers["X-CSRF-Token"] = identity.csrf_token;
     if (body !== undefined) headers["Content-Type"] = "application/json";
-    const response = await fetch(path, {method, headers, body: body === undefined ? undefined : JSON.stringify(body)});
+    const response = await fetch(path, {method, headers, credentials: "same-origin",
+                                        body: body === undefined ? undefined : JSON.stringify(body)});
     const text = await response.text();
     let data = null;
     try { data = text ? JSON.parse(text) : null; } catch (_) { data = text; }
+    if (response.status === 401 && method === "GET" && identity && identity.protect_reads) signIn();
     if (!response.ok) throw new ApiError(response.status, (data && data.detail) || text || response.statusText);
     return data;
   }
 
-  /** A readable message for a failed call (401 says where the token goes). */
+  /** A readable message for a failed call (401 says where to sign in). */
   function explain(error) {
-    if (error.status === 401) return "This server needs an API token: enter it in the header (top right) and try again.";
+    if (error.status === 401) return "This needs a sign-in with an API key: use “Sign in” at the top right.";
     if (Array.isArray(error.detail)) return error.detail.map((d) => `${(d.loc || []).join(".")}: ${d.msg}`).join("\n");
     return error.message || String(error);
   }
@@ -78,7 +99,7 @@ const PS = (() => {
     return `<span class="${cls}" role="progressbar" aria-valuenow="${pct}" aria-valuemin="0" aria-valuemax="100"><span style="width:${pct}%"></span></span>`;
   }
 
-  /** The header: navigation and the API token field (kept in localStorage). */
+  /** The header: navigation, and who is signed in (with sign-out) or a sign-in link. */
   function header(active) {
     const el = document.createElement("header");
     el.innerHTML = `<a class="brand" href="/">polsearch</a>
@@ -87,18 +108,27 @@ const PS = (() => {
            <a href="/sweeps" class="${active === "sweeps" ? "active" : ""}">Sweeps</a>
            <a href="/compare" class="${active === "compare" ? "active" : ""}">Compare</a>
            <a href="/docs">API</a></nav>
-      <label class="token">API token <input id="api-token" type="password" autocomplete="off" placeholder="for cancel"></label>`;
+      <span class="identity" id="identity"></span>`;
     document.body.prepend(el);
-    const input = el.querySelector("#api-token");
-    input.value = token();
-    input.addEventListener("change", () => {
-      if (input.value) localStorage.setItem(TOKEN_KEY, input.value.trim()); else localStorage.removeItem(TOKEN_KEY);
+    identityLoaded.then(() => {
+      const slot = el.querySelector("#identity");
+      if (!identity || !identity.auth_required) return;
+      if (identity.via === "session") {
+        slot.innerHTML = `<span id="signed-in">${esc(identity.name)} (${esc(identity.role)})</span>
+          <button id="sign-out" type="button">Sign out</button>`;
+        slot.querySelector("#sign-out").addEventListener("click", async () => {
+          try { await api("/v1/session", {method: "DELETE"}); } finally { location.reload(); }
+        });
+      } else if (active !== "signin") {
+        slot.innerHTML = `<a id="sign-in" href="/signin?next=${encodeURIComponent(location.pathname + location.search)}">Sign in</a>`;
+      }
     });
   }
 
   /** Call `step` now and then every POLL_MS while it returns true (paused while the tab is hidden). */
   function poll(step) {
     let paused = false;
+    identityLoaded.then(() => tick());
     async function tick() {
       if (document.hidden) { paused = true; return; }
       let again = true;
@@ -108,7 +138,6 @@ const PS = (() => {
     document.addEventListener("visibilitychange", () => {
       if (!document.hidden && paused) { paused = false; tick(); }
     });
-    tick();
   }
 
   /** The job id in a path like /jobs/12 or /jobs/12/flight. */
@@ -123,6 +152,6 @@ const PS = (() => {
     return match ? Number(match[1]) : null;
   }
 
-  return {api, explain, esc, num, duration, when, elapsed, finished, badge, progressBar, header, poll,
+  return {api, explain, mayChange, signIn, esc, num, duration, when, elapsed, finished, badge, progressBar, header, poll,
           jobIdFromPath, studyIdFromPath};
 })();

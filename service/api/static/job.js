@@ -23,7 +23,7 @@
     $("title").textContent = `${job.name} #${job.id}`;
     $("state").innerHTML = PS.badge(job.state);
     const running = !PS.finished(job);
-    $("cancel").classList.toggle("hidden", !running);
+    $("cancel").classList.toggle("hidden", !(running && PS.mayChange(job.owner)));
     $("cancel").disabled = job.cancel_requested;
     $("cancel-notice").classList.toggle("hidden", !(running && job.cancel_requested));
     const objective = (job.spec.objective || {}).name;
@@ -38,6 +38,7 @@
       ["objective", PS.esc(objective)],
       ["iterations", p.iterations], ["evaluations", `${p.evaluations}${p.failed_evaluations ? ` (${p.failed_evaluations} failed)` : ""}`],
       ["timesteps", p.timesteps], ["budget", PS.esc(JSON.stringify(job.budget))],
+      ["owner", PS.esc(job.owner ?? "–")], ...(job.cancelled_by ? [["cancelled by", PS.esc(job.cancelled_by)]] : []),
       ["created", PS.when(job.created_at)], ["started", PS.when(job.started_at)], ["finished", PS.when(job.finished_at)],
       ["elapsed", `${PS.duration(PS.elapsed(job))} wall clock, ${PS.duration(p.elapsed_s)} in iterations`],
     ];

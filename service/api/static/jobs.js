@@ -41,6 +41,7 @@
       <td>${PS.esc((spec.objective || {}).name)}</td>
       <td>${progress}</td>
       <td class="num">${job.best ? PS.num(job.best.value) : "–"}</td>
+      <td>${PS.esc(job.owner ?? "–")}</td>
       <td>${PS.when(job.started_at)}</td>
       <td class="num">${PS.duration(PS.elapsed(job))}</td>
     </tr>`;
@@ -49,7 +50,7 @@
   function renderTable(page) {
     const body = $("jobs").querySelector("tbody");
     body.innerHTML = page.items.length ? page.items.map(row).join("")
-      : `<tr><td colspan="10" class="muted">No ${view.state ? PS.esc(view.state) + " " : ""}jobs.</td></tr>`;
+      : `<tr><td colspan="11" class="muted">No ${view.state ? PS.esc(view.state) + " " : ""}jobs.</td></tr>`;
     for (const box of body.querySelectorAll("input[data-select]")) {
       box.addEventListener("change", () => {
         const id = Number(box.dataset.select);

@@ -16,7 +16,8 @@
     document.title = `polsearch · ${study.name}`;
     $("title").textContent = `${study.name} #${study.id}`;
     $("state").innerHTML = PS.badge(study.state);
-    $("cancel").classList.toggle("hidden", ["succeeded", "failed", "cancelled"].includes(study.state));
+    $("cancel").classList.toggle("hidden", ["succeeded", "failed", "cancelled"].includes(study.state) ||
+                                           !PS.mayChange(study.owner));
     const p = study.progress, spec = study.spec;
     $("progress").innerHTML = `${PS.progressBar(p.fraction, true)} <span class="muted">${
       Object.entries(p.states).map(([state, n]) => `${n} ${PS.esc(state)}`).join(", ")}</span>`;
@@ -25,7 +26,8 @@
       ["seeds", PS.esc(study.seeds.join(", "))], ["budget", PS.esc(JSON.stringify(spec.budget))],
       ["scenarios", `${spec.pegasus.scenarios} training per seed, ${spec.pegasus.validation ?
         `${spec.pegasus.validation} held out (common to every job)` : "none held out (arms compared on incumbents)"}`],
-      ["target", spec.target === null ? "–" : PS.num(spec.target)], ["created", PS.when(study.created_at)],
+      ["target", spec.target === null ? "–" : PS.num(spec.target)], ["owner", PS.esc(study.owner ?? "–")],
+      ["created", PS.when(study.created_at)],
     ];
     $("facts").innerHTML = facts.map(([k, v]) => `<dt>${k}</dt><dd>${v}</dd>`).join("");
     $("jobs").querySelector("tbody").innerHTML = study.jobs.map((job) => `<tr data-job-id="${job.id}">

@@ -21,13 +21,14 @@
     document.title = `polsearch · ${sweep.name}`;
     $("title").textContent = `${sweep.name} #${sweep.id}`;
     $("state").innerHTML = PS.badge(sweep.state);
-    $("cancel").classList.toggle("hidden", sweep.state !== "running");
+    $("cancel").classList.toggle("hidden", sweep.state !== "running" || !PS.mayChange(sweep.owner));
     const facts = [
       ["base", `${PS.esc(spec.base.algorithm.name)} on ${PS.esc(spec.base.objective.name)}`],
       ["searcher", `${PS.esc(spec.searcher.name)}, ${p.started} of ${p.configurations} configurations started`],
       ["rungs", sweep.budgets.map((b, k) => `${PS.num(b)} ${PS.esc(spec.schedule.resource)}: ${p.judged[k]} judged`)
         .join(" · ")],
       ["seeds", PS.esc(spec.seeds.join(", "))], ["compared on", PS.esc(sweep.measured_on)],
+      ["owner", PS.esc(sweep.owner ?? "–")],
       ["jobs", Object.entries(p.states).map(([s, n]) => `${n} ${PS.esc(s)}`).join(", ") || "–"],
     ];
     $("facts").innerHTML = facts.map(([k, v]) => `<dt>${k}</dt><dd>${v}</dd>`).join("");
