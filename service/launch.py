@@ -18,6 +18,7 @@ import uvicorn
 from polsearch.service.api.app import create_app
 from polsearch.service.api.schemas import job_public
 from polsearch.service.api.security import exposure_warning
+from polsearch.service.auth import credentials
 from polsearch.service.config import Settings, get_settings
 from polsearch.service.engine.runner import JobRunner
 from polsearch.service.pools import service_pool
@@ -93,10 +94,31 @@ class _ContextFields(logging.Filter):
         return True
 
 
+class _RedactKeys(logging.Filter):
+    """Hides the secret of any API key in a log line (a client that put one in a URL, say); never drops a line."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if credentials.KEY_PREFIX not in record.getMessage():
+            return True
+        # the arguments one by one first: a formatter may read them (uvicorn's access log does)
+        if isinstance(record.msg, str):
+            record.msg = credentials.redact(record.msg)
+        if isinstance(record.args, tuple):
+            record.args = tuple(credentials.redact(a) if isinstance(a, str) else a for a in record.args)
+        message = record.getMessage()
+        if credentials.redact(message) != message:  # a key inside an argument that is no string
+            record.msg, record.args = credentials.redact(message), None
+        return True
+
+
+# Loggers that write to handlers of their own, which the root handlers' filters do not see.
+_OWN_HANDLER_LOGGERS = ("uvicorn", "uvicorn.error", "uvicorn.access")
+
+
 def configure_logging() -> None:
     """INFO-level log lines with time, source and the job and runner they concern, on stderr (the entry points).
 
-    Also ``kill -USR1 <pid>`` prints every thread's stack on stderr (a runner
+    No line shows an API key's secret (:func:`~polsearch.service.auth.credentials.redact`). Also ``kill -USR1 <pid>`` prints every thread's stack on stderr (a runner
     that seems stuck shows where), in the main thread of a process started here.
     """
     if threading.current_thread() is threading.main_thread():
@@ -108,6 +130,12 @@ def configure_logging() -> None:
     for handler in logging.getLogger().handlers:
         if not any(isinstance(f, _ContextFields) for f in handler.filters):
             handler.addFilter(_ContextFields())
+        if not any(isinstance(f, _RedactKeys) for f in handler.filters):
+            handler.addFilter(_RedactKeys())
+    for name in _OWN_HANDLER_LOGGERS:
+        logger = logging.getLogger(name)
+        if not any(isinstance(f, _RedactKeys) for f in logger.filters):
+            logger.addFilter(_RedactKeys())
 
 
 def registry_for(settings: Settings) -> ObjectiveRegistry:

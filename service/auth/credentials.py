@@ -18,6 +18,8 @@ KEY_PREFIX = "psk_"
 _PREFIX_HEX = 12
 _SECRET_BYTES = 32  # 256 bits
 KEY_PATTERN = re.compile(r"^psk_([0-9a-f]{12})_([A-Za-z0-9_-]{43})$")
+# A key anywhere in a text (a log line): what :func:`redact` hides.
+_KEY_ANYWHERE = re.compile(r"psk_[0-9a-f]{12}_[A-Za-z0-9_-]{43}")
 # The longest credential worth parsing: a key is 60 characters; anything much longer is no key.
 MAX_CREDENTIAL_LENGTH = 512
 
@@ -49,6 +51,11 @@ def key_prefix(credential: str) -> str | None:
         return None
     match = KEY_PATTERN.match(credential)
     return match.group(1) if match else None
+
+
+def redact(text: str) -> str:
+    """``text`` with the secret of every key in it replaced (its public prefix stays, to tell which key it was)."""
+    return _KEY_ANYWHERE.sub(lambda match: match.group(0)[:len(KEY_PREFIX) + _PREFIX_HEX + 1] + "<redacted>", text)
 
 
 def same_digest(credential: str, stored_hash: str) -> bool:
