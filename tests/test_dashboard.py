@@ -1,7 +1,7 @@
 """The dashboard in real headless Chromium (Playwright) against a live server, and its curve endpoint.
 
-The server runs with an API token, so the cancel button is tested without and
-with the token. The browser reaches nothing but the server (every other request
+The server runs with an API token, so the cancel button is tested before and
+after a sign-in with it (tests/test_dashboard_signin.py: protected reads and owners). The browser reaches nothing but the server (every other request
 is blocked and fails the test), and a page that breaks its Content-Security-Policy
 fails too. Screenshots go to ``test-artifacts/``. Without Chromium or
 Playwright the browser tests are skipped with the reason, except when ``CI`` is
@@ -402,21 +402,28 @@ def test_compare_page_draws_one_curve_per_job(page, client, hover_job):
     page.screenshot(path=ARTIFACTS / "compare.png", full_page=True)
 
 
-def test_cancel_button_needs_the_token_then_cancels(page, client):
+def test_cancel_button_appears_after_a_sign_in_then_cancels(page, client):
     job = client.post("/v1/jobs", json=SLOW_JOB).raise_for_status().json()
     try:
         open_page(page, f"/jobs/{job['id']}")
-        page.click("#cancel")
-        page.wait_for_selector("#action-error:not(.hidden)")
-        assert "API token" in page.inner_text("#action-error")
-        assert client.get(f"/v1/jobs/{job['id']}").json()["cancel_requested"] is False
-        page.fill("#api-token", TOKEN)
-        page.dispatch_event("#api-token", "change")
+        assert page.locator("#cancel").is_hidden()  # nobody is signed in: the token guards every change
+        page.click("#sign-in")
+        page.wait_for_url(re.compile(r"/signin\?next="))
+        page.fill("#key", "wrong")
+        page.click("#submit")
+        page.wait_for_selector("#error:not(.hidden)")
+        assert "wrong API key" in page.inner_text("#error")
+        page.fill("#key", TOKEN)
+        page.click("#submit")
+        page.wait_for_url(re.compile(rf"/jobs/{job['id']}$"))
+        page.wait_for_selector('body[data-loaded="true"]')
+        assert "api-token (admin)" in page.inner_text("#identity")
+        assert page.evaluate("document.cookie") == ""  # the session cookie is HttpOnly
         page.click("#cancel")
         page.wait_for_selector('#state [data-state="cancelled"]', timeout=60_000)
-        assert page.evaluate("localStorage.getItem('polsearch.apiToken')") == TOKEN
         page.screenshot(path=ARTIFACTS / "cancelled.png", full_page=True)
-        assert client.get(f"/v1/jobs/{job['id']}").json()["state"] == "cancelled"
+        cancelled = client.get(f"/v1/jobs/{job['id']}").json()
+        assert cancelled["state"] == "cancelled" and cancelled["cancelled_by"] == "api-token"
     finally:
         client.post(f"/v1/jobs/{job['id']}/cancel")
 

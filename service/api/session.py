@@ -65,7 +65,12 @@ def _key_of_body(body: bytes) -> str:
     return data["key"]
 
 
-@router.post("", response_model=SessionPublic, responses=errors(409, 413),
+# The body is read by hand (so that no 422 repeats it), which FastAPI cannot see: its 422 is declared here.
+_BAD_BODY = {422: {"description": "Validation Error",
+                   "content": {"application/json": {"schema": {"$ref": "#/components/schemas/HTTPValidationError"}}}}}
+
+
+@router.post("", response_model=SessionPublic, responses={**errors(409, 413), **_BAD_BODY},
              openapi_extra={"requestBody": _SIGN_IN_BODY})
 async def sign_in(request: Request, response: Response) -> SessionPublic:
     """Sign in with a key: sets the session cookie; the answer holds the session's CSRF token."""
