@@ -23,12 +23,14 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from typing import Annotated, Callable
 from urllib.parse import urlsplit
 
 from fastapi import Depends, HTTPException, Request
 from prometheus_client import CollectorRegistry, Counter
 from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
 
 from polsearch.service.api.dashboard import PAGE_ROUTES
 from polsearch.service.api.dependencies import JobIdDep, SessionsDep, StudyIdDep, SweepIdDep
@@ -48,6 +50,9 @@ SESSION_ROUTE = "/v1/session"
 # asset of the dashboard (each of its routes outside the API schema, so that a new page cannot be forgotten).
 OPEN_READ_ROUTES = frozenset({"/healthz", SESSION_ROUTE}) | PAGE_ROUTES
 
+# How long an open service trusts its last look that no API key exists (a key made elsewhere counts within it).
+KEYS_RECHECK_S = 1.0
+
 audit = logging.getLogger("polsearch.audit")
 
 
@@ -57,6 +62,7 @@ class AuthState:
     def __init__(self, settings: Settings, registry: CollectorRegistry) -> None:
         self.limiter = FailureLimiter(settings.auth_failure_limit, settings.auth_failure_window_s)
         self.keys_exist = False  # once true, for good: keys are revoked, never deleted
+        self.keys_checked_at = -math.inf
         self.failures = Counter("polsearch_auth_failures_total", "Failed authentications, by reason", ["reason"],
                                 registry=registry)
         self.rate_limited = Counter("polsearch_auth_rate_limited_total",
@@ -68,14 +74,28 @@ def _state(request: Request) -> AuthState:
     return request.app.state.auth
 
 
-def auth_required(request: Request) -> bool:
-    """Whether callers must say who they are: a token or protected reads are set, or a key exists."""
+def _required_without_query(request: Request) -> bool | None:
+    """:func:`auth_required` when it needs no database query (None when it does)."""
     settings: Settings = request.app.state.settings
     state = _state(request)
     if settings.api_token or settings.protect_reads or state.keys_exist:
         return True
+    return False if time.monotonic() - state.keys_checked_at < KEYS_RECHECK_S else None
+
+
+def auth_required(request: Request) -> bool:
+    """Whether callers must say who they are: a token or protected reads are set, or a key exists.
+
+    Without a token or protected reads, whether a key exists is read again at most every
+    :data:`KEYS_RECHECK_S`: a first key made by another process turns authentication on within it.
+    """
+    known = _required_without_query(request)
+    if known is not None:
+        return known
+    state = _state(request)
     with request.app.state.sessions() as session:
         state.keys_exist = keys.any_key(session)
+    state.keys_checked_at = time.monotonic()
     return state.keys_exist
 
 
@@ -124,25 +144,38 @@ def principal_of_key(request: Request, credential: str) -> tuple[Principal, ApiK
     return Principal(name=key.name, role=key.role, via="key"), key
 
 
+def _without_query(request: Request) -> Principal | None:
+    """The caller when no database is needed to tell (no credential, or the API token); None otherwise."""
+    header = request.headers.get("authorization")
+    if header is None and request.cookies.get(SESSION_COOKIE) is None:
+        return ANONYMOUS
+    check_rate(request)
+    if header is None:
+        return None
+    scheme, _, credential = header.partition(" ")
+    if scheme.lower() != "bearer" or not credential.strip():
+        raise failed(request, "malformed", "the Authorization header must be 'Bearer <key>'")
+    token = request.app.state.settings.api_token
+    if token and credentials.same_secret(credential.strip(), token):
+        return Principal(name=API_TOKEN_NAME, role="admin", via="token")
+    return None
+
+
 def authenticate(request: Request) -> Principal:
     """The caller of ``request``: its bearer key, else its session cookie, else anonymous.
 
     A wrong bearer is a 401 (counted); a cookie of no live session counts as none (it may simply
     have expired).
     """
+    known = _without_query(request)
+    if known is not None:
+        return known
     header = request.headers.get("authorization")
-    cookie = request.cookies.get(SESSION_COOKIE)
-    if header is None and cookie is None:
-        return ANONYMOUS
-    check_rate(request)
     if header is not None:
-        scheme, _, credential = header.partition(" ")
-        if scheme.lower() != "bearer" or not credential.strip():
-            raise failed(request, "malformed", "the Authorization header must be 'Bearer <key>'")
-        return principal_of_key(request, credential.strip())[0]
+        return principal_of_key(request, header.partition(" ")[2].strip())[0]
     settings: Settings = request.app.state.settings
     with request.app.state.sessions() as session:
-        row, _key = keys.session_for(session, token=cookie)
+        row, _key = keys.session_for(session, token=request.cookies[SESSION_COOKIE])
     if row is None or (row.key_id is None and not (
             settings.api_token and credentials.same_digest(settings.api_token, row.credential_hash))):
         return ANONYMOUS  # signed out, expired, its key revoked, or the token it was made with changed
@@ -176,17 +209,24 @@ def require_role(principal: Principal, role: str) -> None:
     raise Forbidden(f"this needs the {role} role; {principal.name!r} has the {principal.role} role")
 
 
-def authorize(request: Request) -> None:
-    """App-wide dependency: who the caller is (``request.state.principal``) and whether its role allows the route."""
+async def authorize(request: Request) -> None:
+    """App-wide dependency: who the caller is (``request.state.principal``) and whether its role allows the route.
+
+    ``async``: an open service, an anonymous read and the API token are told in the event loop; only a
+    key or a session (a database read) goes to the thread pool.
+    """
     path = getattr(request.scope.get("route"), "path", None)
     safe = request.method in SAFE_METHODS
+    required = _required_without_query(request)
+    if required is None:
+        required = await run_in_threadpool(auth_required, request)
     if path == SESSION_ROUTE or (safe and path in OPEN_READ_ROUTES):
-        request.state.principal = OPEN if not auth_required(request) else ANONYMOUS
+        request.state.principal = ANONYMOUS if required else OPEN
         return  # the sign-in authenticates itself; the pages carry no data
-    if not auth_required(request):
+    if not required:
         request.state.principal = OPEN
         return
-    principal = authenticate(request)
+    principal = _without_query(request) or await run_in_threadpool(authenticate, request)
     request.state.principal = principal
     if safe:
         if request.app.state.settings.protect_reads:
