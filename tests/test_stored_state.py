@@ -48,7 +48,7 @@ def api(tmp_path):
 def test_each_refusal_is_one_type_with_one_status_and_none_is_a_runtime_error():
     kinds = [k for _, k in inspect.getmembers(errors, inspect.isclass)
              if issubclass(k, errors.ServiceError) and k is not errors.ServiceError]
-    assert {k.__name__ for k in kinds} == {"NotFound", "Conflict", "BadState", "BadInput"}
+    assert {k.__name__ for k in kinds} == {"NotFound", "Conflict", "BadState", "Forbidden", "BadInput"}
     assert not any(issubclass(k, RuntimeError) for k in kinds)
     assert set(ERROR_STATUS) == set(kinds) - {errors.BadInput}  # BadInput: the 422 naming the field
     assert (store.NotFound, store.Conflict, SpecError) == (errors.NotFound, errors.Conflict,

@@ -288,7 +288,8 @@ def test_a_page_of_studies_is_read_in_a_fixed_number_of_queries(tmp_path):
         page = client.get("/v1/studies", params={"limit": 1000}).json()
         assert len(page["items"]) == page["total"] == count
         assert all(len(item["jobs"]) == 2 for item in page["items"])
-        return len([s for s in statements if s.lstrip().upper().startswith("SELECT")])
+        # the look whether any API key exists (authentication off) is once per second, not per study
+        return len([s for s in statements if s.lstrip().upper().startswith("SELECT") and "api_keys" not in s])
 
     app = create_app(settings=settings, engine=engine, registry=registry_for(settings))
     try:

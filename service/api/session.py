@@ -108,7 +108,7 @@ def whoami(request: Request) -> SessionPublic:
     row = None
     if principal.session_id is not None:
         with request.app.state.sessions() as session:
-            row = session.get(SessionModel, principal.session_id)
+            row = keys.get_session(session, session_id=principal.session_id)
     return _public(request, name=principal.name, role=principal.role, via=principal.via, row=row, required=True)
 
 

@@ -137,6 +137,11 @@ def session_for(session: Session, *, token: str) -> tuple[SessionModel | None, A
     return row, key
 
 
+def get_session(session: Session, *, session_id: int) -> SessionModel | None:
+    """The session row ``session_id`` (None if there is none)."""
+    return session.get(SessionModel, session_id)
+
+
 def end_session(session: Session, *, session_id: int) -> None:
     """Sign a session out: it is refused from the next request on."""
     session.execute(update(SessionModel).where(SessionModel.id == session_id, SessionModel.revoked_at.is_(None))
