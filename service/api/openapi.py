@@ -7,7 +7,10 @@
 - ``objective`` likewise, one per registered objective (plugins included; the ranges
   and choices of the built-in ones, read off their constructors' checks);
 - ``POST /v1/jobs`` links its answer's ``id`` to every ``/v1/jobs/{job_id}``
-  operation, so generated clients and stateful fuzzers can follow it.
+  operation, so generated clients and stateful fuzzers can follow it;
+- every operation's ``security``: a bearer key or the dashboard's session cookie
+  (optional for reads unless ``POLSEARCH_PROTECT_READS``), none for the routes open to all;
+  ``/docs`` then has its "Authorize" button.
 
 Rules across fields (an ``x0`` as long as the objective's dimension, ``top_directions``
 at most ``num_directions``, a hover ``height_m`` above ``min_height_m``) have no JSON
@@ -23,6 +26,7 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 
 from polsearch import optimizers
+from polsearch.service.api.auth import OPEN_READ_ROUTES, SAFE_METHODS, SESSION_COOKIE, SESSION_ROUTE
 from polsearch.service.spec.registry import ObjectiveRegistry, item_type, json_type
 
 
@@ -81,6 +85,29 @@ def _variants(entries: list[dict[str, Any]], kind: str, components: dict[str, An
             "description": f"one of the registered {kind.lower()}s (by name), with its parameters"}
 
 
+_SECURITY_SCHEMES = {
+    "bearer": {"type": "http", "scheme": "bearer",
+               "description": "an API key ('polsearch keys create', POST /v1/keys) or POLSEARCH_API_TOKEN; needed once "
+                              "authentication is on (a token or a key exists)"},
+    "session": {"type": "apiKey", "in": "cookie", "name": SESSION_COOKIE,
+                "description": "the dashboard's sign-in (POST /v1/session); a change asked with it also needs "
+                               "X-CSRF-Token and an Origin of this server"},
+}
+
+
+def _declare_security(schema: dict[str, Any], protect_reads: bool) -> None:
+    """Each operation's ``security``: a key or a session, optional for reads unless they are protected; none for
+    the routes open to everyone (``service.api.auth.OPEN_READ_ROUTES``, the sign-in)."""
+    schema["components"]["securitySchemes"] = _SECURITY_SCHEMES
+    keyed = [{"bearer": []}, {"session": []}]
+    for path, item in schema["paths"].items():
+        for method, operation in item.items():
+            safe = method.upper() in SAFE_METHODS
+            if path == SESSION_ROUTE or (safe and path in OPEN_READ_ROUTES):
+                continue
+            operation["security"] = [*keyed, {}] if safe and not protect_reads else keyed
+
+
 def service_openapi(app: FastAPI, registry: ObjectiveRegistry) -> dict[str, Any]:
     """The schema of ``app`` (built once, then cached on the app)."""
     if app.openapi_schema is None:
@@ -93,5 +120,6 @@ def service_openapi(app: FastAPI, registry: ObjectiveRegistry) -> dict[str, Any]
                  for path, item in schema["paths"].items() if "{job_id}" in path
                  for operation in item.values()}
         schema["paths"]["/v1/jobs"]["post"]["responses"]["201"]["links"] = links
+        _declare_security(schema, app.state.settings.protect_reads)
         app.openapi_schema = schema
     return app.openapi_schema
