@@ -345,3 +345,25 @@ def test_the_cli_manages_keys_against_the_database(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["keys", "create", "dana", "--role", "submit", "--expires-in", "soon", "--database-url", url])
     assert "positive duration" in capsys.readouterr().err
+
+
+def test_the_cli_and_the_client_send_polsearch_api_key_and_list_by_owner(service, monkeypatch, capsys):
+    import httpx
+
+    from polsearch.service.cli.main import main
+
+    mine = service.create("/v1/jobs", {**JOB, "name": "alices"}, "alice")
+    service.create("/v1/jobs", {**JOB, "name": "bobs"}, "bob")
+    app = service.client.app
+    monkeypatch.setattr(httpx, "Client", lambda **kw: TestClient(app, base_url=kw["base_url"], headers=kw.get("headers")))
+    for name in ("POLSEARCH_API_KEY", "POLSEARCH_API_TOKEN"):
+        monkeypatch.delenv(name, raising=False)
+    assert main(["--url", "http://testserver", "jobs"]) == 2  # protected reads, no key
+    assert "401" in capsys.readouterr().err
+    monkeypatch.setenv("POLSEARCH_API_KEY", service.keys["reader"])
+    assert main(["--url", "http://testserver", "jobs", "--owner", "alice"]) == 0
+    listed = capsys.readouterr().out
+    assert "alices" in listed and "bobs" not in listed and str(mine) in listed
+    assert main(["--url", "http://testserver", "cancel", str(mine)]) == 2  # a read key cannot cancel
+    err = capsys.readouterr().err
+    assert "403" in err and "needs the submit role" in err and "role or ownership" in err

@@ -229,5 +229,6 @@ def test_keys_and_session_cookies_never_appear_in_logs_answers_or_the_database(t
         text = "\n".join(written)
         assert "POST /v1/jobs" in text  # the access log was on and captured
         assert f"token={alice[:17]}<redacted>" in text  # the key a client put in its URL, hidden in the access log
+        assert f"polsearch.audit INFO POST /v1/jobs/{job}/cancel by root (admin, key)" in text  # who did what
         for what, secret in secrets.items():
             assert secret not in text, f"{what} in an answer or the log"
