@@ -58,7 +58,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import math
 import pathlib
 import statistics
 import sys
@@ -139,7 +138,11 @@ def ars_params(values: dict[str, Any], base: dict[str, Any]) -> dict[str, Any]:
 
 def run_sweep(method: str, seed: int, client: Any) -> dict[str, Any]:
     """One sweep through the service: its best setting and the training episodes all its jobs spent."""
-    spec = example(method)
+    searcher, _, configurations = method.partition(":")
+    spec = example(searcher)
+    if configurations:  # "random:45": the file with more configurations
+        spec["searcher"]["configurations"] = int(configurations)
+        spec["name"] = f"{spec['name']}-{configurations}"
     spec["name"] = f"{spec['name']}-seed{seed}"
     spec["searcher"]["seed"] = seed
     start = time.monotonic()
@@ -300,9 +303,10 @@ def table(records: list[dict[str, Any]], seeds: list[int]) -> str:
              (f"{'method':14s} {'seed':>4s} {'N':>2s} {'b':>2s} {'alpha':>7s} {'nu':>7s} {'held-out':>8s} "
               f"{'score':>6s} {'/ 93':>5s}  per seed          {'episodes':>8s} {'/ grid':>7s}")]
     summary = []
-    for method in METHODS:
+    extra = sorted({r["method"] for r in records if r["kind"] == "run"} - set(METHODS))
+    for method in (*METHODS, *extra):
         rows = []
-        for seed in seeds:
+        for seed in seeds[:1] if method == "grid" else seeds:  # the grid has no randomness: one run
             r = runs.get((method, 0 if method == "grid" else seed))
             if r is None:
                 continue
@@ -311,10 +315,10 @@ def table(records: list[dict[str, Any]], seeds: list[int]) -> str:
             if s is not None:
                 rows.append((s["score"], s["bounded"], r["spent"]))
             per_seed = ", ".join(map(str, s["per_seed"])) if s else "(not scored)"
-            lines.append(f"{method:14s} {seed:4d} {p['num_directions']:2d} {p['top_directions']:2d} "
-                         f"{p['step_size']:7.4f} {p['noise']:7.4f} {r['best_held_out']:8.1f} "
-                         f"{show(s['score'], s['bounded']) if s else '-':>6s} "
-                         f"{s['score'] / GRID_BEST if s else math.nan:5.2f}  {per_seed:17s} "
+            ratio = f"{'>' if s['bounded'] else ''}{s['score'] / GRID_BEST:.2f}" if s else "-"
+            lines.append(f"{method:14s} {'all' if method == 'grid' else seed:>4} {p['num_directions']:2d} "
+                         f"{p['top_directions']:2d} {p['step_size']:7.4f} {p['noise']:7.4f} {r['best_held_out']:8.1f} "
+                         f"{show(s['score'], s['bounded']) if s else '-':>6s} {ratio:>5s}  {per_seed:17s} "
                          f"{r['spent']:8,d} {r['spent'] / GRID_TOTAL:7.3f}")
         if rows:
             ranked = sorted(rows, key=lambda x: (x[1], x[0]))  # a bounded score above every scored one
@@ -326,7 +330,8 @@ def table(records: list[dict[str, Any]], seeds: list[int]) -> str:
     lines += ["", (f"{'method':14s} {'runs':>4s} {'median best':>11s} {'/ 93':>5s} {'<= 1.1 x 93':>11s} "
                    f"{'median episodes':>15s} {'/ grid':>7s} {'<= 1/3':>6s}")]
     for method, n, (best, bounded), spent in summary:
-        lines.append(f"{method:14s} {n:4d} {show(best, bounded):>11s} {best / GRID_BEST:5.2f} "
+        ratio = f"{'>' if bounded else ''}{best / GRID_BEST:.2f}"
+        lines.append(f"{method:14s} {n:4d} {show(best, bounded):>11s} {ratio:>5s} "
                      f"{'yes' if best <= 1.1 * GRID_BEST and not bounded else 'no':>11s} {spent:15,.0f} "
                      f"{spent / GRID_TOTAL:7.3f} {'yes' if spent <= GRID_TOTAL / 3 else 'no':>6s}")
     medians = {m: (b, bd) for m, _, (b, bd), _ in summary}
@@ -343,7 +348,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="/tmp/sweep-bench.jsonl")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="sweep seeds")
-    parser.add_argument("--methods", default=",".join(METHODS))
+    parser.add_argument("--methods", default=",".join(METHODS),
+                        help="of " + ", ".join(METHODS) + "; random:K or cmaes:K runs the file with K configurations")
     parser.add_argument("--optuna-budget", type=int, default=1700, help="training episodes per Optuna run")
     parser.add_argument("--cap-episodes", type=int, default=TASKS["swimmer"][3], help="per seed, when scoring")
     parser.add_argument("--bound", type=float, default=300.0, help="scoring stops once the mean must exceed it")
@@ -362,13 +368,13 @@ def main() -> None:
         done = {(r["method"], r["seed"]) for r in records if r["kind"] == "run"}
         todo = [(m, s) for s in args.seeds for m in methods if (m, 0 if m == "grid" else s) not in done
                 and not (m == "grid" and s != args.seeds[0])]
-        server = served(1) if any(m in SWEEPS for m, _ in todo) else None
+        server = served(1) if any(m.partition(":")[0] in SWEEPS for m, _ in todo) else None
         with server or contextlib.nullcontext() as served_at:
             from polsearch.service.cli.client import Client
             client = Client(served_at[0], timeout=60.0) if served_at else None
             for method, seed in todo:
                 seed = 0 if method == "grid" else seed
-                if method in SWEEPS:
+                if method.partition(":")[0] in SWEEPS:
                     r = run_sweep(method, seed, client)
                 else:  # the larger spending of the random and CMA-ES sweeps of this seed, when measured
                     spent = [x["spent"] for x in records if x["kind"] == "run" and x["method"] in ("random", "cmaes")
