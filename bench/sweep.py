@@ -335,12 +335,15 @@ def table(records: list[dict[str, Any]], seeds: list[int]) -> str:
                      f"{'yes' if best <= 1.1 * GRID_BEST and not bounded else 'no':>11s} {spent:15,.0f} "
                      f"{spent / GRID_TOTAL:7.3f} {'yes' if spent <= GRID_TOTAL / 3 else 'no':>6s}")
     medians = {m: (b, bd) for m, _, (b, bd), _ in summary}
-    for sweep in SWEEPS:
-        for other in OPTUNA:
-            if sweep in medians and other in medians:
-                (a, ab), (b, bb) = medians[sweep], medians[other]
-                ok = (not ab and (bb or a <= b)) or (ab and bb and a <= b)
-                lines.append(f"{sweep} median best {show(a, ab)} <= {other}'s {show(b, bb)}: {'yes' if ok else 'no'}")
+    spending = {m: spent for m, _, _, spent in summary}
+    sweeps = [m for m in medians if m.partition(":")[0] in SWEEPS]
+    optunas = [m for m in medians if m.partition(":")[0] in OPTUNA]
+    for sweep in sweeps:
+        for other in optunas:
+            (a, ab), (b, bb) = medians[sweep], medians[other]
+            ok = (not ab and (bb or a <= b)) or (ab and bb and a <= b)
+            lines.append(f"{sweep} median best {show(a, ab)} ({spending[sweep]:,.0f} episodes) <= {other}'s "
+                         f"{show(b, bb)} ({spending[other]:,.0f} episodes): {'yes' if ok else 'no'}")
     return "\n".join(lines)
 
 
@@ -349,7 +352,8 @@ def main() -> None:
     parser.add_argument("--out", default="/tmp/sweep-bench.jsonl")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="sweep seeds")
     parser.add_argument("--methods", default=",".join(METHODS),
-                        help="of " + ", ".join(METHODS) + "; random:K or cmaes:K runs the file with K configurations")
+                        help="of " + ", ".join(METHODS) + "; random:K or cmaes:K runs the file with K configurations, "
+                             "tpe-sha:B or tpe-hyperband:B gives Optuna B training episodes")
     parser.add_argument("--optuna-budget", type=int, default=1700, help="training episodes per Optuna run")
     parser.add_argument("--cap-episodes", type=int, default=TASKS["swimmer"][3], help="per seed, when scoring")
     parser.add_argument("--bound", type=float, default=300.0, help="scoring stops once the mean must exceed it")
@@ -376,6 +380,8 @@ def main() -> None:
                 seed = 0 if method == "grid" else seed
                 if method.partition(":")[0] in SWEEPS:
                     r = run_sweep(method, seed, client)
+                elif method.partition(":")[2]:  # tpe-sha:B: Optuna with a budget of B episodes (the grid's 3300)
+                    r = {**run_optuna(method.partition(":")[0], seed, int(method.partition(":")[2])), "method": method}
                 else:  # the larger spending of the random and CMA-ES sweeps of this seed, when measured
                     spent = [x["spent"] for x in records if x["kind"] == "run" and x["method"] in ("random", "cmaes")
                              and x["seed"] == seed]
