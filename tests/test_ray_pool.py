@@ -98,8 +98,8 @@ def _hover_tasks() -> list[EvaluationTask]:
 
 
 def test_same_values_as_local_pool(pool):
-    """The hover tasks on actors of their own, without the module's 5 s limit: a fresh actor's first hover
-    task imports JSBSim and the service's task modules, which on a loaded machine took longer (CI)."""
+    """On actors of their own, without the module's 5 s limit: a fresh actor's first task imports the service's
+    task modules (and a hover task JSBSim), which on a loaded machine took longer than that (CI, twice)."""
     benchmark = BenchmarkFunction("rastrigin", dimension=6, noise=0.5)
     rng = np.random.default_rng(3)
     bench_args = [(benchmark, rng.normal(size=6), [seed, seed + 1]) for seed in range(8)]
@@ -107,14 +107,14 @@ def test_same_values_as_local_pool(pool):
     with LocalPool(2) as local:
         expected_bench = local.starmap(evaluate, bench_args)
         expected_hover = local.map(evaluate_task, hover)
-    got_bench = pool.starmap(evaluate, bench_args)
     with RayPool(2, cpus_per_worker=0.5, timeout_s=300) as patient:  # both on the module's spare CPU
+        got_bench = patient.starmap(evaluate, bench_args)
         got_hover = patient.map(evaluate_task, hover)
         patient_pids = set(patient.pids)
     for expected, got in ((expected_bench, got_bench), (expected_hover, got_hover)):
         assert all(o.ok for o in expected + got), [o.error for o in expected + got if not o.ok]
         assert [o.value for o in got] == [o.value for o in expected]  # ScenarioResult lists, exact floats
-    assert {o.pid for o in got_bench} <= set(pool.pids) and {o.pid for o in got_hover} <= patient_pids
+    assert {o.pid for o in got_bench + got_hover} <= patient_pids
     steps = [r.steps for o in got_hover for r in o.value]
     assert steps == [240] * 6 and len({r.value for o in got_hover for r in o.value}) == 6
 
