@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import datetime as dt
 import io
 import os
 import subprocess
@@ -16,7 +17,9 @@ from sqlalchemy import select
 
 from sqlalchemy.orm import Session, sessionmaker
 
-from polsearch.service.storage.db import make_engine, session_factory, upgrade
+from polsearch.service.config import Settings
+from polsearch.service.storage import keys
+from polsearch.service.storage.db import make_engine, prepare, session_factory, upgrade
 from polsearch.service.storage.models import Base
 
 FINISHED = ("succeeded", "failed", "cancelled")
@@ -113,3 +116,14 @@ def run_cli(argv: Sequence[str], *, env: Mapping[str, str] | None = None,
         finally:
             get_settings.cache_clear()
     return subprocess.CompletedProcess(["polsearch", *argv], code, out.getvalue(), err.getvalue())
+
+
+def make_key(database_url: str, name: str, role: str, expires_at: dt.datetime | None = None) -> tuple[int, str]:
+    """A key made straight in the database (as ``polsearch keys create`` does): its id and the key."""
+    engine = prepare(Settings(database_url=database_url, auto_migrate=True))
+    try:
+        with session_factory(engine)() as session:
+            row, key = keys.create_key(session, name=name, role=role, expires_at=expires_at, created_by="test")
+            return row.id, key
+    finally:
+        engine.dispose()

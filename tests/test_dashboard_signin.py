@@ -7,18 +7,14 @@ pages show it, the cancel button appears on alice's own running job and not on b
 
 from __future__ import annotations
 
-import datetime as dt
 import re
 from typing import Iterator
 
 import httpx
 import pytest
 
-from polsearch.service.config import Settings
-from polsearch.service.storage import keys
-from polsearch.service.storage.db import prepare, session_factory
 from tests.conftest import LiveServer, make_database, start_server
-from tests.service_helpers import wait_for
+from tests.service_helpers import make_key, wait_for
 from tests.test_dashboard import ARTIFACTS, SLOW_JOB, browser, open_page, page, points_of  # noqa: F401 (fixtures)
 
 CURVE_JOB = {"name": "alice-curve", "algorithm": {"name": "cem", "params": {"popsize": 4}},
@@ -31,11 +27,7 @@ def team(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[LiveServer,
     """A live server under protected reads, and the keys of alice and bob (submit)."""
     tmp = tmp_path_factory.mktemp("team")
     with make_database("sqlite", tmp) as url:
-        engine = prepare(Settings(database_url=url, auto_migrate=True))
-        with session_factory(engine)() as session:
-            made = {name: keys.create_key(session, name=name, role="submit", expires_at=None, created_by="test")[1]
-                    for name in ("alice", "bob")}
-        engine.dispose()
+        made = {name: make_key(url, name, "submit")[1] for name in ("alice", "bob")}
         live = start_server(url, tmp, POLSEARCH_PROTECT_READS="true")
         try:
             yield live, made

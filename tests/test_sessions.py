@@ -15,10 +15,10 @@ from polsearch.service.api.app import create_app
 from polsearch.service.api.auth import SESSION_COOKIE
 from polsearch.service.config import Settings
 from polsearch.service.launch import registry_for
-from polsearch.service.storage import keys
-from polsearch.service.storage.db import prepare, session_factory
+from polsearch.service.storage.db import prepare
 from polsearch.service.storage.models import utcnow
 from tests.conftest import make_database, postgres_schema, postgres_url, start_server
+from tests.service_helpers import make_key
 
 with warnings.catch_warnings():  # starlette warns about its httpx dependency; nothing to act on here
     warnings.simplefilter("ignore")
@@ -27,17 +27,6 @@ with warnings.catch_warnings():  # starlette warns about its httpx dependency; n
 JOB = {"algorithm": {"name": "cem"}, "objective": {"name": "sphere", "params": {"dimension": 2}},
        "budget": {"max_iterations": 1}}
 SAME_ORIGIN = {"Origin": "http://testserver"}
-
-
-def make_key(database_url: str, name: str, role: str, expires_at: dt.datetime | None = None) -> tuple[int, str]:
-    """A key made straight in the database (as ``polsearch keys create`` does): its id and the key."""
-    engine = prepare(Settings(database_url=database_url, auto_migrate=True))
-    try:
-        with session_factory(engine)() as session:
-            row, key = keys.create_key(session, name=name, role=role, expires_at=expires_at, created_by="test")
-            return row.id, key
-    finally:
-        engine.dispose()
 
 
 @pytest.fixture

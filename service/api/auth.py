@@ -168,8 +168,11 @@ def authenticate(request: Request) -> Principal:
     have expired).
     """
     known = _without_query(request)
-    if known is not None:
-        return known
+    return known if known is not None else _from_database(request)
+
+
+def _from_database(request: Request) -> Principal:
+    """The caller of a bearer key or a session cookie that :func:`_without_query` could not tell."""
     header = request.headers.get("authorization")
     if header is not None:
         return principal_of_key(request, header.partition(" ")[2].strip())[0]
@@ -226,7 +229,7 @@ async def authorize(request: Request) -> None:
     if not required:
         request.state.principal = OPEN
         return
-    principal = _without_query(request) or await run_in_threadpool(authenticate, request)
+    principal = _without_query(request) or await run_in_threadpool(_from_database, request)
     request.state.principal = principal
     if safe:
         if request.app.state.settings.protect_reads:

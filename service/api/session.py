@@ -17,7 +17,7 @@ from starlette.concurrency import run_in_threadpool
 from pydantic import BaseModel, Field
 
 from polsearch.service.api.auth import (SESSION_COOKIE, auth_required, authenticate, check_rate, check_same_origin,
-                                        failed, principal_of_key, same_origin)
+                                        principal_of_key, same_origin)
 from polsearch.service.api.schemas import as_utc, errors
 from polsearch.service.auth import credentials
 from polsearch.service.config import Settings
@@ -86,8 +86,6 @@ def _sign_in(request: Request, response: Response, body: bytes) -> SessionPublic
         raise Forbidden("cross-origin sign-in refused (Origin)")
     check_rate(request)
     credential = _key_of_body(body)
-    if len(credential) > credentials.MAX_CREDENTIAL_LENGTH:
-        raise failed(request, "unknown", "wrong API key")
     principal, key = principal_of_key(request, credential)
     settings: Settings = request.app.state.settings
     with request.app.state.sessions() as session:
